@@ -1,0 +1,21 @@
+"""User-facing errors: the CLI prints their message on one line and exits with code 2."""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """A mistake in the user's input (file, field, value), reported without a traceback."""
+
+    exit_code = 2
+
+
+class ScenarioError(UserError):
+    """A scenario file that cannot be loaded or does not validate."""
+
+
+class DataFileError(UserError):
+    """A data file named by the user (latency trace, checkpoint) that cannot be used."""
+
+
+class CheckpointError(UserError):
+    """A checkpoint that is missing, corrupt, or does not fit the scenario."""
