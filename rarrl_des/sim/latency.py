@@ -1,0 +1,503 @@
+"""Service-time models of an LLM call, in seconds.
+
+Every model draws from a ``BlockStream`` handed in by the caller (no RNG of its own), exposes
+``mean_s`` and ``std_s`` (after every knob is applied), and takes two knobs:
+
+- ``inflation`` multiplies every sample (a provider that is 1.5x slower: ``inflation=1.5``);
+- ``cv_scale`` multiplies the coefficient of variation at constant mean (more or less jitter,
+  same average).
+
+Defaults follow the paper's measurement of GPT-4o-mini in ALFRED: mean 0.82 s, p95 1.34 s
+(std 0.27 s measured; the lognormal fitted to mean and p95 has std ~0.28 s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Protocol
+
+from rarrl_des.sim.rng import BlockStream
+
+#: The paper's measurement (appendix, "Latency Measurement", 300 calls).
+PAPER_MEAN_S = 0.82
+PAPER_P95_S = 1.34
+PAPER_STD_S = 0.27
+
+#: Standard normal 95th percentile.
+Z95 = 1.6448536269514722
+
+DISTRIBUTIONS = ("lognormal", "gamma", "weibull", "empirical", "exponential")
+
+
+class LatencyModel(Protocol):
+    """What the endpoint needs from a service-time model."""
+
+    @property
+    def mean_s(self) -> float: ...
+
+    @property
+    def std_s(self) -> float: ...
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float: ...
+
+
+def _check_positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (value > 0.0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return value
+
+
+def lognormal_params_from_mean_p95(mean: float, p95: float) -> tuple[float, float]:
+    """``(mu, sigma)`` of the lognormal with this mean and 95th percentile (closed form).
+
+    From ``ln mean = mu + sigma^2/2`` and ``ln p95 = mu + z95*sigma``:
+    ``sigma^2/2 - z95*sigma + ln(p95/mean) = 0``; the smaller root is taken (the larger one is
+    a wildly skewed distribution with the same two numbers).
+    """
+    mean = _check_positive("mean", mean)
+    p95 = _check_positive("p95", p95)
+    if p95 <= mean:
+        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean}) for a lognormal fit")
+    d = math.log(p95 / mean)
+    disc = Z95 * Z95 - 2.0 * d
+    if disc < 0.0:
+        raise ValueError(
+            f"no lognormal has mean {mean} and p95 {p95}: p95/mean must be at most "
+            f"exp(z95^2/2) = {math.exp(Z95 * Z95 / 2):.3f}"
+        )
+    sigma = Z95 - math.sqrt(disc)
+    mu = math.log(mean) - 0.5 * sigma * sigma
+    return mu, sigma
+
+
+class LognormalLatency:
+    """Lognormal service time fitted to (mean, p95), or to (mean, std) when ``std_s`` is given.
+
+    ``cv_scale`` sets ``sigma^2 = ln(1 + (cv_scale*cv)^2)`` and moves ``mu`` to keep the mean.
+    """
+
+    __slots__ = ("mu", "sigma", "mean_s", "std_s", "inflation", "cv_scale")
+
+    def __init__(
+        self,
+        mean_s: float = PAPER_MEAN_S,
+        p95_s: float | None = PAPER_P95_S,
+        *,
+        std_s: float | None = None,
+        inflation: float = 1.0,
+        cv_scale: float = 1.0,
+    ) -> None:
+        base_mean = _check_positive("mean_s", mean_s)
+        self.inflation = _check_positive("inflation", inflation)
+        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        if std_s is not None:
+            cv = _check_positive("std_s", std_s) / base_mean
+        elif p95_s is not None:
+            _, s0 = lognormal_params_from_mean_p95(base_mean, p95_s)
+            cv = math.sqrt(math.expm1(s0 * s0))
+        else:
+            raise ValueError("lognormal latency needs p95_s or std_s")
+        cv *= self.cv_scale
+        mean = base_mean * self.inflation
+        self.sigma = math.sqrt(math.log1p(cv * cv))
+        self.mu = math.log(mean) - 0.5 * self.sigma * self.sigma
+        self.mean_s = mean
+        self.std_s = mean * cv
+
+    @property
+    def p95_s(self) -> float:
+        """95th percentile after both knobs."""
+        return math.exp(self.mu + Z95 * self.sigma)
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        return math.exp(self.mu + self.sigma * stream.normal())
+
+
+def _gamma_variate(stream: BlockStream, shape: float) -> float:
+    """Standard gamma(shape) by Marsaglia-Tsang, from the stream's normal and uniform blocks.
+
+    Pure Python so that draws stay per-stream and in call order (a shared numpy block would
+    make one stream's values depend on another's).
+    """
+    boost = 1.0
+    if shape < 1.0:
+        # gamma(a) = gamma(a + 1) * U^(1/a)
+        boost = (1.0 - stream.random()) ** (1.0 / shape)
+        shape += 1.0
+    d = shape - 1.0 / 3.0
+    c = 1.0 / math.sqrt(9.0 * d)
+    while True:
+        x = stream.normal()
+        v = 1.0 + c * x
+        if v <= 0.0:
+            continue
+        v = v * v * v
+        u = stream.random()
+        xx = x * x
+        if u < 1.0 - 0.0331 * xx * xx:
+            return d * v * boost
+        if u > 0.0 and math.log(u) < 0.5 * xx + d * (1.0 - v + math.log(v)):
+            return d * v * boost
+
+
+def _gamma_lower_regularized(a: float, x: float) -> float:
+    """P(a, x), the gamma CDF (series or continued fraction; construction time only)."""
+    if x <= 0.0:
+        return 0.0
+    lg = math.lgamma(a)
+    if x < a + 1.0:
+        term = 1.0 / a
+        total = term
+        n = a
+        for _ in range(10_000):
+            n += 1.0
+            term *= x / n
+            total += term
+            if abs(term) < abs(total) * 1e-15:
+                break
+        return total * math.exp(-x + a * math.log(x) - lg)
+    # Lentz continued fraction for Q(a, x).
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 10_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-15:
+            break
+    return 1.0 - math.exp(-x + a * math.log(x) - lg) * h
+
+
+def _gamma_cv_from_mean_p95(mean: float, p95: float) -> float:
+    """CV of the gamma with this mean and p95 (bisection on the shape)."""
+    ratio = p95 / mean
+    if ratio <= 1.0:
+        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
+
+    def p95_ratio(shape: float) -> float:  # p95 / mean for a gamma of this shape
+        lo, hi = 0.0, 1.0
+        while _gamma_lower_regularized(shape, hi * shape) < 0.95:
+            hi *= 2.0
+        for _ in range(100):
+            mid = 0.5 * (lo + hi)
+            if _gamma_lower_regularized(shape, mid * shape) < 0.95:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    # p95/mean decreases in the shape on [0.1, 1e4] (CV 3.2 to 0.01); search log-shape.
+    lo, hi = math.log(0.1), math.log(1e4)
+    if not p95_ratio(math.exp(hi)) < ratio < p95_ratio(math.exp(lo)):
+        raise ValueError(
+            f"no gamma with shape in [0.1, 1e4] has mean {mean} and p95 {p95} "
+            f"(p95/mean must be in about (1.017, 5.8))"
+        )
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if p95_ratio(math.exp(mid)) > ratio:
+            lo = mid
+        else:
+            hi = mid
+    return 1.0 / math.sqrt(math.exp(0.5 * (lo + hi)))
+
+
+class GammaLatency:
+    """Gamma service time with given mean and std (shape = 1/cv^2)."""
+
+    __slots__ = ("shape", "scale", "mean_s", "std_s", "inflation", "cv_scale")
+
+    def __init__(
+        self,
+        mean_s: float = PAPER_MEAN_S,
+        std_s: float = PAPER_STD_S,
+        *,
+        inflation: float = 1.0,
+        cv_scale: float = 1.0,
+    ) -> None:
+        base_mean = _check_positive("mean_s", mean_s)
+        self.inflation = _check_positive("inflation", inflation)
+        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        cv = _check_positive("std_s", std_s) / base_mean * self.cv_scale
+        self.mean_s = base_mean * self.inflation
+        self.std_s = self.mean_s * cv
+        self.shape = 1.0 / (cv * cv)
+        self.scale = self.mean_s / self.shape
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        return self.scale * _gamma_variate(stream, self.shape)
+
+
+def _weibull_cv(k: float) -> float:
+    g1 = math.lgamma(1.0 + 1.0 / k)
+    g2 = math.lgamma(1.0 + 2.0 / k)
+    return math.sqrt(max(math.expm1(g2 - 2.0 * g1), 0.0))
+
+
+def weibull_shape_from_cv(cv: float) -> float:
+    """Weibull shape ``k`` whose CV is ``cv`` (bisection on log k; CV decreases in k)."""
+    cv = _check_positive("cv", cv)
+    lo, hi = math.log(0.02), math.log(500.0)
+    if not _weibull_cv(math.exp(hi)) < cv < _weibull_cv(math.exp(lo)):
+        raise ValueError(f"Weibull CV {cv} is outside the supported range")
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if _weibull_cv(math.exp(mid)) > cv:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(0.5 * (lo + hi))
+
+
+class WeibullLatency:
+    """Weibull service time with given mean and std (shape solved from the CV)."""
+
+    __slots__ = ("shape", "scale", "_inv_shape", "mean_s", "std_s", "inflation", "cv_scale")
+
+    def __init__(
+        self,
+        mean_s: float = PAPER_MEAN_S,
+        std_s: float = PAPER_STD_S,
+        *,
+        inflation: float = 1.0,
+        cv_scale: float = 1.0,
+    ) -> None:
+        base_mean = _check_positive("mean_s", mean_s)
+        self.inflation = _check_positive("inflation", inflation)
+        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        cv = _check_positive("std_s", std_s) / base_mean * self.cv_scale
+        self.shape = weibull_shape_from_cv(cv)
+        self._inv_shape = 1.0 / self.shape
+        self.mean_s = base_mean * self.inflation
+        self.scale = self.mean_s / math.exp(math.lgamma(1.0 + self._inv_shape))
+        self.std_s = self.mean_s * _weibull_cv(self.shape)
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        # Inverse transform: scale * E^(1/k) with E standard exponential.
+        return self.scale * stream.exponential() ** self._inv_shape
+
+
+def weibull_cv_from_mean_p95(mean: float, p95: float) -> float:
+    """CV of the Weibull with this mean and p95: ``p95/mean = ln(20)^(1/k) / G(1 + 1/k)``."""
+    ratio = p95 / mean
+    if ratio <= 1.0:
+        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
+    ln20 = math.log(20.0)
+
+    def r(k: float) -> float:
+        return math.exp(math.log(ln20) / k - math.lgamma(1.0 + 1.0 / k))
+
+    # p95/mean decreases in k on [0.5, 500] (from 4.49 to 1.003); search log-k.
+    lo, hi = math.log(0.5), math.log(500.0)
+    if not r(math.exp(hi)) < ratio < r(math.exp(lo)):
+        raise ValueError(
+            f"no Weibull with shape in [0.5, 500] has mean {mean} and p95 {p95} "
+            f"(p95/mean must be in about (1.004, 4.48))"
+        )
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if r(math.exp(mid)) > ratio:
+            lo = mid
+        else:
+            hi = mid
+    return _weibull_cv(math.exp(0.5 * (lo + hi)))
+
+
+class ExponentialLatency:
+    """Exponential service time (CV 1): the M/M/c validation model."""
+
+    __slots__ = ("mean_s", "std_s", "inflation")
+
+    def __init__(self, mean_s: float = PAPER_MEAN_S, *, inflation: float = 1.0) -> None:
+        self.inflation = _check_positive("inflation", inflation)
+        self.mean_s = _check_positive("mean_s", mean_s) * self.inflation
+        self.std_s = self.mean_s
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        return self.mean_s * stream.exponential()
+
+
+class EmpiricalLatency:
+    """Replays measured latencies by uniform resampling (bootstrap of the trace).
+
+    ``cv_scale`` is applied linearly around the mean, ``x' = m + k*(x - m)``, which scales the
+    std by exactly ``k`` at constant mean as long as every value stays positive. Values that
+    would fall below a floor of 1% of the mean are clipped to it and the whole set is then
+    rescaled to the original mean, so the mean is kept exactly and the std comes out slightly
+    below ``k`` times (``std_s`` reports the value actually obtained). ``inflation`` multiplies
+    afterwards. The transformed set is built once; a sample is one index draw.
+    """
+
+    __slots__ = ("values", "_n", "mean_s", "std_s", "inflation", "cv_scale")
+
+    def __init__(
+        self, samples: Sequence[float], *, inflation: float = 1.0, cv_scale: float = 1.0
+    ) -> None:
+        values = [float(x) for x in samples]
+        if not values:
+            raise ValueError("empirical latency needs at least one sample")
+        if not all(x > 0.0 and math.isfinite(x) for x in values):
+            raise ValueError("empirical latency samples must be positive finite seconds")
+        self.inflation = _check_positive("inflation", inflation)
+        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        m = math.fsum(values) / len(values)
+        if self.cv_scale != 1.0:
+            k = self.cv_scale
+            floor = 0.01 * m
+            values = [max(m + k * (x - m), floor) for x in values]
+            ratio = m / (math.fsum(values) / len(values))
+            values = [x * ratio for x in values]
+        values = [x * self.inflation for x in values]
+        self.values = values
+        self._n = len(values)
+        self.mean_s = math.fsum(values) / self._n
+        self.std_s = math.sqrt(math.fsum((x - self.mean_s) ** 2 for x in values) / self._n)
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        i = int(stream.random() * self._n)
+        return self.values[i if i < self._n else self._n - 1]
+
+
+class HeavyTailMixture:
+    """With probability ``p`` a sample of ``base`` is multiplied by ``scale`` (a slow call).
+
+    This raises the mean to ``base.mean_s * (1 - p + p*scale)``, which ``mean_s`` reports; to
+    add a tail at constant mean, lower the base model's mean (or ``inflation``) by that factor.
+    """
+
+    __slots__ = ("base", "p", "scale", "mean_s", "std_s")
+
+    def __init__(self, base: LatencyModel, p: float, scale: float) -> None:
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"heavy_tail p must be in [0, 1], got {p!r}")
+        self.base = base
+        self.p = float(p)
+        self.scale = _check_positive("heavy_tail scale", scale)
+        factor = 1.0 - self.p + self.p * self.scale
+        self.mean_s = base.mean_s * factor
+        second = (base.std_s**2 + base.mean_s**2) * (1.0 - self.p + self.p * self.scale**2)
+        self.std_s = math.sqrt(max(second - self.mean_s**2, 0.0))
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        x = self.base.sample(stream, completion_tokens)
+        return x * self.scale if stream.random() < self.p else x
+
+
+class TokenLinearLatency:
+    """Service = time to first token (a model) + ``completion_tokens * tpot_s``.
+
+    ``mean_s`` and ``std_s`` describe a call of ``mean_completion_tokens`` tokens (default 0,
+    i.e. the TTFT alone); use ``mean_for(tokens)`` for another length.
+    """
+
+    __slots__ = ("ttft", "tpot_s", "mean_completion_tokens", "mean_s", "std_s")
+
+    def __init__(
+        self, ttft: LatencyModel, tpot_s: float, mean_completion_tokens: float = 0.0
+    ) -> None:
+        tpot_s = float(tpot_s)
+        if not (tpot_s >= 0.0 and math.isfinite(tpot_s)):
+            raise ValueError(f"tpot_s must be a non-negative number, got {tpot_s!r}")
+        self.ttft = ttft
+        self.tpot_s = tpot_s
+        self.mean_completion_tokens = float(mean_completion_tokens)
+        self.mean_s = self.mean_for(self.mean_completion_tokens)
+        self.std_s = ttft.std_s
+
+    def mean_for(self, completion_tokens: float) -> float:
+        """Mean service time of a call that generates ``completion_tokens`` tokens."""
+        return self.ttft.mean_s + completion_tokens * self.tpot_s
+
+    def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
+        return self.ttft.sample(stream) + completion_tokens * self.tpot_s
+
+
+def make_latency_model(
+    dist: str,
+    *,
+    mean_s: float | None = None,
+    p95_s: float | None = None,
+    std_s: float | None = None,
+    samples: Sequence[float] | None = None,
+    inflation: float = 1.0,
+    cv_scale: float = 1.0,
+    heavy_tail: dict | None = None,
+    token_linear: dict | None = None,
+) -> LatencyModel:
+    """Build a latency model from scenario fields.
+
+    ``mean_s`` defaults to 0.82 s for the parametric models. The spread comes from ``p95_s``
+    or ``std_s`` (at most one); with neither, the paper's spread is used (lognormal: p95/mean
+    = 1.34/0.82; gamma, weibull: CV = 0.27/0.82). ``empirical`` replays ``samples``; a given
+    ``mean_s`` rescales them to that mean. ``exponential`` (CV 1) admits no spread fields.
+    ``heavy_tail = {"p": .., "scale": ..}`` wraps the model in a ``HeavyTailMixture``;
+    ``token_linear = {"tpot_s": .., "mean_completion_tokens": ..}`` makes the model the
+    time-to-first-token of a ``TokenLinearLatency`` whose per-token time is also inflated.
+    """
+    if dist not in DISTRIBUTIONS:
+        raise ValueError(f"unknown latency dist {dist!r}; expected one of {list(DISTRIBUTIONS)}")
+    if p95_s is not None and std_s is not None:
+        raise ValueError("give p95_s or std_s for the latency spread, not both")
+    if dist != "empirical" and samples is not None:
+        raise ValueError(f"samples are only used by dist 'empirical', not {dist!r}")
+    mean = PAPER_MEAN_S if mean_s is None else _check_positive("mean_s", mean_s)
+    model: LatencyModel
+    if dist == "lognormal":
+        if std_s is None and p95_s is None:
+            p95_s = mean * PAPER_P95_S / PAPER_MEAN_S
+        model = LognormalLatency(mean, p95_s, std_s=std_s, inflation=inflation, cv_scale=cv_scale)
+    elif dist in ("gamma", "weibull"):
+        if std_s is None:
+            if p95_s is None:
+                std_s = mean * PAPER_STD_S / PAPER_MEAN_S
+            elif dist == "gamma":
+                std_s = mean * _gamma_cv_from_mean_p95(mean, _check_positive("p95_s", p95_s))
+            else:
+                std_s = mean * weibull_cv_from_mean_p95(mean, _check_positive("p95_s", p95_s))
+        cls = GammaLatency if dist == "gamma" else WeibullLatency
+        model = cls(mean, std_s, inflation=inflation, cv_scale=cv_scale)
+    elif dist == "exponential":
+        if std_s is not None or p95_s is not None or cv_scale != 1.0:
+            raise ValueError("exponential latency has CV 1: no p95_s, std_s or cv_scale")
+        model = ExponentialLatency(mean, inflation=inflation)
+    else:
+        if samples is None or len(samples) == 0:
+            raise ValueError("dist 'empirical' needs a non-empty list of samples (seconds)")
+        if std_s is not None or p95_s is not None:
+            raise ValueError("dist 'empirical' takes its spread from the samples (use cv_scale)")
+        values = [float(x) for x in samples]
+        if mean_s is not None:
+            if not all(x > 0.0 and math.isfinite(x) for x in values):
+                raise ValueError("empirical latency samples must be positive finite seconds")
+            r = mean / (math.fsum(values) / len(values))
+            values = [x * r for x in values]
+        model = EmpiricalLatency(values, inflation=inflation, cv_scale=cv_scale)
+    if heavy_tail is not None:
+        unknown = set(heavy_tail) - {"p", "scale"}
+        if unknown or not {"p", "scale"} <= set(heavy_tail):
+            raise ValueError(f"heavy_tail needs exactly keys 'p' and 'scale', got {heavy_tail}")
+        model = HeavyTailMixture(model, heavy_tail["p"], heavy_tail["scale"])
+    if token_linear is not None:
+        unknown = set(token_linear) - {"tpot_s", "mean_completion_tokens"}
+        if unknown or "tpot_s" not in token_linear:
+            raise ValueError(
+                f"token_linear needs key 'tpot_s' (and optionally 'mean_completion_tokens'), "
+                f"got {token_linear}"
+            )
+        model = TokenLinearLatency(
+            model,
+            float(token_linear["tpot_s"]) * _check_positive("inflation", inflation),
+            float(token_linear.get("mean_completion_tokens", 0.0)),
+        )
+    return model
