@@ -139,6 +139,7 @@ class DecompositionCfg(TaskBase):
     p_wrong_routine: Prob = _default(_C, "p_wrong_routine")
     p_wrong_ambiguous: Prob = _default(_C, "p_wrong_ambiguous")
     p_exec: Prob = _default(_C, "p_exec")
+    p_irreversible: Prob = _default(_C, "p_irreversible")
     u_routine: Prob = _default(_C, "u_routine")
     u_ambiguous: Prob = _default(_C, "u_ambiguous")
 

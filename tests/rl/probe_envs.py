@@ -2,7 +2,8 @@
 
 Each has a float32 Box observation, ``Discrete(7)`` actions, ``info["action_mask"]`` on reset
 and step, ``action_masks()``, ``info["dt"|"cost"|"tokens"]`` on every step and
-``info["episode"]`` at the end. A masked action is executed as ACT and counted in
+``info["episode"]`` at the end. The last observation feature is a constant 1 (a zero
+observation would leave only the biases to learn). A masked action is executed as ACT and counted in
 ``masked_taken`` (a learner that respects masks leaves it at 0).
 """
 
@@ -47,6 +48,7 @@ class ProbeEnv(gym.Env):
         self._ret = self._cost = self._tokens = 0.0
         self._mask = np.ones(N_ACTIONS, dtype=bool)
         self._obs = np.zeros(self.obs_dim, dtype=np.float32)
+        self._obs[-1] = 1.0
         self._start()
         return self._obs.copy(), {"action_mask": self._mask.copy()}
 
@@ -82,7 +84,7 @@ class ConstantRewardEnv(ProbeEnv):
 
 
 class ObsDependentRewardEnv(ProbeEnv):
-    """One step; observation ``[s, 0, 0, 0]`` with s = +-1 at random; reward s: V(s) = s."""
+    """One step; observation ``[s, 0, 0, 1]`` with s = +-1 at random; reward s: V(s) = s."""
 
     def _start(self):
         self._obs[0] = 1.0 if self.np_random.random() < 0.5 else -1.0

@@ -18,8 +18,10 @@ class DecompositionTask(Task):
     """A goal of K sub-goals; at each the executor must pick the right sub-action among M.
 
     Sub-goals are routine or ambiguous (observable); the unguided executor's error rate is far
-    higher on ambiguous ones. A wrong choice is a failed sub-action (retry); a right choice may
-    still fail to execute. The planner lowers wrong choices, the verifier execution failures.
+    higher on ambiguous ones. A wrong choice is a failed sub-action; a fraction
+    ``p_irreversible`` of wrong choices cannot be undone (the task fails), the rest are retried.
+    A right choice may still fail to execute (retry). The planner lowers wrong choices, the
+    verifier execution failures.
     """
 
     kind = "decomposition"
@@ -37,6 +39,7 @@ class DecompositionTask(Task):
         p_wrong_routine: float = 0.1,
         p_wrong_ambiguous: float = 0.55,
         p_exec: float = 0.12,
+        p_irreversible: float = 0.3,
         u_routine: float = 0.2,
         u_ambiguous: float = 0.9,
     ) -> None:
@@ -47,6 +50,7 @@ class DecompositionTask(Task):
         self.index = 0
         self.p_wrong = (scaled(p_wrong_routine, difficulty), scaled(p_wrong_ambiguous, difficulty))
         self.p_exec = scaled(p_exec, difficulty)
+        self.p_irreversible = p_irreversible
         self.u_stage = (u_routine, u_ambiguous)
         self.stage = int(self.ambiguous[0])
 
@@ -61,6 +65,8 @@ class DecompositionTask(Task):
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         a_plan = guidance.planner_alpha(u)
         if rng.random() < (1.0 - a_plan) * self.p_wrong[self.stage]:
+            if rng.random() < self.p_irreversible:
+                self.done = True  # a wrong step that cannot be undone
             return SUBACTION, 1 + rng.integers(self.choices - 1), True
         if rng.random() < (1.0 - guidance.verifier_alpha(u)) * self.p_exec:
             return SUBACTION, 0, True

@@ -1,0 +1,203 @@
+"""The ``rarrl-des`` command line: run, validate, trace, calibrate, train, sweep, report.
+
+Mistakes in the input end with one line naming the file and field, and exit code 2
+(``--debug`` shows the traceback). Ctrl-C stops promptly and says what was kept.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from .errors import UserError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="When should an LLM-driven robot think? Discrete-event studies of the RARRL paper.",
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+out_console = Console()
+
+_STATE = {"debug": False}
+
+
+@app.callback()
+def _main(
+    debug: Annotated[bool, typer.Option("--debug", help="Show full tracebacks on errors.")] = False,
+) -> None:
+    _STATE["debug"] = debug
+
+
+@contextlib.contextmanager
+def progress_bars() -> Iterator:
+    """A rich progress display; yields a factory ``(description, total) -> advance(n)``."""
+    prog = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("episodes"), TimeElapsedColumn(), TimeRemainingColumn(),
+        console=console, transient=False, disable=not console.is_terminal and bool(os.environ.get("CI")),
+    )
+
+    def factory(description: str, total: int):
+        task = prog.add_task(description, total=total)
+        return lambda n: prog.advance(task, n)
+
+    with prog:
+        yield factory
+
+
+def _command_line() -> str:
+    return "rarrl-des " + " ".join(sys.argv[1:])
+
+
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable).")]
+
+
+@app.command()
+def run(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    out: Annotated[Optional[Path], typer.Option(help="Run directory (default: runs/<name>-<time>).")] = None,
+    seeds: Annotated[Optional[int], typer.Option(min=1, help="Test seeds (default: the scenario's).")] = None,
+    episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
+    workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
+    set_: SetOpt = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+) -> None:
+    """Run every policy x condition x seed of a scenario: table, figures, run directory."""
+    from .experiment import run_scenario
+    from .report.tables import console_table
+    from .scenario import load_scenario
+
+    scn = load_scenario(scenario, set_ or ())
+    if out is None:
+        out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    t0 = time.perf_counter()
+    with progress_bars() as bars:
+        res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
+                           progress=bars, overwrite=overwrite, command=_command_line())
+    out_console.print(console_table(res.summary))
+    steps = int(res.episodes["steps"].sum())
+    wall = time.perf_counter() - t0
+    console.print(f"{len(res.episodes)} episodes, {steps} decision steps in {wall:.1f} s; "
+                  f"results in [bold]{res.out_dir}[/]")
+
+
+@app.command()
+def validate(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    set_: SetOpt = None,
+) -> None:
+    """Check a scenario file (schema, ranges, referenced files) without running it."""
+    from .scenario import load_scenario, world_config
+
+    scn = load_scenario(scenario, set_ or ())
+    for name, cs in scn.condition_scenarios():
+        for p in cs.policies:
+            world_config(cs, variant=getattr(p, "variant", "full"))
+    conds = [c.name for c in scn.conditions] or ["default"]
+    out_console.print(f"{scenario}: ok ({scn.task.kind}; policies: "
+                      f"{', '.join(p.label for p in scn.policies)}; conditions: {', '.join(conds)})")
+
+
+@app.command()
+def trace(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    policy: Annotated[str, typer.Option(help="Policy name (as in the scenario).")],
+    seed: Annotated[int, typer.Option(help="Test seed.")] = 0,
+    episode: Annotated[int, typer.Option(help="Episode index within the seed.")] = 0,
+    condition: Annotated[Optional[str], typer.Option(help="Condition name (default: the first).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Draw one episode and dump its event log (and a timeline with --out)."""
+    from .experiment import trace_episode
+    from .scenario import load_scenario
+
+    scn = load_scenario(scenario, set_ or ())
+    recs, steps = trace_episode(scn, policy, seed=seed, episode=episode, condition=condition)
+    for s in steps:
+        calls = "; ".join(f"{r} wait {w:.2f}s total {lat:.2f}s{'' if ok else ' FAILED'}"
+                          for r, _t, w, lat, ok in s.calls)
+        out_console.print(
+            f"t={s.t_start:7.2f}-{s.t_end:7.2f}s  step {s.step:2d}  robot {s.robot}  "
+            f"{s.stage:>16}  u={s.u:.2f}  {s.action:<22} {s.executed:<14} "
+            f"{'FAIL' if s.failed else 'ok  '}  tok {s.tokens:4d}  r {s.reward:+.3f}"
+            + (f"  [{calls}]" if calls else ""))
+    for r in recs:
+        out_console.print(f"robot {r.robot}: {'success' if r.success else 'failure'} after "
+                          f"{r.steps} steps, {r.time_s:.1f} s, {r.tokens} tokens, return {r.return_:+.3f}")
+    if out is not None:
+        import pandas as pd
+
+        from .report.figures import plot_timeline
+
+        out.mkdir(parents=True, exist_ok=True)
+        rows = [{**{k: getattr(s, k) for k in ("robot", "step", "t_start", "exec_start", "t_end",
+                                              "action", "executed", "failed", "stage", "u",
+                                              "tokens", "reward", "budget_left")},
+                 "calls": ";".join(f"{r}:{t:.4f}:{w:.4f}:{lat:.4f}:{int(ok)}" for r, t, w, lat, ok in s.calls)}
+                for s in steps]
+        pd.DataFrame(rows).to_csv(out / "trace.csv", index=False)
+        plot_timeline({policy: [s for s in steps if s.robot == 0]}, out / "timeline.png",
+                      title=f"{policy}, seed {seed}, episode {episode}",
+                      outcomes={policy: bool(recs[0].success)})
+        console.print(f"wrote {out / 'trace.csv'} and {out / 'timeline.png'}")
+
+
+@app.command()
+def calibrate(
+    latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds.")],
+    column: Annotated[Optional[str], typer.Option(help="Column holding the latencies.")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <trace>_calibration/).")] = None,
+    dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, empirical).")] = None,
+) -> None:
+    """Fit lognormal, gamma and Weibull to measured LLM latencies; print a scenario block."""
+    from .calibrate import run_calibrate
+
+    run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console)
+
+
+def main() -> None:
+    """Console entry point: one-line errors with exit code 2, tracebacks only with --debug."""
+    debug = "--debug" in sys.argv
+    try:
+        app(standalone_mode=False)
+    except UserError as e:
+        if debug:
+            raise
+        console.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(e.exit_code)
+    except (typer.Exit, SystemExit) as e:
+        code = getattr(e, "exit_code", None)
+        if code is None:
+            code = getattr(e, "code", 0)
+        sys.exit(code or 0)
+    except KeyboardInterrupt:
+        console.print("interrupted: finished results already written are kept; nothing half-written was left")
+        sys.exit(130)
+    except Exception as e:  # click usage errors and the like
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            if debug:
+                raise
+            e.show()
+            sys.exit(2)
+        if isinstance(e, click.exceptions.Abort):
+            sys.exit(130)
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,84 @@
+"""Metrics of DESIGN.md 6 from episode records (docs/metrics.md defines each exactly)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+#: Per-episode columns compared with a paired t-test against the reference policy.
+PAIRED = {"tsr": "success", "time_s": "time_s", "tokens": "tokens", "llm_time_s": "llm_time_s"}
+
+
+def _se(x: np.ndarray) -> float:
+    return float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else math.nan
+
+
+def paired_pvalue(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided paired t-test p-value (NaN when the differences are all equal)."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if len(d) < 2 or np.all(d == d[0]):
+        return math.nan
+    return float(stats.ttest_rel(a, b).pvalue)
+
+
+def summarize_group(g: pd.DataFrame) -> dict:
+    """Summary statistics of one (policy, condition) group of episodes."""
+    success = g["success"].to_numpy(dtype=float)
+    per_seed = g.groupby("seed")["success"].mean().to_numpy(dtype=float)
+    tokens = g["tokens"].to_numpy(dtype=float)
+    steps = g["steps"].to_numpy(dtype=float)
+    row = {
+        "n_episodes": len(g),
+        "n_seeds": int(g["seed"].nunique()),
+        "tsr": float(success.mean()),
+        "tsr_std": float(per_seed.std(ddof=1)) if len(per_seed) > 1 else 0.0,
+        "tsr_se": _se(success),
+    }
+    for col, src in (("el", "steps"), ("time_s", "time_s"), ("llm_time_s", "llm_time_s"),
+                     ("llm_wait_s", "llm_wait_s"), ("tokens", "tokens"), ("ri", "ri")):
+        x = g[src].to_numpy(dtype=float)
+        row[col] = float(x.mean())
+        row[f"{col}_se"] = _se(x)
+    row["rf"] = float(g["ri"].sum() / max(1.0, steps.sum()))
+    budget = g["budget_total"].to_numpy(dtype=float)
+    row["re"] = float(np.mean(success / (1.0 + tokens / budget)))
+    row["return"] = float(g["return_"].mean())
+    if g["shock_time_s"].notna().any():
+        row["ri_before_shock"] = float(g["ri_before_shock"].mean())
+        row["ri_after_shock"] = float(g["ri_after_shock"].mean())
+        row["rate_before_shock"] = float(g["ri_before_shock"].sum() / max(1, g["steps_before_shock"].sum()))
+        row["rate_after_shock"] = float(g["ri_after_shock"].sum() / max(1, g["steps_after_shock"].sum()))
+        row["shocked_episodes"] = int(g["shock_time_s"].notna().sum())
+    return row
+
+
+def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, str], str] | None = None) -> pd.DataFrame:
+    """One row per (policy, condition), with paired t-tests against ``reference``."""
+    key = ["seed", "episode", "robot"]
+    rows = []
+    order = list(dict.fromkeys(episodes["policy"]))
+    conds = list(dict.fromkeys(episodes["condition"]))
+    for cond in conds:
+        ec = episodes[episodes["condition"] == cond]
+        ref = ec[ec["policy"] == reference].set_index(key).sort_index()
+        for pol in order:
+            g = ec[ec["policy"] == pol]
+            if g.empty:
+                continue
+            row = {"policy": pol, "condition": cond,
+                   "params": (params or {}).get((pol, cond), "")}
+            row.update(summarize_group(g))
+            gi = g.set_index(key).sort_index()
+            common = gi.index.intersection(ref.index)
+            for name, col in PAIRED.items():
+                if pol == reference or len(common) < 2:
+                    row[f"p_{name}"] = math.nan
+                else:
+                    row[f"p_{name}"] = paired_pvalue(gi.loc[common, col].to_numpy(dtype=float),
+                                                     ref.loc[common, col].to_numpy(dtype=float))
+            row["reference"] = reference
+            rows.append(row)
+    return pd.DataFrame(rows)

@@ -1,0 +1,296 @@
+"""The step-level adapter (DESIGN.md 3.8): one robot's decisions as a ``gymnasium.Env``.
+
+The world runs its decision loop (3.1) unchanged. The robot's decider is an
+``_ExternalDecider``: its ``decide`` stores the context, queues itself as a pending request and
+returns a ``simpy.Event``; the robot process then sleeps on that event. ``reset`` builds a fresh
+``World`` and advances SimPy until the first request; ``step(a)`` succeeds the pending event
+with ``a`` and advances SimPy until the next request or the end of the episode. So one
+``step`` is exactly one decision step of the world, and its reward is that step's reward
+(``r = success*[done] - lam*dt/t_ref - mu*[failed] (- lam_tok*tokens/B)``, 3.7): everything
+that happens between two decision points belongs to the decision that caused it.
+
+Observation: ``WorldConfig.feature_names()``, all in [0, 1] (``Box(0, 1)``); the history pairs
+sit at ``history_slice()``. Action: ``Discrete(7)`` (``sim.reasoning`` encoding, 0 = ACT).
+``info["action_mask"]`` / ``action_masks()`` give the feasibility of the *next* decision
+(a THINK whose worst-case token cost exceeds the remaining budget, or one the variant
+disallows, is masked; ACT never is). An infeasible action passed to ``step`` is not an error:
+the world downgrades it to ACT (counted in ``info["episode"]["downgraded"]``).
+
+Seeding: each episode's ``SeedSequence`` is ``SeedSequence([split_id, draw])`` with ``draw``
+taken from the env's ``np_random`` (gymnasium seeding), so ``reset(seed=s)`` is reproducible;
+``reset(options={"episode_seed": ss})`` replays exactly the episode that the baseline runner
+plays for ``ss`` (common random numbers), e.g. ``rng.episode_seed_sequence("test", 0, 7)``.
+
+Driving SimPy: the adapter calls ``simpy.Environment.step`` in a loop until a request is
+queued (what ``env.run(until=event)`` does internally, without its per-call stop event and
+exception), so it adds no randomness and no SimPy events beyond the decision event itself.
+``_WorldDriver`` holds the world and the request queue and knows nothing of gymnasium, so a
+fleet adapter can reuse it with one ``_ExternalDecider`` per robot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import simpy
+from simpy.core import EmptySchedule
+
+from ..sim.reasoning import ACT, N_ACTIONS
+from ..sim.rng import SPLITS
+from ..sim.world import RobotAgent, World, WorldConfig
+
+__all__ = ["OrchestrationEnv", "make_env", "episode_stats"]
+
+_ACT_ONLY = (True,) + (False,) * (N_ACTIONS - 1)
+
+
+class _ExternalDecider:
+    """A robot's decider that hands each decision to an external agent (the adapter)."""
+
+    __slots__ = ("robot_id", "requests", "env", "ctx", "event")
+    name = "external"
+
+    def __init__(self, robot_id: int, requests: list) -> None:
+        self.robot_id = robot_id
+        self.requests = requests  # shared queue of deciders waiting for an answer
+        self.env: simpy.Environment | None = None
+        self.ctx = None
+        self.event: simpy.Event | None = None
+
+    def reset(self, episode: Any = None) -> None:
+        self.ctx = None
+        self.event = None
+
+    def decide(self, ctx):
+        ev = self.event = simpy.Event(self.env)
+        self.ctx = ctx
+        self.requests.append(self)
+        return ev
+
+    def answer(self, action: int) -> None:
+        ev, self.event = self.event, None
+        ev.succeed(action)
+
+
+class _WorldDriver:
+    """A ``World`` whose robots all decide externally, advanced request by request."""
+
+    __slots__ = ("world", "env", "deciders", "requests", "agents")
+
+    def __init__(self, cfg: WorldConfig, seed: np.random.SeedSequence,
+                 record_steps: bool = False) -> None:
+        self.requests: list[_ExternalDecider] = []
+        self.deciders = [_ExternalDecider(i, self.requests) for i in range(cfg.robots)]
+        self.world = World(cfg, seed, self.deciders, record_steps=record_steps)
+        self.env = self.world.env
+        self.agents: list[RobotAgent] = self.world.agents
+        for d in self.deciders:
+            d.env = self.env
+
+    def advance(self, finished: simpy.Event) -> None:
+        """Run SimPy until some robot requests a decision or ``finished`` has triggered."""
+        requests = self.requests
+        step = self.env.step
+        try:
+            while not requests and not finished.triggered:
+                step()
+        except EmptySchedule:  # pragma: no cover - the world always has a next event
+            raise RuntimeError("simulation ran out of events before the episode ended") from None
+
+
+class OrchestrationEnv(gym.Env):
+    """One robot's orchestration decisions (ACT or THINK(roles, level)) as a gymnasium env.
+
+    Parameters: ``cfg`` (a single-robot ``WorldConfig``), ``split`` (seed split of the episodes
+    drawn on ``reset``: "train", "validation" or "test"), ``seed`` (seeds ``np_random`` when
+    ``reset`` is first called without a seed; give each env of a vector its own),
+    ``record_steps`` (keep ``StepRecord``s on ``env.agent.steps``), ``scenario_hash``,
+    ``variant`` (recorded only), ``episode_key`` (info key of the episode summary).
+    """
+
+    metadata = {"render_modes": []}
+    render_mode = None
+
+    def __init__(
+        self,
+        cfg: WorldConfig,
+        *,
+        split: str = "train",
+        seed: int | None = 0,
+        record_steps: bool = False,
+        scenario_hash: str | None = None,
+        variant: str = "full",
+        episode_key: str = "episode",
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        if cfg.robots != 1:
+            raise ValueError(
+                f"OrchestrationEnv controls one robot, but the config has {cfg.robots} "
+                "(set fleet.robots: 1 for single-robot training)")
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
+        self.cfg = cfg
+        self.split = split
+        self.split_id = SPLITS[split]
+        self.variant = variant
+        self.scenario_hash = scenario_hash
+        self.record_steps = record_steps
+        self.episode_key = episode_key
+        self._init_seed = seed
+        self.feature_names: list[str] = cfg.feature_names()
+        self.history_slice: tuple[int, int, int] | None = cfg.history_slice()
+        self.allowed_actions = tuple(cfg.allowed_actions)
+        self.observation_space = gym.spaces.Box(
+            0.0, 1.0, shape=(len(self.feature_names),), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.episode_seed: np.random.SeedSequence | None = None
+        self.driver: _WorldDriver | None = None
+        self.agent: RobotAgent | None = None
+        self._decider: _ExternalDecider | None = None
+        self._finished: simpy.Event | None = None
+        self._feasible: list[bool] = list(_ACT_ONLY)
+        self._mask = np.array(_ACT_ONLY, dtype=bool)
+        self._done = True
+
+    # -- gymnasium API ---------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None and self._np_random is None:
+            seed = self._init_seed
+        super().reset(seed=seed)
+        ss = options.get("episode_seed") if options else None
+        if ss is None:
+            ss = np.random.SeedSequence(
+                [self.split_id, int(self.np_random.integers(0, 2**63))])
+        elif not isinstance(ss, np.random.SeedSequence):
+            ss = np.random.SeedSequence(ss)
+        self.episode_seed = ss
+        drv = self.driver = _WorldDriver(self.cfg, ss, record_steps=self.record_steps)
+        self.agent = drv.agents[0]
+        self._decider = drv.deciders[0]
+        self._finished = self.agent.finished
+        drv.advance(self._finished)
+        if not drv.requests:  # pragma: no cover - the loop decides before its first step
+            raise RuntimeError("the episode ended before its first decision")
+        drv.requests.clear()
+        ctx = self._decider.ctx
+        self._done = False
+        feas = self._feasible = ctx.feasible
+        mask = self._mask = np.array(feas, dtype=bool)
+        return ctx.obs(), {"action_mask": mask}
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() called on a finished episode (or before reset())")
+        a = int(action)
+        if not 0 <= a < N_ACTIONS:
+            raise ValueError(f"action must be in [0, {N_ACTIONS}), got {action!r}")
+        drv = self.driver
+        agent = self.agent
+        self._decider.answer(a)
+        drv.advance(self._finished)
+        li = agent.last_info
+        tokens = li["tokens"]
+        if drv.requests:
+            drv.requests.clear()
+            ctx = self._decider.ctx
+            feas = self._feasible = ctx.feasible
+            mask = self._mask = np.array(feas, dtype=bool)
+            info = {"action_mask": mask, "dt": li["dt"], "tokens": tokens,
+                    "llm_time_s": li["llm_time_s"], "cost": tokens / 1000.0,
+                    "think": li["think"], "failed": li["failed"]}
+            return ctx.obs(), li["reward"], False, False, info
+        # The episode ended with this step.
+        self._done = True
+        rec = agent.rec
+        self._feasible = list(_ACT_ONLY)
+        mask = self._mask = np.array(_ACT_ONLY, dtype=bool)
+        info = {"action_mask": mask, "dt": li["dt"], "tokens": tokens,
+                "llm_time_s": li["llm_time_s"], "cost": tokens / 1000.0,
+                "think": li["think"], "failed": li["failed"],
+                "is_success": bool(rec.success),
+                self.episode_key: episode_stats(self)}
+        return agent.observation(), li["reward"], bool(rec.terminated), bool(rec.truncated), info
+
+    def action_masks(self) -> np.ndarray:
+        """Feasibility of the pending decision (sb3-contrib ``MaskablePPO`` convention)."""
+        return self._mask
+
+    def close(self) -> None:
+        self.driver = None
+        self.agent = None
+        self._decider = None
+        self._finished = None
+        self._done = True
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    @property
+    def world(self) -> World | None:
+        return self.driver.world if self.driver is not None else None
+
+    @property
+    def feasible(self) -> list[bool]:
+        """The pending decision's feasibility as a list of 7 bools."""
+        return self._feasible
+
+    def __repr__(self) -> str:
+        return (f"OrchestrationEnv(task={self.cfg.task_kind!r}, variant={self.variant!r}, "
+                f"split={self.split!r}, obs_dim={len(self.feature_names)})")
+
+
+def episode_stats(env: OrchestrationEnv) -> dict[str, float]:
+    """Summary of the env's current (or last) episode, as in ``info["episode"]``.
+
+    ``return``/``r``, ``length``/``l`` (decision steps; ``r``, ``l`` are the keys SB3's logger
+    reads), ``success``, ``terminated``, ``truncated``, ``tokens``, ``cost`` (kilo-tokens),
+    ``time_s`` (wall-clock s), ``llm_time_s`` (queue wait included), ``llm_wait_s``, ``ri``
+    (THINKs carried out), ``downgraded`` (infeasible THINKs executed as ACT).
+    """
+    if env.agent is None:
+        raise RuntimeError("no episode: call reset() first")
+    rec = env.agent.rec
+    ret = float(rec.return_)
+    length = int(rec.steps)
+    tokens = float(rec.tokens)
+    time_s = float(rec.time_s) if env._done else float(env.agent.env.now)
+    return {
+        "return": ret, "length": length, "r": ret, "l": length,
+        "success": float(rec.success), "terminated": float(rec.terminated),
+        "truncated": float(rec.truncated), "tokens": tokens, "cost": tokens / 1000.0,
+        "time_s": time_s, "llm_time_s": float(rec.llm_time_s),
+        "llm_wait_s": float(rec.llm_wait_s), "ri": float(rec.ri),
+        "downgraded": float(rec.downgraded),
+    }
+
+
+def make_env(
+    scenario: Any,
+    variant: str = "full",
+    split: str = "train",
+    seed: int | None = 0,
+    include_latency: bool | None = None,
+    **kw: Any,
+) -> OrchestrationEnv:
+    """The adapter for ``scenario`` (a ``Scenario``, a path to a YAML file, or a ``WorldConfig``).
+
+    ``variant`` selects an ablation ("full", "no_budget", "no_history", "planner_only",
+    "verifier_only", "fixed_level"); ``include_latency`` overrides the scenario's
+    ``observation.include_latency``; other keywords go to ``OrchestrationEnv``.
+    """
+    if isinstance(scenario, WorldConfig):
+        if include_latency is not None:
+            raise ValueError("include_latency applies to a Scenario, not to a WorldConfig")
+        return OrchestrationEnv(scenario, split=split, seed=seed, variant=variant, **kw)
+    from ..scenario import load_scenario, world_config
+
+    if isinstance(scenario, (str, Path)):
+        scenario = load_scenario(scenario)
+    cfg = world_config(scenario, variant=variant, include_latency=include_latency)
+    kw.setdefault("scenario_hash", scenario.world_hash())
+    return OrchestrationEnv(cfg, split=split, seed=seed, variant=variant, **kw)

@@ -1,0 +1,238 @@
+"""Report layer: cell formatting and significance marks, markdown tables, every figure writes a
+real PNG, and report.md carries the table, the tests and the figure links."""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from rich.console import Console
+
+from rarrl_des.report import (
+    console_table,
+    format_summary,
+    plot_heatmap,
+    plot_lines,
+    plot_metric_bars,
+    plot_timeline,
+    plot_tsr_vs_tokens,
+    policy_colors,
+    significance_mark,
+    to_markdown,
+    write_report,
+)
+from rarrl_des.sim.records import StepRecord
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+POLICIES = ["never", "always", "fixed", "heuristic", "ppo"]
+CONDITIONS = ["nominal", "slow_x1.5"]
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the IHDR chunk; asserts the signature and a non-trivial file."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    assert data[12:16] == b"IHDR"
+    assert len(data) > 10_000, f"{path.name} is suspiciously small ({len(data)} bytes)"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture
+def summary() -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for cond in CONDITIONS:
+        for i, pol in enumerate(POLICIES):
+            ref = pol == "heuristic"
+            rows.append({
+                "policy": pol, "condition": cond,
+                "params": {"fixed": "k=3", "heuristic": "threshold=0.4"}.get(pol, ""),
+                "n_episodes": 200, "n_seeds": 10,
+                "tsr": 0.4 + 0.1 * i, "tsr_std": 0.05, "tsr_se": 0.03,
+                "el": 20.0 - i, "el_se": 0.5,
+                "time_s": 30.0 + 2 * i, "time_s_se": 1.2,
+                "llm_time_s": 3.0 * i, "llm_time_s_se": 0.2, "llm_wait_s": 0.05 * i,
+                "tokens": 800.0 * i, "tokens_se": 40.0,
+                "ri": 2.0 * i, "ri_se": 0.1, "rf": 0.1 * i, "re": 0.01 * (i + 1),
+                "p_tsr": math.nan if ref else [0.2, 0.004, 0.03, 0.5, 0.0001][i],
+                "p_time_s": math.nan if ref else 0.04,
+                "p_tokens": math.nan if ref else 0.001,
+                "p_llm_time_s": math.nan if ref else rng.uniform(0, 1),
+                "reference": "heuristic",
+                "ri_before_shock": 1.0 * i, "ri_after_shock": 0.5 * i,
+                "rate_before_shock": 0.1 * i, "rate_after_shock": 0.05 * i,
+            })
+    return pd.DataFrame(rows)
+
+
+def make_steps(n: int, think_every: int, *, robot: int = 0, seed: int = 0) -> list[StepRecord]:
+    """A plausible episode: think (queue + planner, sometimes verifier) then execute."""
+    rng = np.random.default_rng(seed)
+    t, out = 0.0, []
+    for k in range(n):
+        t0, calls = t, []
+        if think_every and k % think_every == 0:
+            for role in ("planner", "verifier")[: 1 + k % 2]:
+                wait = float(rng.uniform(0, 0.4))
+                lat = wait + float(rng.lognormal(-0.25, 0.33))
+                calls.append((role, t, wait, lat, True))
+                t += lat
+        ex = float(rng.uniform(0.3, 1.0))
+        out.append(StepRecord(robot=robot, step=k, t_start=t0, t_end=t + ex,
+                              action="THINK(planner,1)" if calls else "ACT",
+                              executed="navigate(1)", failed=bool(rng.random() < 0.2),
+                              stage="search", u=0.5, tokens=300 * len(calls), reward=0.0,
+                              budget_left=1000.0, calls=calls, exec_start=t))
+        t += ex
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Tables
+
+
+def test_significance_marks():
+    assert significance_mark(0.2) == ""
+    assert significance_mark(0.049) == "*"
+    assert significance_mark(0.05) == ""
+    assert significance_mark(0.0099) == "**"
+    assert significance_mark(math.nan) == ""
+    assert significance_mark(None) == ""
+
+
+def test_format_summary_cells_and_marks(summary):
+    shown = format_summary(summary)
+    assert list(shown.columns[:3]) == ["Policy", "Condition", "Params"]
+    assert "TSR (%)" in shown.columns and "Tokens" in shown.columns
+    tsr = shown["TSR (%)"].tolist()
+    # p_tsr: never 0.2 -> none, always 0.004 -> **, fixed 0.03 -> *, heuristic ref, ppo 1e-4 -> **
+    assert tsr[:5] == ["40.0 ± 3.0", "50.0 ± 3.0**", "60.0 ± 3.0*", "70.0 ± 3.0", "80.0 ± 3.0**"]
+    assert shown["Policy"].tolist()[3] == "heuristic (ref)"
+    assert shown["Time (s)"].tolist()[1] == "32.0 ± 1.2*"
+    assert shown["Tokens"].tolist()[2] == "1,600 ± 40**"
+    assert shown["Tokens"].tolist()[3] == "2,400 ± 40"  # the reference has no mark
+    assert shown["RF (%)"].tolist()[1] == "10.0"
+    # std over seeds instead of SE; fractions instead of percent
+    std = format_summary(summary, columns=["policy", "tsr"], pct=False, spread="std")
+    assert list(std.columns) == ["Policy", "TSR"]
+    assert std["TSR"].tolist()[0] == "0.400 ± 0.050"
+
+
+def test_format_summary_missing_values_and_columns(summary):
+    s = summary.copy()
+    s.loc[0, "tokens"] = math.nan
+    assert format_summary(s, columns=["tokens"])["Tokens"][0] == "—"
+    with pytest.raises(KeyError, match="nope"):
+        format_summary(s, columns=["policy", "nope"])
+
+
+def test_to_markdown_shape():
+    df = pd.DataFrame({"a": ["x", "y|z", "w"], "b": ["1.0", "2.5", "—"], "c": ["p", "q", "r"]})
+    md = to_markdown(df)
+    lines = md.splitlines()
+    assert len(lines) == 2 + len(df)
+    for line in lines:
+        cells = re.split(r"(?<!\\)\|", line)
+        assert cells[0] == "" and cells[-1] == ""
+        assert len(cells) - 2 == df.shape[1]
+    assert re.fullmatch(r"\| :-+ \| -+: \| :-+ \|", lines[1])  # numbers right-aligned
+    assert "y\\|z" in md
+
+
+def test_console_table_renders(summary):
+    table = console_table(summary, title="test")
+    assert table.row_count == len(summary)
+    buf = io.StringIO()
+    Console(file=buf, width=250, color_system=None).print(table)
+    assert "heuristic (ref)" in buf.getvalue() and "80.0 ± 3.0**" in buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------------
+# Figures
+
+
+def test_plot_tsr_vs_tokens(summary, tmp_path):
+    out = plot_tsr_vs_tokens(summary, tmp_path / "tsr_vs_tokens.png")
+    w, h = png_size(out)
+    assert w >= 600 and h >= 400
+    assert not list(tmp_path.glob(".*.tmp"))  # the temporary file was renamed away
+
+
+def test_plot_metric_bars(summary, tmp_path):
+    for metric, label in (("tsr", "TSR (%)"), ("time_s", "time per episode (s)"),
+                          ("tokens", "tokens per episode")):
+        png_size(plot_metric_bars(summary, metric, tmp_path / f"{metric}.png", label))
+
+
+def test_plot_timeline(tmp_path):
+    steps = {"never": make_steps(12, 0, seed=1), "always": make_steps(8, 1, seed=2),
+             "ppo": make_steps(10, 3, seed=3)}
+    out = plot_timeline(steps, tmp_path / "timeline.png", title="one episode",
+                        outcomes={"never": False, "always": True},
+                        shock_times={"ppo": 5.0})
+    w, h = png_size(out)
+    assert w >= 1000
+    # a fleet: one row per robot
+    fleet = {"ppo": make_steps(5, 2, robot=0) + make_steps(5, 2, robot=1, seed=4)}
+    png_size(plot_timeline(fleet, tmp_path / "fleet.png"))
+
+
+def test_plot_lines_and_heatmap(tmp_path):
+    rows = [{"inflation": f, "policy": p, "tsr": 90 - 10 * f * (i + 1), "se": 2.0,
+             "concurrency": c}
+            for f in (1.0, 1.5, 2.0) for i, p in enumerate(["heuristic", "ppo"])
+            for c in (1, 2, 4)]
+    df = pd.DataFrame(rows)
+    png_size(plot_lines(df, "inflation", "tsr", "policy", tmp_path / "lines.png",
+                        "latency inflation (x)", "TSR (%)", yerr="se"))
+    png_size(plot_lines(df.assign(level=df["inflation"].map(str)), "level", "tsr", None,
+                        tmp_path / "lines_cat.png", "level", "TSR (%)"))
+    grid = df[df["policy"] == "ppo"]
+    grid = pd.concat([grid, pd.DataFrame([{"inflation": 3.0, "concurrency": 1, "tsr": 5.0}])])
+    png_size(plot_heatmap(grid, "inflation", "concurrency", "tsr", tmp_path / "heat.png",
+                          "latency inflation (x)", "endpoint slots", "TSR (%) of ppo"))
+
+
+def test_policy_colors_stable_and_distinct():
+    a = policy_colors(["ppo", "never", "mine", "yours"])
+    b = policy_colors(["never", "ppo"])
+    assert a["ppo"] == b["ppo"] and a["never"] == b["never"]
+    assert len(set(a.values())) == 4
+
+
+def test_figure_path_must_be_png(summary, tmp_path):
+    with pytest.raises(ValueError, match="PNG"):
+        plot_tsr_vs_tokens(summary, tmp_path / "x.pdf")
+
+
+# ------------------------------------------------------------------------------------------
+# report.md
+
+
+def test_write_report(summary, tmp_path):
+    fig = plot_tsr_vs_tokens(summary, tmp_path / "tsr_vs_tokens.png")
+    path = write_report(
+        tmp_path, "budget_shock", "Which strategy adapts when the budget is halved?",
+        summary, [str(fig), "tokens.png"], ["PPO trained for 200k steps."],
+        "rarrl-des run scenarios/budget_shock.yaml", "validation 0-9, test 100-129",
+    )
+    assert path == tmp_path / "report.md"
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("# budget_shock")
+    assert "Which strategy adapts" in text
+    assert "rarrl-des run scenarios/budget_shock.yaml" in text
+    assert "validation 0-9, test 100-129" in text
+    assert to_markdown(format_summary(summary)) in text
+    assert "![Tsr vs tokens".upper()[:2] in text.upper()
+    assert "](tsr_vs_tokens.png)" in text and "](tokens.png)" in text
+    assert "k=3" in text and "threshold=0.4" in text
+    assert "`ppo` − `heuristic`: TSR +10.0 pp (p<0.001 **)" in text
+    assert "Before and after the budget shock" in text
+    assert "docs/metrics.md" in text
+    assert "PPO trained for 200k steps." in text
