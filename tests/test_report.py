@@ -43,8 +43,8 @@ def png_size(path: Path) -> tuple[int, int]:
     return struct.unpack(">II", data[16:24])
 
 
-@pytest.fixture
-def summary() -> pd.DataFrame:
+def make_summary() -> pd.DataFrame:
+    """Five policies x two conditions, the reference `heuristic`, known p-values."""
     rng = np.random.default_rng(0)
     rows = []
     for cond in CONDITIONS:
@@ -69,6 +69,11 @@ def summary() -> pd.DataFrame:
                 "rate_before_shock": 0.1 * i, "rate_after_shock": 0.05 * i,
             })
     return pd.DataFrame(rows)
+
+
+@pytest.fixture
+def summary() -> pd.DataFrame:
+    return make_summary()
 
 
 def make_steps(n: int, think_every: int, *, robot: int = 0, seed: int = 0) -> list[StepRecord]:
@@ -229,8 +234,7 @@ def test_write_report(summary, tmp_path):
     assert "rarrl-des run scenarios/budget_shock.yaml" in text
     assert "validation 0-9, test 100-129" in text
     assert to_markdown(format_summary(summary)) in text
-    assert "![Tsr vs tokens".upper()[:2] in text.upper()
-    assert "](tsr_vs_tokens.png)" in text and "](tokens.png)" in text
+    assert "![TSR vs. tokens](tsr_vs_tokens.png)" in text and "](tokens.png)" in text
     assert "k=3" in text and "threshold=0.4" in text
     assert "`ppo` − `heuristic`: TSR +10.0 pp (p<0.001 **)" in text
     assert "Before and after the budget shock" in text

@@ -448,8 +448,7 @@ def plot_heatmap(
               "vmin": center - span, "vmax": center + span}
     import matplotlib as mpl
 
-    cm = mpl.colormaps[kw.pop("cmap")].copy()
-    cm.set_bad("0.85")
+    cm = mpl.colormaps[kw.pop("cmap")].with_extremes(bad="0.85")
     im = ax.imshow(masked, aspect="auto", origin="lower", cmap=cm, **kw)
     cbar = fig.colorbar(im, ax=ax)
     cbar.set_label(cbar_label or value)
