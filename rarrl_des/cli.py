@@ -27,7 +27,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 console = Console(stderr=True)
-out_console = Console()
+# Tables are wide: when printing to a file or pipe, do not squeeze them into 80 columns.
+out_console = Console() if sys.stdout.isatty() else Console(width=200)
 
 _STATE = {"debug": False}
 

@@ -266,7 +266,9 @@ def test_interrupted_caller_frees_its_slot():
     env.run()
     assert q.value.wait_s == pytest.approx(2.0)  # got the slot when p was cut off
     assert ep.in_service == 0 and ep.queue_length == 0
-    assert ep.utilization() == pytest.approx(1.0)  # 2 s + 1 s busy over 3 s
+    # Busy 2 s (p, cut off) + 1 s (q) over [0, 3]; p's abandoned timer ran the clock to 5.
+    assert ep.utilization(3.0) == pytest.approx(1.0)
+    assert env.now == 5.0 and ep.utilization() == pytest.approx(0.6)
 
 
 @pytest.mark.parametrize(

@@ -50,24 +50,40 @@ def make_summary() -> pd.DataFrame:
     for cond in CONDITIONS:
         for i, pol in enumerate(POLICIES):
             ref = pol == "heuristic"
-            rows.append({
-                "policy": pol, "condition": cond,
-                "params": {"fixed": "k=3", "heuristic": "threshold=0.4"}.get(pol, ""),
-                "n_episodes": 200, "n_seeds": 10,
-                "tsr": 0.4 + 0.1 * i, "tsr_std": 0.05, "tsr_se": 0.03,
-                "el": 20.0 - i, "el_se": 0.5,
-                "time_s": 30.0 + 2 * i, "time_s_se": 1.2,
-                "llm_time_s": 3.0 * i, "llm_time_s_se": 0.2, "llm_wait_s": 0.05 * i,
-                "tokens": 800.0 * i, "tokens_se": 40.0,
-                "ri": 2.0 * i, "ri_se": 0.1, "rf": 0.1 * i, "re": 0.01 * (i + 1),
-                "p_tsr": math.nan if ref else [0.2, 0.004, 0.03, 0.5, 0.0001][i],
-                "p_time_s": math.nan if ref else 0.04,
-                "p_tokens": math.nan if ref else 0.001,
-                "p_llm_time_s": math.nan if ref else rng.uniform(0, 1),
-                "reference": "heuristic",
-                "ri_before_shock": 1.0 * i, "ri_after_shock": 0.5 * i,
-                "rate_before_shock": 0.1 * i, "rate_after_shock": 0.05 * i,
-            })
+            rows.append(
+                {
+                    "policy": pol,
+                    "condition": cond,
+                    "params": {"fixed": "k=3", "heuristic": "threshold=0.4"}.get(pol, ""),
+                    "n_episodes": 200,
+                    "n_seeds": 10,
+                    "tsr": 0.4 + 0.1 * i,
+                    "tsr_std": 0.05,
+                    "tsr_se": 0.03,
+                    "el": 20.0 - i,
+                    "el_se": 0.5,
+                    "time_s": 30.0 + 2 * i,
+                    "time_s_se": 1.2,
+                    "llm_time_s": 3.0 * i,
+                    "llm_time_s_se": 0.2,
+                    "llm_wait_s": 0.05 * i,
+                    "tokens": 800.0 * i,
+                    "tokens_se": 40.0,
+                    "ri": 2.0 * i,
+                    "ri_se": 0.1,
+                    "rf": 0.1 * i,
+                    "re": 0.01 * (i + 1),
+                    "p_tsr": math.nan if ref else [0.2, 0.004, 0.03, 0.5, 0.0001][i],
+                    "p_time_s": math.nan if ref else 0.04,
+                    "p_tokens": math.nan if ref else 0.001,
+                    "p_llm_time_s": math.nan if ref else rng.uniform(0, 1),
+                    "reference": "heuristic",
+                    "ri_before_shock": 1.0 * i,
+                    "ri_after_shock": 0.5 * i,
+                    "rate_before_shock": 0.1 * i,
+                    "rate_after_shock": 0.05 * i,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -89,11 +105,24 @@ def make_steps(n: int, think_every: int, *, robot: int = 0, seed: int = 0) -> li
                 calls.append((role, t, wait, lat, True))
                 t += lat
         ex = float(rng.uniform(0.3, 1.0))
-        out.append(StepRecord(robot=robot, step=k, t_start=t0, t_end=t + ex,
-                              action="THINK(planner,1)" if calls else "ACT",
-                              executed="navigate(1)", failed=bool(rng.random() < 0.2),
-                              stage="search", u=0.5, tokens=300 * len(calls), reward=0.0,
-                              budget_left=1000.0, calls=calls, exec_start=t))
+        out.append(
+            StepRecord(
+                robot=robot,
+                step=k,
+                t_start=t0,
+                t_end=t + ex,
+                action="THINK(planner,1)" if calls else "ACT",
+                executed="navigate(1)",
+                failed=bool(rng.random() < 0.2),
+                stage="search",
+                u=0.5,
+                tokens=300 * len(calls),
+                reward=0.0,
+                budget_left=1000.0,
+                calls=calls,
+                exec_start=t,
+            )
+        )
         t += ex
     return out
 
@@ -170,17 +199,27 @@ def test_plot_tsr_vs_tokens(summary, tmp_path):
 
 
 def test_plot_metric_bars(summary, tmp_path):
-    for metric, label in (("tsr", "TSR (%)"), ("time_s", "time per episode (s)"),
-                          ("tokens", "tokens per episode")):
+    for metric, label in (
+        ("tsr", "TSR (%)"),
+        ("time_s", "time per episode (s)"),
+        ("tokens", "tokens per episode"),
+    ):
         png_size(plot_metric_bars(summary, metric, tmp_path / f"{metric}.png", label))
 
 
 def test_plot_timeline(tmp_path):
-    steps = {"never": make_steps(12, 0, seed=1), "always": make_steps(8, 1, seed=2),
-             "ppo": make_steps(10, 3, seed=3)}
-    out = plot_timeline(steps, tmp_path / "timeline.png", title="one episode",
-                        outcomes={"never": False, "always": True},
-                        shock_times={"ppo": 5.0})
+    steps = {
+        "never": make_steps(12, 0, seed=1),
+        "always": make_steps(8, 1, seed=2),
+        "ppo": make_steps(10, 3, seed=3),
+    }
+    out = plot_timeline(
+        steps,
+        tmp_path / "timeline.png",
+        title="one episode",
+        outcomes={"never": False, "always": True},
+        shock_times={"ppo": 5.0},
+    )
     w, h = png_size(out)
     assert w >= 1000
     # a fleet: one row per robot
@@ -189,19 +228,50 @@ def test_plot_timeline(tmp_path):
 
 
 def test_plot_lines_and_heatmap(tmp_path):
-    rows = [{"inflation": f, "policy": p, "tsr": 90 - 10 * f * (i + 1), "se": 2.0,
-             "concurrency": c}
-            for f in (1.0, 1.5, 2.0) for i, p in enumerate(["heuristic", "ppo"])
-            for c in (1, 2, 4)]
+    rows = [
+        {"inflation": f, "policy": p, "tsr": 90 - 10 * f * (i + 1), "se": 2.0, "concurrency": c}
+        for f in (1.0, 1.5, 2.0)
+        for i, p in enumerate(["heuristic", "ppo"])
+        for c in (1, 2, 4)
+    ]
     df = pd.DataFrame(rows)
-    png_size(plot_lines(df, "inflation", "tsr", "policy", tmp_path / "lines.png",
-                        "latency inflation (x)", "TSR (%)", yerr="se"))
-    png_size(plot_lines(df.assign(level=df["inflation"].map(str)), "level", "tsr", None,
-                        tmp_path / "lines_cat.png", "level", "TSR (%)"))
+    png_size(
+        plot_lines(
+            df,
+            "inflation",
+            "tsr",
+            "policy",
+            tmp_path / "lines.png",
+            "latency inflation (x)",
+            "TSR (%)",
+            yerr="se",
+        )
+    )
+    png_size(
+        plot_lines(
+            df.assign(level=df["inflation"].map(str)),
+            "level",
+            "tsr",
+            None,
+            tmp_path / "lines_cat.png",
+            "level",
+            "TSR (%)",
+        )
+    )
     grid = df[df["policy"] == "ppo"]
     grid = pd.concat([grid, pd.DataFrame([{"inflation": 3.0, "concurrency": 1, "tsr": 5.0}])])
-    png_size(plot_heatmap(grid, "inflation", "concurrency", "tsr", tmp_path / "heat.png",
-                          "latency inflation (x)", "endpoint slots", "TSR (%) of ppo"))
+    png_size(
+        plot_heatmap(
+            grid,
+            "inflation",
+            "concurrency",
+            "tsr",
+            tmp_path / "heat.png",
+            "latency inflation (x)",
+            "endpoint slots",
+            "TSR (%) of ppo",
+        )
+    )
 
 
 def test_policy_colors_stable_and_distinct():
@@ -223,9 +293,14 @@ def test_figure_path_must_be_png(summary, tmp_path):
 def test_write_report(summary, tmp_path):
     fig = plot_tsr_vs_tokens(summary, tmp_path / "tsr_vs_tokens.png")
     path = write_report(
-        tmp_path, "budget_shock", "Which strategy adapts when the budget is halved?",
-        summary, [str(fig), "tokens.png"], ["PPO trained for 200k steps."],
-        "rarrl-des run scenarios/budget_shock.yaml", "validation 0-9, test 100-129",
+        tmp_path,
+        "budget_shock",
+        "Which strategy adapts when the budget is halved?",
+        summary,
+        [str(fig), "tokens.png"],
+        ["PPO trained for 200k steps."],
+        "rarrl-des run scenarios/budget_shock.yaml",
+        "validation 0-9, test 100-129",
     )
     assert path == tmp_path / "report.md"
     text = path.read_text(encoding="utf-8")

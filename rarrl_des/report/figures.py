@@ -33,8 +33,19 @@ KNOWN_POLICY_COLORS: dict[str, str] = {
     "rarrl": "#1f77b4",
     "constrained_ppo": "#9467bd",
 }
-_EXTRA_COLORS = ["#8c564b", "#e377c2", "#bcbd22", "#17becf", "#393b79", "#637939",
-                 "#8c6d31", "#843c39", "#7b4173", "#3182bd"]
+_EXTRA_COLORS = [
+    "#8c564b",
+    "#e377c2",
+    "#bcbd22",
+    "#17becf",
+    "#393b79",
+    "#637939",
+    "#8c6d31",
+    "#843c39",
+    "#7b4173",
+    "#3182bd",
+]
+_LABEL_OFFSETS = [((6, 5), "left"), ((6, -12), "left"), ((-6, 5), "right"), ((-6, -12), "right")]
 MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p"]
 #: Metrics stored as fractions in [0, 1]; figures show them in percent.
 RATE_METRICS = frozenset({"tsr", "rf", "utilization", "rate_before_shock", "rate_after_shock"})
@@ -131,37 +142,94 @@ def plot_tsr_vs_tokens(
     fig, ax = _new_figure(8.0, 5.5)
     for i, row in df.iterrows():
         ax.errorbar(
-            x[i], y[i],
-            xerr=None if xerr is None else xerr[i], yerr=None if yerr is None else yerr[i],
-            fmt=markers[str(row["condition"])], color=colors[str(row["policy"])],
-            markersize=8, markeredgecolor="black", markeredgewidth=0.6,
-            ecolor=colors[str(row["policy"])], elinewidth=1.2, capsize=3, zorder=3,
+            x[i],
+            y[i],
+            xerr=None if xerr is None else xerr[i],
+            yerr=None if yerr is None else yerr[i],
+            fmt=markers[str(row["condition"])],
+            color=colors[str(row["policy"])],
+            markersize=8,
+            markeredgecolor="black",
+            markeredgewidth=0.6,
+            ecolor=colors[str(row["policy"])],
+            elinewidth=1.2,
+            capsize=3,
+            zorder=3,
         )
         if annotate:
+            # one label position per condition so that near-coincident markers stay legible
+            k = conditions.index(row["condition"]) % len(_LABEL_OFFSETS)
+            (dx, dy), ha = _LABEL_OFFSETS[k]
             label = str(row["policy"])
-            if len(conditions) > 1:
-                label += f" / {row['condition']}"
-            ax.annotate(label, (x[i], y[i]), xytext=(6, 5), textcoords="offset points",
-                        fontsize=8, color="0.15")
+            if 1 < len(conditions) <= 3:  # beyond that the marker legend says it
+                label += f" ({row['condition']})"
+            ax.annotate(
+                label,
+                (x[i], y[i]),
+                xytext=(dx, dy),
+                textcoords="offset points",
+                fontsize=8,
+                color="0.15",
+                ha=ha,
+            )
+    if len(conditions) > 1:  # how each policy moves from one condition to the next
+        for pol in policies:
+            idx = [
+                i
+                for c in conditions
+                for i in df.index[(df["policy"] == pol) & (df["condition"] == c)][:1]
+            ]
+            if len(idx) > 1:
+                ax.plot(x[idx], y[idx], color=colors[str(pol)], lw=0.9, ls=":", zorder=2)
     ax.set_xlabel("tokens per episode")
     ax.set_ylabel("task success rate, TSR (%)")
-    lo, hi = np.nanmin(y - (0 if yerr is None else yerr)), np.nanmax(y + (0 if yerr is None else yerr))
+    lo, hi = (
+        np.nanmin(y - (0 if yerr is None else yerr)),
+        np.nanmax(y + (0 if yerr is None else yerr)),
+    )
     pad = max(3.0, 0.08 * (hi - lo))
     ax.set_ylim(max(-2.0, lo - pad), min(102.0, hi + pad) if hi <= 100 else hi + pad)
-    ax.set_xlim(left=min(0.0, float(np.nanmin(x))) - 0.02 * max(1.0, float(np.nanmax(x))))
+    x_hi = float(np.nanmax(x + (0 if xerr is None else xerr)))
+    ax.set_xlim(
+        min(0.0, float(np.nanmin(x))) - 0.03 * max(1.0, x_hi), x_hi + 0.15 * max(1.0, x_hi)
+    )  # room for the labels on the right
     ax.grid(alpha=0.3)
-    handles = [Line2D([], [], ls="", marker="o", markersize=8, color=colors[str(p)],
-                      markeredgecolor="black", markeredgewidth=0.6, label=str(p))
-               for p in policies]
-    leg = ax.legend(handles=handles, title="policy", fontsize=8, title_fontsize=9,
-                    loc="lower right")
+    handles = [
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            markersize=8,
+            color=colors[str(p)],
+            markeredgecolor="black",
+            markeredgewidth=0.6,
+            label=str(p),
+        )
+        for p in policies
+    ]
+    leg = ax.legend(
+        handles=handles, title="policy", fontsize=8, title_fontsize=9, loc="lower right"
+    )
     if len(conditions) > 1:
         ax.add_artist(leg)
-        chandles = [Line2D([], [], ls="", marker=markers[str(c)], markersize=8, color="0.5",
-                           markeredgecolor="black", markeredgewidth=0.6, label=str(c))
-                    for c in conditions]
-        ax.legend(handles=chandles, title="condition", fontsize=8, title_fontsize=9,
-                  loc="lower center")
+        chandles = [
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker=markers[str(c)],
+                markersize=8,
+                color="0.5",
+                markeredgecolor="black",
+                markeredgewidth=0.6,
+                label=str(c),
+            )
+            for c in conditions
+        ]
+        ax.legend(
+            handles=chandles, title="condition", fontsize=8, title_fontsize=9, loc="lower center"
+        )
     ax.set_title(title or "Task success against token use (error bars: SE over episodes)")
     return _save(fig, path)
 
@@ -191,8 +259,7 @@ def plot_metric_bars(
     colors = policy_colors(policies)
     n_p = len(policies)
     width = 0.8 / n_p
-    fig, ax = _new_figure(max(6.5, 1.2 + 0.55 * n_p * len(conditions) + 0.4 * len(conditions)),
-                          5.0)
+    fig, ax = _new_figure(max(6.5, 1.2 + 0.55 * n_p * len(conditions) + 0.4 * len(conditions)), 5.0)
     top = 0.0
     for j, pol in enumerate(policies):
         sub = df[df["policy"] == pol].set_index("condition")
@@ -211,16 +278,29 @@ def plot_metric_bars(
             marks.append(significance_mark(row.get(f"p_{metric}")))
         if not xs:
             continue
-        ax.bar(xs, hs, width=width * 0.92, color=colors[str(pol)], edgecolor="black",
-               linewidth=0.5, label=str(pol), yerr=es, capsize=3,
-               error_kw={"elinewidth": 1.0, "ecolor": "0.2"}, zorder=2)
-        for xi, h, e, m in zip(xs, hs, es, marks):
+        ax.bar(
+            xs,
+            hs,
+            width=width * 0.92,
+            color=colors[str(pol)],
+            edgecolor="black",
+            linewidth=0.5,
+            label=str(pol),
+            yerr=es,
+            capsize=3,
+            error_kw={"elinewidth": 1.0, "ecolor": "0.2"},
+            zorder=2,
+        )
+        for xi, h, e, m in zip(xs, hs, es, marks, strict=True):
             if m:
                 ax.text(xi, h + e, m, ha="center", va="bottom", fontsize=10, fontweight="bold")
             top = max(top, h + e)
     ax.set_xticks(range(len(conditions)))
-    ax.set_xticklabels([str(c) for c in conditions], rotation=0 if len(conditions) < 6 else 30,
-                       ha="center" if len(conditions) < 6 else "right")
+    ax.set_xticklabels(
+        [str(c) for c in conditions],
+        rotation=0 if len(conditions) < 6 else 30,
+        ha="center" if len(conditions) < 6 else "right",
+    )
     ax.set_xlabel("condition")
     ax.set_ylabel(ylabel)
     if top > 0:
@@ -271,8 +351,13 @@ def plot_timeline(
             rows.append((str(pol), str(pol), steps))
         else:
             for r in robots:
-                rows.append((str(pol), f"{pol} · robot {r}",
-                             [s for s in steps if getattr(s, "robot", 0) == r]))
+                rows.append(
+                    (
+                        str(pol),
+                        f"{pol} · robot {r}",
+                        [s for s in steps if getattr(s, "robot", 0) == r],
+                    )
+                )
 
     height = 0.6
     fig, ax = _new_figure(11.0, 1.6 + 0.65 * len(rows))
@@ -297,12 +382,23 @@ def plot_timeline(
                     failed_spans.append((start, end - start))
                 t_max = max(t_max, end)
         for key, bars in spans.items():
-            ax.broken_barh(bars, (y0, height), facecolors=SPAN_COLORS[key],
-                           edgecolor="white" if key == "execute" else "none", linewidth=0.4)
+            ax.broken_barh(
+                bars,
+                (y0, height),
+                facecolors=SPAN_COLORS[key],
+                edgecolor="white" if key == "execute" else "none",
+                linewidth=0.4,
+            )
             kinds_seen.add(key)
         if failed_spans:
-            ax.broken_barh(failed_spans, (y0, height), facecolors="none", edgecolor="#08306b",
-                           hatch="///", linewidth=0.0)
+            ax.broken_barh(
+                failed_spans,
+                (y0, height),
+                facecolors="none",
+                edgecolor="#08306b",
+                hatch="///",
+                linewidth=0.0,
+            )
             failed_seen = True
         if steps:
             t_end = max(s.t_end for s in steps)
@@ -313,9 +409,17 @@ def plot_timeline(
                 end_seen.add("end")
             else:
                 ok = _as_success(outcome)
-                ax.plot(t_end, i, marker="*" if ok else "X", markersize=15 if ok else 12,
-                        color="#2ca02c" if ok else "#d62728", markeredgecolor="black",
-                        markeredgewidth=0.8, zorder=5, ls="")
+                ax.plot(
+                    t_end,
+                    i,
+                    marker="*" if ok else "X",
+                    markersize=15 if ok else 12,
+                    color="#2ca02c" if ok else "#d62728",
+                    markeredgecolor="black",
+                    markeredgewidth=0.8,
+                    zorder=5,
+                    ls="",
+                )
                 end_seen.add("success" if ok else "failure")
         if pol in shock_times and not _nan(shock_times[pol]):
             ts = float(shock_times[pol])
@@ -330,26 +434,63 @@ def plot_timeline(
     ax.set_xlabel("wall-clock time (s)")
     ax.set_ylabel("policy")
     ax.grid(axis="x", alpha=0.3)
-    names = {"execute": "executing an action", "queue": "waiting in the LLM queue",
-             "think": "thinking (LLM call)", "think:planner": "thinking: planner",
-             "think:verifier": "thinking: verifier"}
-    handles: list[Any] = [Patch(facecolor=SPAN_COLORS[k], label=names[k])
-                          for k in SPAN_COLORS if k in kinds_seen]
+    names = {
+        "execute": "executing an action",
+        "queue": "waiting in the LLM queue",
+        "think": "thinking (LLM call)",
+        "think:planner": "thinking: planner",
+        "think:verifier": "thinking: verifier",
+    }
+    handles: list[Any] = [
+        Patch(facecolor=SPAN_COLORS[k], label=names[k]) for k in SPAN_COLORS if k in kinds_seen
+    ]
     if failed_seen:
-        handles.append(Patch(facecolor=SPAN_COLORS["execute"], edgecolor="#08306b",
-                             hatch="///", label="failed action"))
+        handles.append(
+            Patch(
+                facecolor=SPAN_COLORS["execute"],
+                edgecolor="#08306b",
+                hatch="///",
+                label="failed action",
+            )
+        )
     if "success" in end_seen:
-        handles.append(Line2D([], [], ls="", marker="*", markersize=12, color="#2ca02c",
-                              markeredgecolor="black", label="end: success"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="*",
+                markersize=12,
+                color="#2ca02c",
+                markeredgecolor="black",
+                label="end: success",
+            )
+        )
     if "failure" in end_seen:
-        handles.append(Line2D([], [], ls="", marker="X", markersize=10, color="#d62728",
-                              markeredgecolor="black", label="end: failure"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="X",
+                markersize=10,
+                color="#d62728",
+                markeredgecolor="black",
+                label="end: failure",
+            )
+        )
     if "end" in end_seen:
         handles.append(Line2D([], [], color="black", lw=2.0, label="episode end"))
     if "shock" in end_seen:
         handles.append(Line2D([], [], color="black", ls="--", lw=1.2, label="budget shock"))
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.16 - 0.4 / len(rows)),
-              ncol=min(4, max(1, len(handles))), fontsize=8, frameon=False)
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.12 - 0.35 / len(rows)),
+        ncol=min(4, max(1, len(handles))),
+        fontsize=8,
+        frameon=False,
+    )
     ax.set_title(title or "Episode timeline")
     return _save(fig, path)
 
@@ -390,21 +531,37 @@ def plot_lines(
     else:
         categories = [str(v) for v in _order(data[x])]
         data = data.assign(**{x: data[x].astype(str).map({c: i for i, c in enumerate(categories)})})
-    groups = [(None, data)] if hue is None else [(h, data[data[hue] == h]) for h in _order(data[hue])]
+    groups = (
+        [(None, data)] if hue is None else [(h, data[data[hue] == h]) for h in _order(data[hue])]
+    )
     colors = policy_colors([str(h) for h, _ in groups]) if hue else {"None": "#1f77b4"}
 
     fig, ax = _new_figure(8.0, 5.0)
     for k, (h, g) in enumerate(groups):
         g = g.sort_values(x)
         e = _col(g, yerr, yscale) if yerr else None
-        ax.errorbar(g[x].to_numpy(dtype=float), g[y].to_numpy(dtype=float) * yscale, yerr=e,
-                    color=colors[str(h)], marker=MARKERS[k % len(MARKERS)], markersize=6,
-                    lw=1.6, capsize=3, label=None if h is None else str(h))
+        ax.errorbar(
+            g[x].to_numpy(dtype=float),
+            g[y].to_numpy(dtype=float) * yscale,
+            yerr=e,
+            color=colors[str(h)],
+            marker=MARKERS[k % len(MARKERS)],
+            markersize=6,
+            lw=1.6,
+            capsize=3,
+            label=None if h is None else str(h),
+        )
     if categories is not None:
         ax.set_xticks(range(len(categories)))
         ax.set_xticklabels(categories, rotation=0 if len(categories) < 8 else 30)
-    elif logx:
-        ax.set_xscale("log")
+    else:
+        if logx:
+            ax.set_xscale("log")
+        swept = np.unique(data[x].dropna().to_numpy(dtype=float))
+        if 1 < swept.size <= 12:  # tick exactly the swept values
+            ax.set_xticks(swept)
+            ax.set_xticklabels([f"{v:g}" for v in swept])
+            ax.minorticks_off()
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
@@ -444,8 +601,11 @@ def plot_heatmap(
     if center is not None:
         finite = z[np.isfinite(z)]
         span = float(np.max(np.abs(finite - center))) if finite.size else 1.0
-        kw = {"cmap": cmap if cmap != "viridis" else "RdBu_r",
-              "vmin": center - span, "vmax": center + span}
+        kw = {
+            "cmap": cmap if cmap != "viridis" else "RdBu_r",
+            "vmin": center - span,
+            "vmax": center + span,
+        }
     import matplotlib as mpl
 
     cm = mpl.colormaps[kw.pop("cmap")].with_extremes(bad="0.85")
@@ -468,8 +628,15 @@ def plot_heatmap(
                 continue
             r, g, b, _ = cm(norm(v))
             dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5
-            ax.text(ix, iy, fmt.format(v), ha="center", va="center", fontsize=9,
-                    color="white" if dark else "black")
+            ax.text(
+                ix,
+                iy,
+                fmt.format(v),
+                ha="center",
+                va="center",
+                fontsize=9,
+                color="white" if dark else "black",
+            )
     return _save(fig, path)
 
 

@@ -73,15 +73,26 @@ def write_report(
         shock = [c for c in SHOCK_COLUMNS if c in summary.columns]
         if shock:
             parts += ["### Before and after the budget shock", ""]
-            parts += [to_markdown(format_summary(summary, ["policy", "condition", *shock],
-                                                 spread=spread)), ""]
-            parts += ["RI counts reasoning invocations per episode in each part; the think rate "
-                      "is the fraction of decision steps that thought.", ""]
+            parts += [
+                to_markdown(
+                    format_summary(summary, ["policy", "condition", *shock], spread=spread)
+                ),
+                "",
+            ]
+            parts += [
+                "RI counts reasoning invocations per episode in each part; the think rate "
+                "is the fraction of decision steps that thought.",
+                "",
+            ]
         fleet = [c for c in FLEET_COLUMNS if c in summary.columns]
         if fleet:
             parts += ["### Fleet", ""]
-            parts += [to_markdown(format_summary(summary, ["policy", "condition", *fleet],
-                                                 spread=spread)), ""]
+            parts += [
+                to_markdown(
+                    format_summary(summary, ["policy", "condition", *fleet], spread=spread)
+                ),
+                "",
+            ]
 
         parts += ["## Tuned parameters", ""]
         parts += _tuned_section(summary)
@@ -91,7 +102,7 @@ def write_report(
     if figures:
         parts += ["## Figures", ""]
         for spec in figures:
-            fig_path, caption = (spec if isinstance(spec, tuple) else (spec, None))
+            fig_path, caption = spec if isinstance(spec, tuple) else (spec, None)
             link = _relative(Path(fig_path), out)
             caption = caption or _caption(Path(fig_path))
             parts += [f"![{caption}]({link})", "", f"*{caption}.*", ""]
@@ -102,8 +113,11 @@ def write_report(
         parts += [""]
 
     parts += ["## Definitions", ""]
-    parts += [f"Every metric (TSR, EL, Time, LLM-Time, Tok, RF/RI, RE, the shock splits) and "
-              f"every spread is defined in {_metrics_link(out)}.", ""]
+    parts += [
+        f"Every metric (TSR, EL, Time, LLM-Time, Tok, RF/RI, RE, the shock splits) and "
+        f"every spread is defined in {_metrics_link(out)}.",
+        "",
+    ]
     return atomic_write_text(out / "report.md", "\n".join(parts))
 
 
@@ -133,10 +147,19 @@ def _tuned_section(summary: pd.DataFrame) -> list[str]:
             rows.append({"Policy": pol, "Condition": "all", "Parameters": sub["params"].iloc[0]})
         else:
             for _, r in sub.iterrows():
-                rows.append({"Policy": pol, "Condition": r.get("condition", MISSING),
-                             "Parameters": r["params"]})
-    return [to_markdown(pd.DataFrame(rows)), "",
-            "Chosen on the validation seeds; every number above comes from the test seeds.", ""]
+                rows.append(
+                    {
+                        "Policy": pol,
+                        "Condition": r.get("condition", MISSING),
+                        "Parameters": r["params"],
+                    }
+                )
+    return [
+        to_markdown(pd.DataFrame(rows)),
+        "",
+        "Chosen on the validation seeds; every number above comes from the test seeds.",
+        "",
+    ]
 
 
 def _paired_section(summary: pd.DataFrame) -> list[str]:
@@ -167,12 +190,17 @@ def _paired_section(summary: pd.DataFrame) -> list[str]:
                 d = (float(row[col]) - float(base[col])) * scale
                 p = row[f"p_{col}"]
                 mark = significance_mark(p)
-                diffs.append(f"{name} {d:+.{dec}f}{unit} ({format_p(p)}{' ' + mark if mark else ''})")
+                diffs.append(
+                    f"{name} {d:+,.{dec}f}{unit} ({format_p(p)}{' ' + mark if mark else ''})"
+                )
             lines.append(f"- `{row['policy']}` − `{ref}`: " + "; ".join(diffs))
         lines.append("")
-    lines += ["Differences are policy minus reference on the same episode seeds (common random "
-              "numbers); p-values from a paired t-test over episodes. `*` p < 0.05, "
-              "`**` p < 0.01; with several comparisons, read single marks with care.", ""]
+    lines += [
+        "Differences are policy minus reference on the same episode seeds (common random "
+        "numbers); p-values from the paired t-test recorded in the summary. `*` p < 0.05, "
+        "`**` p < 0.01; with several comparisons, read single marks with care.",
+        "",
+    ]
     return lines
 
 

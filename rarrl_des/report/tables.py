@@ -24,8 +24,9 @@ MISSING = "—"  # shown for a missing or NaN value
 # Atomic writes (shared by figures and markdown)
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], Any], *,
-                 binary: bool = False) -> Path:
+def atomic_write(
+    path: str | os.PathLike[str], write: Callable[[IO[Any]], Any], *, binary: bool = False
+) -> Path:
     """Write ``path`` through a temporary file in the same folder, then ``os.replace`` it, so
     that a reader never sees a half-written file. ``write`` receives the open file."""
     out = Path(path)
@@ -97,12 +98,24 @@ COLUMN_SPECS: dict[str, ColumnSpec] = {
 
 #: The main results table: outcome and cost per (policy, condition).
 DEFAULT_COLUMNS: tuple[str, ...] = (
-    "policy", "condition", "tsr", "el", "time_s", "llm_time_s", "llm_wait_s",
-    "tokens", "ri", "rf", "re",
+    "policy",
+    "condition",
+    "tsr",
+    "el",
+    "time_s",
+    "llm_time_s",
+    "llm_wait_s",
+    "tokens",
+    "ri",
+    "rf",
+    "re",
 )
 #: Present only in scenarios with budget shocks.
 SHOCK_COLUMNS: tuple[str, ...] = (
-    "ri_before_shock", "ri_after_shock", "rate_before_shock", "rate_after_shock",
+    "ri_before_shock",
+    "ri_after_shock",
+    "rate_before_shock",
+    "rate_after_shock",
 )
 #: Present only in fleet scenarios.
 FLEET_COLUMNS: tuple[str, ...] = ("throughput_per_h", "wait_p50_s", "wait_p95_s", "utilization")
@@ -151,12 +164,16 @@ def _number(x: float, spec: ColumnSpec, pct: bool) -> str:
     return f"{x:.{spec.decimals}f}"
 
 
-def format_value(value: Any, spec: ColumnSpec, *, spread: Any = None, p: Any = None,
-                 pct: bool = True) -> str:
+def format_value(
+    value: Any, spec: ColumnSpec, *, spread: Any = None, p: Any = None, pct: bool = True
+) -> str:
     """One cell: ``value ± spread`` then the significance mark, e.g. ``72.5 ± 2.1**``."""
     if spec.kind == "text":
-        return MISSING if value is None or (isinstance(value, float) and math.isnan(value)) \
+        return (
+            MISSING
+            if value is None or (isinstance(value, float) and math.isnan(value))
             else str(value)
+        )
     if _isnan(value):
         return MISSING
     cell = _number(value, spec, pct)
@@ -194,9 +211,13 @@ def format_summary(
     """
     if columns is None:
         columns = [c for c in DEFAULT_COLUMNS if c in summary.columns]
-        if "params" in summary.columns and summary["params"].fillna("").astype(str).str.strip().any():
-            columns.insert(columns.index("condition") + 1 if "condition" in columns else 1,
-                           "params")
+        if (
+            "params" in summary.columns
+            and summary["params"].fillna("").astype(str).str.strip().any()
+        ):
+            columns.insert(
+                columns.index("condition") + 1 if "condition" in columns else 1, "params"
+            )
     missing = [c for c in columns if c not in summary.columns]
     if missing:
         raise KeyError(f"summary has no column(s) {missing}; it has {list(summary.columns)}")
@@ -211,8 +232,12 @@ def format_summary(
             s = row[spread_col] if spread_col in summary.columns else None
             p = row[p_col] if p_col in summary.columns else None
             cell = format_value(row[name], spec, spread=s, p=p, pct=pct)
-            if (name == "policy" and mark_reference and "reference" in summary.columns
-                    and str(row["reference"]) == str(row["policy"])):
+            if (
+                name == "policy"
+                and mark_reference
+                and "reference" in summary.columns
+                and str(row["reference"]) == str(row["policy"])
+            ):
                 cell += " (ref)"
             cells.append(cell)
         out[_header(name, pct)] = cells
@@ -238,8 +263,9 @@ def table_legend(summary: pd.DataFrame, *, spread: str = "se", pct: bool = True)
     ref = _reference(summary)
     if any(c.startswith("p_") for c in summary.columns):
         against = f" against the reference policy `{ref}`" if ref else " against the reference"
-        parts.append(f"`*` p < 0.05, `**` p < 0.01 (paired t-test on common random "
-                     f"numbers{against})")
+        parts.append(
+            f"`*` p < 0.05, `**` p < 0.01 (paired t-test on common random numbers{against})"
+        )
     return "; ".join(parts) + "." if parts else ""
 
 
@@ -284,10 +310,14 @@ def to_markdown(df: pd.DataFrame, *, index: bool = False) -> str:
             padded.append(c.rjust(widths[j]) if right else c.ljust(widths[j]))
         return "| " + " | ".join(padded) + " |"
 
-    sep = "| " + " | ".join(
-        (("-" * (widths[j] - 1) + ":") if a == "---:" else (":" + "-" * (widths[j] - 1)))
-        for j, a in enumerate(aligns)
-    ) + " |"
+    sep = (
+        "| "
+        + " | ".join(
+            (("-" * (widths[j] - 1) + ":") if a == "---:" else (":" + "-" * (widths[j] - 1)))
+            for j, a in enumerate(aligns)
+        )
+        + " |"
+    )
     return "\n".join([line(headers), sep, *(line(r, aligns) for r in rows)])
 
 
@@ -309,8 +339,7 @@ def console_table(
     for j, name in enumerate(shown.columns):
         cells = shown.iloc[:, j].tolist()
         numeric = bool(cells) and all(_looks_numeric(c) for c in cells if c != MISSING)
-        table.add_column(str(name), justify="right" if numeric else "left",
-                         no_wrap=j < 2)
+        table.add_column(str(name), justify="right" if numeric else "left", no_wrap=j < 2)
     for rec in shown.itertuples(index=False, name=None):
         table.add_row(*[str(c) for c in rec])
     return table

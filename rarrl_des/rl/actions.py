@@ -6,7 +6,8 @@ Index layout (shared by the gymnasium adapter, the policy head and the checkpoin
     1 + 2 * r + (level-1)  THINK(ROLE_SETS[r], level),  r in {0, 1, 2}, level in {1, 2}
 
 so 1 = planner@256, 2 = planner@512, 3 = verifier@256, 4 = verifier@512,
-5 = planner+verifier@256, 6 = planner+verifier@512. This module imports only numpy.
+5 = planner+verifier@256, 6 = planner+verifier@512 — the encoding of ``sim.reasoning`` (the
+tests check that the two agree). This module imports only numpy.
 """
 
 from __future__ import annotations
@@ -45,32 +46,32 @@ def action_index(roles: int | str | Iterable[str], level: int) -> int:
     return 1 + N_LEVELS * r + (level - 1)
 
 
-def decode_action(i: int) -> tuple[bool, int | None, int | None]:
-    """``(think, role_idx, level)`` of action ``i``; ``(False, None, None)`` for ACT."""
+def decode_action(i: int) -> tuple[bool, int, int]:
+    """``(think, role_idx, level)`` of action ``i``; ``(False, -1, -1)`` for ACT."""
     i = int(i)
     if not 0 <= i < N_ACTIONS:
         raise ValueError(f"action index must be in [0, {N_ACTIONS}), got {i}")
     if i == ACT:
-        return False, None, None
+        return False, -1, -1
     r, lv = divmod(i - 1, N_LEVELS)
     return True, r, lv + 1
 
 
 def action_name(i: int) -> str:
-    """Stable short name: ``act``, ``think_planner_1``, ``think_planner+verifier_2``, ..."""
+    """Stable name (as in ``sim.reasoning``): ``ACT``, ``THINK(planner,1)``, ..."""
     think, r, level = decode_action(i)
     if not think:
-        return "act"
-    return f"think_{'+'.join(ROLE_SETS[r])}_{level}"
+        return "ACT"
+    return f"THINK({'+'.join(ROLE_SETS[r])},{level})"
 
 
 #: Names of the 7 actions in index order (stored in checkpoints).
 ACTION_NAMES: tuple[str, ...] = tuple(action_name(i) for i in range(N_ACTIONS))
 #: Per-action lookup tables (vectorised decoding): think flag, role-set index (-1 for ACT),
-#: level (0 for ACT), number of LLM calls, worst-case completion tokens.
+#: level (-1 for ACT), number of LLM calls, worst-case completion tokens.
 IS_THINK = np.array([i != ACT for i in range(N_ACTIONS)])
 ROLE_OF_ACTION = np.array([-1] + [r for r in range(N_ROLES) for _ in LEVELS])
-LEVEL_OF_ACTION = np.array([0] + [lv for _ in range(N_ROLES) for lv in LEVELS])
+LEVEL_OF_ACTION = np.array([-1] + [lv for _ in range(N_ROLES) for lv in LEVELS])
 CALLS_OF_ACTION = np.array([0] + [len(ROLE_SETS[r]) for r in range(N_ROLES) for _ in LEVELS])
 MAX_COMPLETION_TOKENS = np.array(
     [0] + [len(ROLE_SETS[r]) * MAX_TOKENS[lv] for r in range(N_ROLES) for lv in LEVELS]

@@ -383,6 +383,18 @@ class RolloutBuffer:
         return buf
 
 
+def env_history_spec(env: gym.Env) -> HistorySpec | None:
+    """The env's history layout: its ``history_spec`` or ``history_slice`` (offset, k, pair_dim)."""
+    base = env.unwrapped
+    for name in ("history_spec", "history_slice"):
+        spec = getattr(base, name, None)
+        if callable(spec):
+            spec = spec()
+        if spec is not None:
+            return HistorySpec.coerce(spec)
+    return None
+
+
 def _adam(policy: torch.nn.Module, cfg: PPOConfig) -> torch.optim.Adam:
     """Adam; the fused CPU kernel (torch >= 2.4) where available, else the foreach one."""
     try:
@@ -395,8 +407,8 @@ class PPOTrainer:
     """Owns the env pool, the policy, the optimiser and the Lagrange multiplier.
 
     ``make_env(i)`` builds env ``i`` of the pool. ``history`` (a ``HistorySpec``) says where the
-    history slice lies in the observation; if None, the env's ``history_spec`` attribute is
-    used when it has one. ``callback(diag)`` is called after every update with the diagnostics
+    history slice lies in the observation; if None, the env's ``history_spec`` or
+    ``history_slice`` attribute is used when it has one (``env_history_spec``). ``callback(diag)`` is called after every update with the diagnostics
     dict (keys: ``diag_keys``); returning False stops training.
     """
 
@@ -420,7 +432,7 @@ class PPOTrainer:
         self.pool = EnvPool([make_env(i) for i in range(cfg.num_envs)], self.seed_rng)
         self.envs = self.pool.envs
         if history is None:
-            history = getattr(self.envs[0].unwrapped, "history_spec", None)
+            history = env_history_spec(self.envs[0])
         if policy is None:
             policy = OrchestrationPolicy(
                 self.pool.obs_dim,

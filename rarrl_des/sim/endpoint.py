@@ -210,6 +210,18 @@ class WaitHistogram:
         self.n_zero = 0
         self.n = 0
 
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, WaitHistogram):
+            return NotImplemented
+        return (self.lo_s, self.hi_s, self.per_decade, self.n_zero, self.counts) == (
+            other.lo_s, other.hi_s, other.per_decade, other.n_zero, other.counts
+        )  # fmt: skip
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"WaitHistogram(n={self.n}, n_zero={self.n_zero}, p50={self.quantile(0.5):.4g})"
+
     def add(self, w: float) -> None:
         self.n += 1
         if w <= 0.0:
