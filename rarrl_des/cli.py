@@ -42,16 +42,27 @@ def _main(
 
 @contextlib.contextmanager
 def progress_bars() -> Iterator:
-    """A rich progress display; yields a factory ``(description, total) -> advance(n)``."""
+    """A rich progress display; yields ``factory(description, total) -> advance(n, info=None)``.
+
+    ``info`` (a training diagnostics dict) shows SPS, return, TSR and tokens beside the bar.
+    """
     prog = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("episodes"), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=console, transient=False, disable=not console.is_terminal and bool(os.environ.get("CI")),
+        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+        console=console, transient=False,
     )
 
     def factory(description: str, total: int):
-        task = prog.add_task(description, total=total)
-        return lambda n: prog.advance(task, n)
+        task = prog.add_task(description, total=total, info="")
+
+        def advance(n: int, info: dict | None = None) -> None:
+            fields = {}
+            if info:
+                fields["info"] = (f"SPS {info.get('sps', 0):.0f}  return {info.get('return_mean', 0):+.2f}"
+                                  f"  TSR {100 * info.get('tsr', 0):.0f}%  tokens {info.get('tokens_mean', 0):.0f}")
+            prog.update(task, advance=n, **fields)
+
+        return advance
 
     with prog:
         yield factory
@@ -167,6 +178,53 @@ def calibrate(
     from .calibrate import run_calibrate
 
     run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console)
+
+
+@app.command()
+def train(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (trains on its nominal condition).")],
+    policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
+    steps: Annotated[int, typer.Option(min=1, help="Environment steps.")] = 60_000,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/train-<name>-<policy>-s<seed>).")] = None,
+    cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
+    history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
+    set_: SetOpt = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
+) -> None:
+    """Train an orchestration policy (RARRL) with PPO through the step-level adapter."""
+    from .rl.train import TrainSpec, train_policy
+    from .scenario import load_scenario
+
+    variants = ("no_budget", "no_history", "planner_only", "verifier_only", "fixed_level")
+    if policy in ("ppo", "constrained_ppo"):
+        kind, variant = policy, "full"
+    elif policy in variants:
+        kind, variant = "ppo", policy
+    else:
+        raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(variants)}")
+    if history_encoder not in ("pool", "gru", "flat"):
+        raise UserError(f"--history-encoder {history_encoder!r}: expected pool, gru or flat")
+    scn = load_scenario(scenario, set_ or ())
+    if kind == "constrained_ppo" and cost_limit is None:
+        raise UserError("--cost-limit is required for constrained_ppo (kilo-tokens per episode; "
+                        "in `rarrl-des run` it defaults to RARRL's own cost)")
+    out = out or Path("runs") / f"train-{scn.name}-{policy}-s{seed}"
+    if out.exists() and not overwrite:
+        raise UserError(f"{out}: already exists (pass --overwrite to replace it)")
+    spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
+                     history_encoder=history_encoder, cost_limit=cost_limit,
+                     per_second_discount=scn.reward.per_second_discount)
+    with progress_bars() as bars:
+        advance = bars(f"training {policy}", steps)
+        last = [0]
+
+        def on_update(diag: dict) -> None:
+            advance(int(diag["global_step"]) - last[0], diag)
+            last[0] = int(diag["global_step"])
+
+        path = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
+    console.print(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
 
 
 def main() -> None:

@@ -187,12 +187,22 @@ def run_scenario(
     With ``out_dir`` the run directory is written (atomically: a temporary folder renamed
     at the end); see ``rarrl_des.report`` for its contents.
     """
+    if out_dir is not None:  # refuse an existing run directory before running anything
+        from .rundir import check_out_dir
+
+        check_out_dir(Path(out_dir), overwrite)
     ev = scn.evaluation
     seeds = seeds or ev.seeds
     episodes = episodes or ev.episodes
     workers = workers or ev.workers
     tuning, conds = plan(scn)
     nominal = conds[0]
+
+    # 0. Learned policies: load their checkpoints, or train them once (cached).
+    if any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies):
+        from .policies.learned import ensure_trained
+
+        ensure_trained(scn, progress)
 
     # 1. Tune on validation seeds (nominal condition), by mean episode return.
     tune_jobs: list[Job] = []

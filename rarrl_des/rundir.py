@@ -15,11 +15,17 @@ from typing import Any
 from .errors import UserError
 
 
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse an existing run directory unless ``overwrite`` (before any work is done)."""
+    out = Path(out).resolve()
+    if out.exists() and not overwrite:
+        raise UserError(f"{out}: run directory already exists (pass --overwrite to replace it)")
+
+
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
     """Check that ``out`` may be written; returns a fresh temporary folder beside it."""
     out = out.resolve()
-    if out.exists() and not overwrite:
-        raise UserError(f"{out}: run directory already exists (pass --overwrite to replace it)")
+    check_out_dir(out, overwrite)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)

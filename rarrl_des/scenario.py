@@ -492,7 +492,8 @@ class Scenario(Strict):
         for c in self.conditions:
             d = copy.deepcopy(base)
             for key, value in c.set.items():
-                _set_path(d, key, value, where=f"conditions[{c.name}].set")
+                _set_path(d, key, value,
+                          where=f"{self._source or '<scenario>'}: conditions[{c.name}].set")
             out.append((c.name, _validate(d, self._source, context=f"condition {c.name!r}")))
         return out
 
@@ -585,9 +586,17 @@ def _union_member(model: Any, tag: Any) -> Any:
     return _TAGGED.get(tag)
 
 
+_UNION_MEMBER = re.compile(r"^[a-z]+(-[a-z]+)+$|\[")
+
+
 def _format_error(err: dict, context: str) -> str:
     loc = tuple(err.get("loc", ()))
-    shown = [p for p in loc if p not in _TAGGED or not isinstance(p, str)]
+    # Drop discriminator tags ('delivery') and pydantic's union-member tags
+    # ('constrained-float', 'tuple[...]'): they are not keys of the file.
+    extra = err.get("type") == "extra_forbidden"
+    shown = [p for i, p in enumerate(loc)
+             if not isinstance(p, str) or (extra and i == len(loc) - 1)
+             or (p not in _TAGGED and not _UNION_MEMBER.search(p))]
     field = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in shown).replace(".[", "[")
     msg = err.get("msg", "invalid")
     if err.get("type") == "extra_forbidden" and loc:
@@ -650,8 +659,11 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     if overrides:
         d = scn.model_dump(mode="json")
         for item in overrides:
-            key, value = parse_override(item)
-            _set_path(d, key, value)
+            try:
+                key, value = parse_override(item)
+            except ScenarioError as e:
+                raise ScenarioError(f"{p.resolve()}: {e}") from None
+            _set_path(d, key, value, where=f"{p.resolve()}: --set")
         scn = _validate(d, p.resolve(), context="after --set")
     return scn
 
@@ -678,18 +690,27 @@ def world_config(scn: Scenario, variant: str = "full", include_latency: bool | N
         from .calibrate import load_latency_samples
 
         samples = load_latency_samples(scn.resolve_path(lat.path), column=lat.column)
-    latency = make_latency_model(
-        lat.dist, mean_s=lat.mean_s, p95_s=lat.p95_s, std_s=lat.std_s, samples=samples,
-        inflation=lat.inflation, cv_scale=lat.cv_scale,
-        heavy_tail=lat.heavy_tail.model_dump() if lat.heavy_tail else None,
-        token_linear=lat.token_linear.model_dump(exclude_none=True) if lat.token_linear else None,
-    )
+    # The models check what the schema cannot (e.g. p95/mean beyond any lognormal, a
+    # cv_scale of 0): report those as scenario errors naming the file and the block.
+    where = str(scn.source) if scn.source else "<scenario>"
+    try:
+        latency = make_latency_model(
+            lat.dist, mean_s=lat.mean_s, p95_s=lat.p95_s, std_s=lat.std_s, samples=samples,
+            inflation=lat.inflation, cv_scale=lat.cv_scale,
+            heavy_tail=lat.heavy_tail.model_dump() if lat.heavy_tail else None,
+            token_linear=lat.token_linear.model_dump(exclude_none=True) if lat.token_linear else None,
+        )
+    except ValueError as e:
+        raise ScenarioError(f"{where}: llm.latency: {e}") from None
     tok = scn.llm.tokens
-    tokens = (
-        TokenModel(tok.prompt_tokens, tok.mean_total_at_512, tok.completion_cv)
-        if tok.model == "tokens"
-        else UnitCostModel(tok.unit_ranges, tok.tokens_per_unit)
-    )
+    try:
+        tokens = (
+            TokenModel(tok.prompt_tokens, tok.mean_total_at_512, tok.completion_cv)
+            if tok.model == "tokens"
+            else UnitCostModel(tok.unit_ranges, tok.tokens_per_unit)
+        )
+    except ValueError as e:
+        raise ScenarioError(f"{where}: llm.tokens: {e}") from None
     faults = None
     if scn.llm.faults is not None:
         f = scn.llm.faults

@@ -14,6 +14,9 @@ llm:
   tokens: {model: units, tokens_per_unit: 40}
 budget:
   tokens: [2000, 4000]
+reward:
+  lam_tokens: 0.5   # token cost: 0.5 x (tokens / episode budget)
+  t_ref_s: 30.0     # time cost: lam x (seconds / 30)
 policies:
   - kind: always
   - kind: never

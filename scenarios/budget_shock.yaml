@@ -14,6 +14,9 @@ budget:
   tokens: 4000
 llm:
   latency: {dist: lognormal, mean_s: 0.82, p95_s: 1.34}
+reward:
+  lam_tokens: 0.5   # token cost: 0.5 x (tokens / episode budget)
+  t_ref_s: 30.0     # time cost: lam x (seconds / 30)
 policies:
   - kind: never
   - kind: always
@@ -21,6 +24,8 @@ policies:
     k: [3, 5]
   - kind: heuristic
     threshold: [0.2, 0.4, 0.6, 0.8]
+  - kind: constrained_ppo   # C_max: RARRL's own episode cost
+  - kind: ppo               # RARRL, trained once on train seeds and cached
 conditions:
   - name: no_shock
   - name: shock

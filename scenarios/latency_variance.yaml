@@ -13,6 +13,9 @@ budget:
   tokens: 8000
 llm:
   latency: {dist: lognormal, mean_s: 0.82, p95_s: 1.34}
+reward:
+  lam_tokens: 0.5   # token cost: 0.5 x (tokens / episode budget)
+  t_ref_s: 30.0     # time cost: lam x (seconds / 30)
 policies:
   - kind: always
   - kind: never

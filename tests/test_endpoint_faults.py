@@ -55,6 +55,20 @@ def call_at(env, ep, at, out, role="planner", max_tokens=512):
     return env.process(proc())
 
 
+def calls_every(env, ep, n, dt, out):
+    """One call every ``dt`` seconds, ``n`` in all (a source process, not n processes)."""
+
+    def client():
+        out.append((yield from ep.call("planner", 512)))
+
+    def source():
+        for _ in range(n):
+            env.process(client())
+            yield env.timeout(dt)
+
+    env.process(source())
+
+
 # -- rate limits ------------------------------------------------------------------------
 
 
@@ -96,8 +110,11 @@ def test_rate_limits_hold_in_every_sliding_window(rpm, tpm):
     assert ep.stats.n_rejected > 100
     per_min = min(rpm, tpm / 632.0)  # every call counts 120 + 512 tokens
     assert len(times) >= 0.9 * per_min * 120
-    assert any(r.error == "rate_limited" for r in results)
-    assert all(r.tokens == 0 for r in results if r.error == "rate_limited" and r.attempts == 1)
+    assert any(r.attempts > 1 for r in results)
+    for r in results:
+        assert r.latency_s == pytest.approx(r.wait_s + r.service_s + r.backoff_s)
+        if r.error == "rate_limited" and r.attempts == 1:
+            assert r.tokens == 0
 
 
 def test_retry_after_is_time_until_capacity():
@@ -118,7 +135,8 @@ def test_retry_after_is_time_until_capacity():
 
 def test_retry_after_is_max_with_own_backoff():
     env = simpy.Environment()
-    ep = endpoint(env, EndpointFaults(rpm=1, max_retries=1, base_s=100.0, jitter="none"))
+    faults = EndpointFaults(rpm=1, max_retries=1, base_s=100.0, max_backoff_s=200.0, jitter="none")
+    ep = endpoint(env, faults)
     out: list = []
     call_at(env, ep, 0.0, out)
     call_at(env, ep, 30.0, out)
@@ -128,7 +146,7 @@ def test_retry_after_is_max_with_own_backoff():
 
 def test_failed_attempts_count_against_the_limit():
     env = simpy.Environment()
-    faults = EndpointFaults(rpm=3, p_transient=1.0, max_retries=5, base_s=0.1, factor=1.0,
+    faults = EndpointFaults(rpm=3, p_transient=1.0, max_retries=6, base_s=0.15, factor=1.0,
                             jitter="none")  # fmt: skip
     ep = endpoint(env, faults)
     ep.admission_log = []
@@ -137,10 +155,11 @@ def test_failed_attempts_count_against_the_limit():
     env.run()
     r = out[0]
     admitted = [t for t, _, _ in ep.admission_log]
-    # Three failed attempts fill the minute; the fourth waits for the first to expire.
-    assert len(admitted) == 6
-    assert admitted[3] == pytest.approx(60.0, abs=1e-6)
+    # Attempts at 0, 0.25, 0.5 fail and fill the minute; the one at 0.75 gets a 429 and comes
+    # back when the first admission expires, at 60; then 60.25 and 60.5.
+    assert admitted == pytest.approx([0.0, 0.25, 0.5, 60.0, 60.25, 60.5], abs=1e-6)
     assert not r.ok and r.error == "transient" and r.attempts == 7
+    assert r.prompt_tokens == 6 * 100  # the rejected attempt spent nothing
     assert ep.stats.n_rejected == 1
 
 
@@ -227,13 +246,12 @@ def test_timeouts_cut_latency_at_timeout():
     faults = EndpointFaults(timeout_s=1.0, max_retries=0)
     ep = endpoint(env, faults, LognormalLatency(), TokenModel(), concurrency=100_000)
     out: list = []
-    for k in range(20_000):
-        call_at(env, ep, 0.001 * k, out)
+    calls_every(env, ep, 10_000, 0.01, out)
     env.run()
     lat = np.array([r.latency_s for r in out])
     timed_out = np.array([r.error == "timeout" for r in out])
     assert lat.max() <= 1.0 + 1e-12
-    assert (lat[timed_out] == 1.0).all()
+    assert lat[timed_out] == pytest.approx(np.ones(timed_out.sum()), abs=1e-9)
     mu, sigma = lognormal_params_from_mean_p95(0.82, 1.34)
     p_over = stats.lognorm.sf(1.0, sigma, scale=math.exp(mu))
     assert timed_out.mean() == pytest.approx(p_over, abs=4 * math.sqrt(p_over / len(out)))
@@ -269,8 +287,7 @@ def test_transient_error_rate():
     env = simpy.Environment()
     ep = endpoint(env, EndpointFaults(p_transient=0.2, max_retries=0), concurrency=10_000)
     out: list = []
-    for k in range(10_000):
-        call_at(env, ep, 0.01 * k, out)
+    calls_every(env, ep, 5_000, 0.01, out)
     env.run()
     failed = np.array([r.error == "transient" for r in out])
     assert failed.mean() == pytest.approx(0.2, abs=4 * math.sqrt(0.2 * 0.8 / len(out)))

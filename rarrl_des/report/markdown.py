@@ -187,7 +187,7 @@ def _paired_section(summary: pd.DataFrame) -> list[str]:
         for _, row in others.iterrows():
             diffs = []
             for col, name, unit, scale, dec in metrics:
-                d = (float(row[col]) - float(base[col])) * scale
+                d = round((float(row[col]) - float(base[col])) * scale, dec) + 0.0  # no -0.0
                 p = row[f"p_{col}"]
                 mark = significance_mark(p)
                 diffs.append(

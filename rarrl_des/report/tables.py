@@ -139,9 +139,9 @@ def significance_mark(p: float | None) -> str:
 
 
 def format_p(p: float | None) -> str:
-    """A p-value for prose: ``p<0.001``, ``p=0.012``, or ``—``."""
+    """A p-value for prose: ``p<0.001``, ``p=0.012``, or ``p n/a`` (NaN: e.g. no variance)."""
     if p is None or _isnan(p):
-        return MISSING
+        return "p n/a"
     p = float(p)
     return "p<0.001" if p < 0.001 else f"p={p:.3f}"
 
@@ -159,8 +159,8 @@ def _number(x: float, spec: ColumnSpec, pct: bool) -> str:
         return f"{100 * x:.{spec.decimals}f}" if pct else f"{x:.3f}"
     if spec.kind == "int":
         return f"{x:,.0f}"
-    if spec.kind == "sig":
-        return f"{x:.{spec.decimals}g}"
+    if spec.kind == "sig":  # significant digits, trailing zeros kept (0.500, 12.0)
+        return f"{x:,.0f}" if abs(x) >= 10**spec.decimals else f"{x:#.{spec.decimals}g}"
     return f"{x:.{spec.decimals}f}"
 
 

@@ -1,0 +1,160 @@
+"""Training an orchestration policy on a scenario: PPO (RARRL) or constrained PPO.
+
+Trains through the step-level adapter on the scenario's nominal world (its first condition),
+on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train_log.csv`` and
+a learning-curve PNG. Checkpoints are cached by a key of everything that defines them, so a
+scenario's learned policies are trained once and reused by every run and study.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
+from .env import make_env
+from .ppo import PPOConfig, PPOTrainer
+
+#: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
+#: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
+DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
+
+#: Per-episode reasoning cost unit for constrained PPO: kilo-tokens (info["cost"]).
+COST_UNIT_TOKENS = 1000.0
+
+
+def cache_root() -> Path:
+    """Where trained policies are cached (``$RARRL_DES_CACHE`` or ~/.cache/rarrl-des)."""
+    env = os.environ.get("RARRL_DES_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "rarrl-des"
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Everything that defines a trained policy (its cache key)."""
+
+    kind: str  # "ppo" or "constrained_ppo"
+    variant: str
+    steps: int
+    seed: int
+    history_encoder: str = "pool"
+    cost_limit: float | None = None  # constrained only; None: RARRL's own cost
+    per_second_discount: bool = False
+
+    def key(self, world_hash: str) -> str:
+        d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=1)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def spec_for(pcfg: Any, scn: Any) -> TrainSpec:
+    """The training spec of a scenario's learned-policy entry."""
+    return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
+                     seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
+                     cost_limit=pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None,
+                     per_second_discount=scn.reward.per_second_discount)
+
+
+def cached_checkpoint(scn: Any, spec: TrainSpec) -> Path:
+    """Path of the cached checkpoint for ``spec`` on ``scn``'s nominal world."""
+    nominal = scn.condition_scenarios()[0][1]
+    name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
+    return cache_root() / "checkpoints" / name / "policy.pt"
+
+
+def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PPOConfig:
+    kw = dict(DEFAULT_PPO)
+    kw.update(total_steps=spec.steps, seed=spec.seed, history_encoder=spec.history_encoder,
+              per_second_discount=spec.per_second_discount,
+              constrained=spec.kind == "constrained_ppo", cost_limit=cost_limit)
+    kw.update(overrides)
+    return PPOConfig(**kw)
+
+
+def train_policy(
+    scn: Any,
+    spec: TrainSpec,
+    out_dir: Path,
+    *,
+    progress: Callable[[dict[str, float]], None] | None = None,
+    cost_limit: float | None = None,
+    **ppo_overrides: Any,
+) -> Path:
+    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``learning_curve.png``.
+
+    Written into a temporary folder renamed to ``out_dir`` at the end (atomic). Returns the
+    checkpoint path.
+    """
+    from ..report.figures import plot_lines
+
+    nominal = scn.condition_scenarios()[0][1]
+    limit = cost_limit if cost_limit is not None else (spec.cost_limit or 0.0)
+    cfg = ppo_config(spec, cost_limit=limit, **ppo_overrides)
+    rows: list[dict[str, float]] = []
+
+    def callback(diag: dict[str, float]) -> None:
+        rows.append(dict(diag))
+        if progress is not None:
+            progress(diag)
+
+    def make(i: int):
+        return make_env(nominal, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
+
+    trainer = PPOTrainer(make, cfg, callback=callback)
+    try:
+        policy = trainer.train()
+        env0 = trainer.envs[0]
+    finally:
+        trainer.close()
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        meta = CheckpointMeta.for_policy(
+            policy, obs_features=list(env0.feature_names), policy_kind=spec.kind,
+            scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
+            seed=spec.seed, ppo_config=cfg.to_dict(),
+        )
+        save_checkpoint(tmp / "policy.pt", policy, meta)
+        log = pd.DataFrame(rows)
+        log.to_csv(tmp / "train_log.csv", index=False)
+        if len(log) >= 1:
+            curve = log.melt(id_vars=["global_step"], value_vars=["tsr"], var_name="metric")
+            plot_lines(curve, "global_step", "value", "metric", tmp / "learning_curve.png",
+                       "environment steps", "training TSR (%)", yscale=100.0,
+                       title=f"{spec.kind} ({spec.variant}) on {scn.name}")
+        (tmp / "train_spec.json").write_text(json.dumps(dict(spec.__dict__, cost_limit_used=limit)))
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir / "policy.pt"
+
+
+def final_cost(checkpoint: Path) -> float:
+    """Mean episode cost (kilo-tokens) over the last quarter of a training run's log."""
+    log = pd.read_csv(Path(checkpoint).parent / "train_log.csv")
+    tail = log.tail(max(1, len(log) // 4))
+    c = float(tail["cost_mean"].mean())
+    return c if math.isfinite(c) else 0.0
+
+
+def load_policy(path: Path, scn: Any, variant: str = "full", include_latency: bool | None = None):
+    """Load a checkpoint and check that it fits the scenario's observation and actions."""
+    env = make_env(scn.condition_scenarios()[0][1], variant=variant, include_latency=include_latency)
+    try:
+        return load_checkpoint(path, expected_obs_dim=env.observation_space.shape[0],
+                               expected_obs_features=list(env.feature_names))
+    finally:
+        env.close()
