@@ -68,7 +68,10 @@ def tunable_grid(pcfg: Any) -> list[dict[str, Any]]:
 
 
 def make_decider(pcfg: Any, params: dict[str, Any], scn: Scenario) -> Any:
-    """One decider instance (a fleet gets one per robot) for a policy entry."""
+    """One decider instance (a fleet gets one per robot) for a policy entry.
+
+    ``scn`` is the top-level scenario (learned policies are trained on its nominal world).
+    """
     kind = pcfg.kind
     if kind == "never":
         return NeverDecider(name=pcfg.label)
@@ -110,7 +113,7 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     params = dict(job.params)
     rows = []
     for e in range(job.first_episode, job.first_episode + job.episodes):
-        deciders = [make_decider(pcfg, params, cond_scn) for _ in range(cfg.robots)]
+        deciders = [make_decider(pcfg, params, scn) for _ in range(cfg.robots)]
         for d in deciders:
             d.reset(None)
         world = World(cfg, episode_seed_sequence(job.split, job.seed, e), deciders)
@@ -280,7 +283,7 @@ def trace_episode(
     pcfg = next(p for p in scn.policies if p.label == policy)
     cfg = world_config(cond_scn, variant=getattr(pcfg, "variant", "full"))
     chosen = params if params is not None else tunable_grid(pcfg)[0]
-    deciders = [make_decider(pcfg, chosen, cond_scn) for _ in range(cfg.robots)]
+    deciders = [make_decider(pcfg, chosen, scn) for _ in range(cfg.robots)]
     world = World(cfg, episode_seed_sequence(split, seed, episode), deciders, record_steps=True)
     recs = world.run()
     steps = [s for ag in world.agents for s in (ag.steps or [])]

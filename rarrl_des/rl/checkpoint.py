@@ -15,7 +15,9 @@ import hashlib
 import io
 import json
 import os
+import pickle
 import platform
+import re
 import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
@@ -186,6 +188,10 @@ def _one_line(exc: BaseException, limit: int = 240) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def _fmt(h: HistorySpec | None) -> str:
+    return "none" if h is None else f"(offset={h.offset}, k={h.k}, pair_dim={h.pair_dim})"
+
+
 def _pydantic_summary(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors()[:3]:
@@ -203,7 +209,9 @@ def read_checkpoint_meta(path: str | os.PathLike) -> CheckpointMeta:
     try:
         raw = json.loads(sidecar.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"checkpoint sidecar {sidecar}: not valid JSON ({_one_line(e)})") from e
+        raise CheckpointError(
+            f"checkpoint sidecar {sidecar}: not valid JSON ({_one_line(e)})"
+        ) from e
     if isinstance(raw, dict) and raw.get("format_version", FORMAT_VERSION) != FORMAT_VERSION:
         raise CheckpointError(
             f"checkpoint sidecar {sidecar}: format_version {raw.get('format_version')!r}, "
@@ -212,7 +220,9 @@ def read_checkpoint_meta(path: str | os.PathLike) -> CheckpointMeta:
     try:
         return CheckpointMeta.model_validate(raw)
     except ValidationError as e:
-        raise CheckpointError(f"checkpoint sidecar {sidecar}: invalid ({_pydantic_summary(e)})") from e
+        raise CheckpointError(
+            f"checkpoint sidecar {sidecar}: invalid ({_pydantic_summary(e)})"
+        ) from e
 
 
 def load_checkpoint(
@@ -244,16 +254,20 @@ def load_checkpoint(
         expected = list(expected_obs_features)
         if meta.obs_features != expected:
             diff = next(
-                (i for i, (a, b) in enumerate(zip(meta.obs_features, expected)) if a != b),
+                (
+                    i
+                    for i, (a, b) in enumerate(zip(meta.obs_features, expected, strict=False))
+                    if a != b
+                ),
                 min(len(meta.obs_features), len(expected)),
             )
             got = meta.obs_features[diff] if diff < len(meta.obs_features) else "<end>"
             want = expected[diff] if diff < len(expected) else "<end>"
             raise misfit(f"observation feature {diff} is {got!r}, this scenario has {want!r}")
     if expected_history is not None:
-        want_h = HistorySpec.coerce(expected_history)
-        if meta.network_config().history != want_h:
-            raise misfit(f"history layout {meta.history}, this scenario has {want_h}")
+        have_h, want_h = meta.network_config().history, HistorySpec.coerce(expected_history)
+        if have_h != want_h:
+            raise misfit(f"history layout {_fmt(have_h)}, this scenario has {_fmt(want_h)}")
     if (
         expected_scenario_hash is not None
         and meta.scenario_hash is not None
@@ -272,6 +286,13 @@ def load_checkpoint(
         raise misfit(f"weights do not match the SHA-256 in {sidecar.name} (truncated or replaced)")
     try:
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
+        what = f"it references {found.group(1)}" if found else _one_line(e)
+        raise misfit(
+            f"not a readable weights-only state_dict: refused to unpickle objects other than "
+            f"tensors ({what}); nothing in it was run"
+        ) from e
     except Exception as e:
         raise misfit(f"not a readable weights-only state_dict ({_one_line(e)})") from e
     if not isinstance(state, dict) or not all(

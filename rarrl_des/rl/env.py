@@ -38,7 +38,7 @@ import numpy as np
 import simpy
 from simpy.core import EmptySchedule
 
-from ..sim.reasoning import ACT, N_ACTIONS
+from ..sim.reasoning import N_ACTIONS
 from ..sim.rng import SPLITS
 from ..sim.world import RobotAgent, World, WorldConfig
 
@@ -242,6 +242,8 @@ class OrchestrationEnv(gym.Env):
     def __repr__(self) -> str:
         return (f"OrchestrationEnv(task={self.cfg.task_kind!r}, variant={self.variant!r}, "
                 f"split={self.split!r}, obs_dim={len(self.feature_names)})")
+
+    __str__ = __repr__
 
 
 def episode_stats(env: OrchestrationEnv) -> dict[str, float]:

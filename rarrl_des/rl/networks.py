@@ -259,6 +259,10 @@ class OrchestrationPolicy(nn.Module):
         """Probabilities over the 7 actions for a batch (or one) of numpy observations."""
         o = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         o = o.reshape(-1, self.config.obs_dim)
-        m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(-1, N_ACTIONS)
+        m = (
+            None
+            if mask is None
+            else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(-1, N_ACTIONS)
+        )
         p = self.joint_logits(o, m).exp().numpy()
         return p[0] if np.ndim(obs) == 1 else p

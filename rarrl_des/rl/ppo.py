@@ -482,7 +482,9 @@ class PPOTrainer:
             for t in range(cfg.n_steps):
                 buf.obs[t] = pool.obs
                 buf.masks[t] = pool.masks
-                action, logp, value = policy.act(self._obs_t, self._masks_t, generator=self.torch_gen)
+                action, logp, value = policy.act(
+                    self._obs_t, self._masks_t, generator=self.torch_gen
+                )
                 actions = action.numpy()
                 buf.actions[t] = actions
                 buf.logp[t] = logp.numpy()

@@ -36,9 +36,16 @@ def test_decode_round_trip_and_tables():
     assert A.all_feasible().dtype == bool and A.all_feasible().all()
 
 
-@pytest.mark.parametrize("bad", [lambda: A.action_index(3, 1), lambda: A.action_index(0, 3),
-                                 lambda: A.action_index(("critic",), 1), lambda: A.decode_action(7),
-                                 lambda: A.decode_action(-1)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        lambda: A.action_index(3, 1),
+        lambda: A.action_index(0, 3),
+        lambda: A.action_index(("critic",), 1),
+        lambda: A.decode_action(7),
+        lambda: A.decode_action(-1),
+    ],
+)
 def test_invalid_arguments_raise(bad):
     with pytest.raises(ValueError):
         bad()

@@ -105,7 +105,7 @@ def test_observations_stay_in_declared_bounds(task):
         res = run_episode(env, lambda m, t: random_valid(rng, m), seed=ep)
         for o in res["obs"]:
             assert o.dtype == np.float32 and o.shape == lo.shape
-            assert np.all(o >= lo) and np.all(o <= hi), dict(zip(env.feature_names, o))
+            assert np.all(o >= lo) and np.all(o <= hi), dict(zip(env.feature_names, o, strict=True))
             n += 1
     assert n > 100
 
@@ -134,10 +134,10 @@ def test_same_seed_same_actions_same_everything():
     a, b, c = play(e1, 5), play(e2, 5), play(e1, 5)
     for other in (b, c):
         assert len(a["rewards"]) == len(other["rewards"])
-        for x, y in zip(a["obs"], other["obs"]):
+        for x, y in zip(a["obs"], other["obs"], strict=True):
             np.testing.assert_array_equal(x, y)
         assert a["rewards"] == other["rewards"]
-        for ia, ib in zip(a["infos"], other["infos"]):
+        for ia, ib in zip(a["infos"], other["infos"], strict=True):
             assert ia.keys() == ib.keys()
             for key in ia:
                 if key == "action_mask":
@@ -145,7 +145,19 @@ def test_same_seed_same_actions_same_everything():
                 else:
                     assert ia[key] == ib[key], key
     d = play(e1, 6)
-    assert d["rewards"] != a["rewards"] or not all(np.array_equal(x, y) for x, y in zip(a["obs"], d["obs"]))
+    assert d["rewards"] != a["rewards"] or not all(np.array_equal(x, y) for x, y in zip(a["obs"], d["obs"], strict=False))
+
+
+def test_reset_without_seed_continues_the_seeded_stream():
+    env = make_env(DELIVERY)
+    o1, o2 = env.reset(seed=123)[0], env.reset()[0]
+    o3, o4 = env.reset(seed=123)[0], env.reset()[0]
+    np.testing.assert_array_equal(o1, o3)
+    np.testing.assert_array_equal(o2, o4)
+    env.reset(seed=123)
+    first = env.episode_seed.entropy
+    env.reset()
+    assert env.episode_seed.entropy != first
 
 
 def test_unseeded_resets_follow_the_constructor_seed():
@@ -153,7 +165,7 @@ def test_unseeded_resets_follow_the_constructor_seed():
         return [env.reset()[0] for _ in range(n)] + [env.episode_seed.entropy]
 
     x, y, z = first_obs(make_env(DELIVERY, seed=1)), first_obs(make_env(DELIVERY, seed=1)), first_obs(make_env(DELIVERY, seed=2))
-    assert all(np.array_equal(p, q) for p, q in zip(x, y))
+    assert all(np.array_equal(p, q) for p, q in zip(x, y, strict=True))
     assert x[-1] != z[-1]
 
 
@@ -350,11 +362,17 @@ def test_async_vector_env():
 
 
 def test_sb3_ppo_trains_unmodified():
+    import torch
     from stable_baselines3 import PPO
 
     env = make_env(DELIVERY)
-    model = PPO("MlpPolicy", env, n_steps=256, batch_size=64, seed=0, device="cpu", verbose=0)
-    model.learn(total_timesteps=2048)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny networks: threads only add contention
+    try:
+        model = PPO("MlpPolicy", env, n_steps=256, batch_size=64, seed=0, device="cpu", verbose=0)
+        model.learn(total_timesteps=2048)
+    finally:
+        torch.set_num_threads(threads)
     assert model.num_timesteps >= 2048
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))

@@ -49,14 +49,30 @@ def test_termination_is_zero_and_truncation_bootstraps_with_final_value():
 
 
 def test_truncation_at_the_last_step_ignores_last_value():
-    adv, _ = compute_gae(col([1.0]), col([0.0]), np.array([100.0]), col([0], bool),
-                         col([1], bool), col([2.0]), 0.5, 0.95)
+    adv, _ = compute_gae(
+        col([1.0]),
+        col([0.0]),
+        np.array([100.0]),
+        col([0], bool),
+        col([1], bool),
+        col([2.0]),
+        0.5,
+        0.95,
+    )
     assert adv[0, 0] == pytest.approx(1 + 0.5 * 2.0)
 
 
 def test_terminated_wins_over_truncated():
-    adv, _ = compute_gae(col([1.0]), col([0.0]), np.array([100.0]), col([1], bool),
-                         col([1], bool), col([2.0]), 0.5, 0.95)
+    adv, _ = compute_gae(
+        col([1.0]),
+        col([0.0]),
+        np.array([100.0]),
+        col([1], bool),
+        col([1], bool),
+        col([2.0]),
+        0.5,
+        0.95,
+    )
     assert adv[0, 0] == pytest.approx(1.0)
 
 
@@ -85,8 +101,16 @@ def test_envs_are_independent_columns():
     final, last, gs = rng.normal(size=(T, N)), rng.normal(size=N), rng.uniform(0.8, 1.0, (T, N))
     adv, _ = compute_gae(r, v, last, term, trunc, final, gs, 0.9)
     for j in range(N):
-        a_j, _ = compute_gae(r[:, j:j + 1], v[:, j:j + 1], last[j:j + 1], term[:, j:j + 1],
-                             trunc[:, j:j + 1], final[:, j:j + 1], gs[:, j:j + 1], 0.9)
+        a_j, _ = compute_gae(
+            r[:, j : j + 1],
+            v[:, j : j + 1],
+            last[j : j + 1],
+            term[:, j : j + 1],
+            trunc[:, j : j + 1],
+            final[:, j : j + 1],
+            gs[:, j : j + 1],
+            0.9,
+        )
         np.testing.assert_allclose(adv[:, j], a_j[:, 0], rtol=1e-12)
 
 

@@ -72,8 +72,9 @@ def test_masked_actions_are_never_sampled_and_frequencies_match(policy):
     freq = counts / n
     tol = 4 * np.sqrt(p * (1 - p) / n) + 1e-9
     assert np.all(np.abs(freq - p) <= tol), (freq, p)
-    torch.testing.assert_close(logp, torch.log(torch.as_tensor(p[actions.numpy()])),
-                               atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        logp, torch.log(torch.as_tensor(p[actions.numpy()])), atol=1e-5, rtol=1e-5
+    )
 
 
 def test_deterministic_is_the_feasible_mode(policy):
@@ -175,8 +176,9 @@ def test_history_encoders():
 
 @pytest.mark.parametrize("encoder", ["pool", "gru", "flat"])
 def test_every_encoder_gives_a_working_policy(encoder):
-    p = OrchestrationPolicy(OBS_DIM, history=(2, 3, 2), encoder=encoder, actor_hidden=(32,),
-                            critic_hidden=(32, 32))
+    p = OrchestrationPolicy(
+        OBS_DIM, history=(2, 3, 2), encoder=encoder, actor_hidden=(32,), critic_hidden=(32, 32)
+    )
     assert p.config.history == HIST
     obs = torch.randn(5, OBS_DIM)
     a, logp, v = p.act(obs, torch.ones(5, 7, dtype=torch.bool))

@@ -182,7 +182,7 @@ class StructuredNavigationTask(Task):
         self.pos = move
         self.visits[move] = self.visits.get(move, 0) + 1
         left = self.dist[move[0]][move[1]]
-        self.progress = 1.0 - left / max(1, self.d0)
+        self.progress = max(0.0, 1.0 - left / max(1, self.d0))  # in [0, 1] even when off course
         if left == 0:
             self.done = True
             self.success = True

@@ -1,0 +1,165 @@
+"""Scenario files: every mistake is one line naming the file and the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import SCENARIOS
+from rarrl_des.errors import ScenarioError
+from rarrl_des.scenario import load_scenario, world_config
+
+SHIPPED = sorted(SCENARIOS.glob("*.yaml"))
+BASE = {"task": {"kind": "delivery"}, "policies": [{"kind": "never"}]}
+
+
+def write(tmp_path: Path, data, name: str = "s.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
+    return p
+
+
+def error_of(path: Path, overrides=()) -> str:
+    with pytest.raises(ScenarioError) as e:
+        sc = load_scenario(path, overrides)
+        for _name, cs in sc.condition_scenarios():
+            world_config(cs)
+    msg = str(e.value)
+    assert "\n" not in msg, msg
+    assert msg.startswith(str(path.resolve())) or msg.startswith(str(path)), msg
+    return msg
+
+
+def merged(**sections):
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in BASE.items()}
+    for k, v in sections.items():
+        if isinstance(v, dict) and isinstance(d.get(k), dict):
+            d[k] = {**d[k], **v}
+        else:
+            d[k] = v
+    return d
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_every_shipped_scenario_validates_and_builds(path):
+    scn = load_scenario(path)
+    assert scn.policies and scn.source == path.resolve()
+    for _name, cs in scn.condition_scenarios():
+        for p in cs.policies:
+            cfg = world_config(cs, variant=getattr(p, "variant", "full"))
+            assert cfg.horizon >= 1 and cfg.task_kind == scn.task.kind
+
+
+def test_shipped_scenarios_are_found():
+    names = {p.stem for p in SHIPPED}
+    assert {"runtime_delivery", "budget_shock", "latency_inflation"} <= names
+
+
+@pytest.mark.parametrize("data,field,words", [
+    (merged(task={"kind": "delivery", "p_naw": 0.1}), "task.p_naw", "did you mean 'p_nav'"),
+    (merged(polices=[{"kind": "never"}]), "polices", "did you mean 'policies'"),
+    (merged(llm={"latency": {"infaltion": 1.5}}), "llm.latency.infaltion", "did you mean 'inflation'"),
+    (merged(task={"kind": "delivery", "horizon": "long"}), "task.horizon", "valid integer"),
+    (merged(llm={"concurrency": "two"}), "llm.concurrency", "valid integer"),
+    (merged(task={"kind": "delivery", "p_nav": 1.5}), "task.p_nav", "less than or equal to 1"),
+    (merged(task={"kind": "delivery", "p_fp": -0.1}), "task.p_fp", "greater than or equal to 0"),
+    (merged(reasoning={"eta_planner": 2}), "reasoning.eta_planner", "less than or equal to 1"),
+    (merged(robot={"durations": {"navigate": {"mean_s": -1.0}}}), "robot.durations.navigate.mean_s",
+     "greater than or equal to 0"),
+    (merged(llm={"latency": {"mean_s": 1.0, "p95_s": 0.9}}), "llm.latency", "must be above mean_s"),
+    (merged(llm={"concurrency": 0}), "llm.concurrency", "greater than or equal to 1"),
+    (merged(budget={"tokens": 0}), "budget.tokens", "greater than 0"),
+    (merged(budget={"tokens": -100}), "budget.tokens", "greater than 0"),
+    (merged(budget={"shocks": [{"fraction": 1.5}]}), "budget.shocks[0].fraction", "less than or equal to 1"),
+    (merged(budget={"shocks": [{"fraction": -0.5}]}), "budget.shocks[0].fraction", "greater than or equal to 0"),
+    (merged(task={"kind": "delivery", "horizon": 0}), "task.horizon", "greater than or equal to 1"),
+    (merged(policies=[]), "policies", "at least 1 item"),
+    (merged(policies=[{"kind": "sometimes"}]), "policies[0]", "unknown kind 'sometimes'"),
+    (merged(policies=[{"kind": "never"}, {"kind": "never"}]), "", "duplicate policy names ['never']"),
+    (merged(task={"kind": "cooking"}), "task", "unknown kind 'cooking'"),
+    (merged(task={"kind": "navigation", "legs": [9, 3]}), "task.legs", "low 9 is above high 3"),
+])
+def test_invalid_scenarios_name_the_file_and_the_field(tmp_path, data, field, words):
+    p = write(tmp_path, data)
+    msg = error_of(p)
+    assert words in msg, msg
+    if field:
+        assert f": {field}: " in msg, msg
+
+
+def test_pydantic_union_member_names_do_not_leak_into_the_field(tmp_path):
+    # budget.tokens is a number or a [low, high] pair: the field must read as in the file.
+    msg = error_of(write(tmp_path, merged(budget={"tokens": 0})))
+    assert "constrained" not in msg and ": budget.tokens: " in msg
+
+
+def test_not_yaml_and_not_a_mapping(tmp_path):
+    msg = error_of(write(tmp_path, "task: [1, 2\n"))
+    assert "not valid YAML at line 2" in msg
+    msg = error_of(write(tmp_path, "- 1\n- 2\n"))
+    assert "must be a YAML mapping, got list" in msg
+    msg = error_of(write(tmp_path, ""))
+    assert "must be a YAML mapping, got NoneType" in msg
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "nope.yaml")
+    with pytest.raises(ScenarioError, match="is a directory"):
+        load_scenario(tmp_path)
+
+
+def test_model_level_errors_are_scenario_errors(tmp_path):
+    """What only the latency or token model can check still names the file and the block."""
+    p = write(tmp_path, merged(llm={"latency": {"mean_s": 0.82, "p95_s": 5.0}}))
+    assert ": llm.latency: no lognormal has mean 0.82 and p95 5.0" in error_of(p)
+    p = write(tmp_path, merged(llm={"latency": {"cv_scale": 0}}))
+    assert ": llm.latency: cv_scale must be" in error_of(p)
+    p = write(tmp_path, merged(llm={"tokens": {"mean_total_at_512": 100}}))
+    assert ": llm.tokens: " in error_of(p)
+
+
+# --- --set overrides --------------------------------------------------------------------
+
+
+def test_set_overrides_apply_and_parse_yaml_values():
+    path = SCENARIOS / "budget_shock.yaml"
+    scn = load_scenario(path, ["llm.latency.inflation=1.5", "task.horizon=20",
+                               "budget.tokens=[1000, 2000]", "robot.durations.navigate.mean_s=0.7",
+                               "policies[0].name=no_reasoning"])
+    assert scn.llm.latency.inflation == 1.5 and scn.task.horizon == 20
+    assert scn.budget.token_range() == (1000.0, 2000.0)
+    assert scn.robot.durations["navigate"].mean_s == 0.7
+    assert scn.policies[0].label == "no_reasoning"
+    assert scn.world_hash() != load_scenario(path).world_hash()
+
+
+@pytest.mark.parametrize("override,words", [
+    ("task.p_naw=0.1", "--set: task.p_naw: no key 'p_naw' at task.p_naw (did you mean 'p_nav'?)"),
+    ("nokey.x=1", "--set: nokey.x: no key 'nokey'"),
+    ("policies[9].k=3", "no item [9]"),
+    ("task.horizon=abc", "after --set: task.horizon: Input should be a valid integer"),
+    ("llm.latency.inflation=fast", "after --set: llm.latency.inflation: Input should be a valid number"),
+    ("budget.tokens=-5", "after --set: budget.tokens: Input should be greater than 0"),
+    ("task.horizon", "expected KEY=VALUE"),
+])
+def test_bad_set_overrides(override, words):
+    msg = error_of(SCENARIOS / "budget_shock.yaml", [override])
+    assert words in msg, msg
+
+
+def test_bad_condition_override_names_the_file_and_condition(tmp_path):
+    p = write(tmp_path, merged(conditions=[{"name": "slow", "set": {"llm.latency.inflaton": 2}}]))
+    msg = error_of(p)
+    assert "conditions[slow].set: llm.latency.inflaton" in msg and "did you mean 'inflation'" in msg
+
+
+def test_conditions_override_the_base():
+    scn = load_scenario(SCENARIOS / "budget_shock.yaml")
+    conds = dict(scn.condition_scenarios())
+    assert list(conds) == ["no_shock", "shock"]
+    assert conds["no_shock"].budget.shocks == []
+    assert [(s.fraction, s.window_s) for s in conds["shock"].budget.shocks] == [(0.5, (2.0, 6.0))]
+    assert world_config(conds["shock"]).shocks[0].window_s == (2.0, 6.0)
