@@ -260,7 +260,7 @@ class FaultsCfg(Strict):
     p_transient: Prob = 0.0
     rpm: Pos | None = None
     tpm: Pos | None = None
-    max_retries: Annotated[int, Field(ge=0)] = 3
+    max_retries: Annotated[int, Field(ge=0)] = 2
     backoff_base_s: NonNeg = 0.5
     backoff_factor: Annotated[float, Field(ge=1.0)] = 2.0
     max_backoff_s: NonNeg = 8.0
@@ -270,7 +270,10 @@ class FaultsCfg(Strict):
     @field_validator("outages")
     @classmethod
     def _outages(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
-        return [_range_pair(w, "outage window") for w in v]
+        for lo, hi in v:
+            if not lo < hi:
+                raise ValueError(f"outage window ({lo}, {hi}): start must be before end")
+        return v
 
 
 class LLMCfg(Strict):
@@ -517,23 +520,27 @@ def _split_path(path: str) -> list[str | int]:
 def _set_path(d: dict, path: str, value: Any, where: str = "--set") -> None:
     parts = _split_path(path)
     cur: Any = d
+    fresh = False  # the mapping at this level was null and has just been created
     for i, p in enumerate(parts):
         last = i == len(parts) - 1
         shown = ".".join(str(x) for x in parts[: i + 1])
         if isinstance(p, int):
             if not isinstance(cur, list) or not -len(cur) <= p < len(cur):
                 raise ScenarioError(f"{where}: {path}: there is no item [{p}] at {shown}")
-        elif not isinstance(cur, dict) or (p not in cur and not (isinstance(cur, dict) and _is_open_mapping(parts[:i]))):
-            keys = list(cur) if isinstance(cur, dict) else []
-            hint = difflib.get_close_matches(str(p), keys, n=1)
+        elif not isinstance(cur, dict):
+            raise ScenarioError(f"{where}: {path}: {'.'.join(str(x) for x in parts[:i])} is not a mapping")
+        elif p not in cur and not fresh and not _is_open_mapping(parts[:i]):
+            hint = difflib.get_close_matches(str(p), list(cur), n=1)
             raise ScenarioError(f"{where}: {path}: no key {p!r} at {shown}"
                                 + (f" (did you mean {hint[0]!r}?)" if hint else ""))
         if last:
             cur[p] = value
-        else:
-            if cur[p] is None:
-                cur[p] = {}
-            cur = cur[p]
+            return
+        fresh = False
+        if isinstance(cur, dict) and cur.get(p) is None:
+            cur[p] = {}
+            fresh = True
+        cur = cur[p]
 
 
 def _is_open_mapping(parts: list[str | int]) -> bool:
@@ -677,7 +684,17 @@ def scenario_from_dict(data: dict, source: str | Path | None = None) -> Scenario
 
 
 def world_config(scn: Scenario, variant: str = "full", include_latency: bool | None = None):
-    """The simulation's ``WorldConfig`` for ``scn`` (``variant``: an ablation's switches)."""
+    """The simulation's ``WorldConfig`` for ``scn`` (``variant``: an ablation's switches).
+
+    A parameter combination the simulation refuses is reported as a ``ScenarioError``.
+    """
+    try:
+        return _world_config(scn, variant, include_latency)
+    except ValueError as e:
+        raise ScenarioError(f"{scn.source or '<scenario>'}: {e}") from None
+
+
+def _world_config(scn: Scenario, variant: str, include_latency: bool | None):
     from .sim.endpoint import EndpointFaults, LLMEndpoint
     from .sim.latency import make_latency_model
     from .sim.robot import ActionDurations

@@ -19,6 +19,10 @@ from rarrl_des.sim.reasoning import ACT
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
+#: ``--set`` that keeps a shipped scenario's baselines and drops its learned policies (which
+#: would train PPO on a machine without cached checkpoints).
+BASELINES = ("policies=[{kind: never}, {kind: always}, {kind: fixed, k: [3, 5]},"
+             " {kind: heuristic, threshold: [0.2, 0.4, 0.6, 0.8]}]")
 
 #: Action durations of the tiny world (seconds, exact: cv 0).
 TINY_DURATIONS = {"navigate": 1.0, "inspect": 0.5, "pick": 0.25, "deliver": 1.0,

@@ -6,15 +6,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import SCENARIOS, RandomDecider
+from conftest import BASELINES, SCENARIOS, RandomDecider
 from rarrl_des.experiment import run_scenario
 from rarrl_des.scenario import load_scenario, scenario_from_dict, world_config
 from rarrl_des.sim.rng import episode_seed_sequence
 from rarrl_des.sim.tasks import TASKS
 from rarrl_des.sim.world import World
 
-#: Small but complete: every policy (tuning included), both conditions.
-FAST = ["evaluation.validation_episodes=10", "evaluation.validation_seeds=1"]
+#: Small but complete: every baseline (tuning included), both conditions.
+FAST = [BASELINES, "evaluation.validation_episodes=10", "evaluation.validation_seeds=1"]
 
 
 def episode(cfg, seed, robots=1):

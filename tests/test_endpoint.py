@@ -37,6 +37,9 @@ class FixedTokens:
     def draw(self, role, max_tokens, stream):
         return 100, 50
 
+    def prompt(self, role):
+        return 100
+
     def worst_case(self, role, max_tokens):
         return 100 + max_tokens
 
@@ -46,7 +49,9 @@ class FixedTokens:
 
 def make(env, times, **kw):
     s = EpisodeStreams.from_seed(0)
-    return LLMEndpoint(env, SequenceLatency(times), FixedTokens(), s.llm_latency, s.llm_tokens, **kw)
+    return LLMEndpoint(
+        env, SequenceLatency(times), FixedTokens(), s.llm_latency, s.llm_tokens, **kw
+    )
 
 
 def test_three_requests_one_slot_exact_trace():

@@ -32,6 +32,9 @@ class FixedTokens:
     def draw(self, role, max_tokens, stream):
         return 100, 50
 
+    def prompt(self, role):
+        return 100
+
     def worst_case(self, role, max_tokens):
         return 100 + max_tokens
 
@@ -335,6 +338,25 @@ def test_queued_call_fails_when_its_slot_frees_inside_an_outage():
     assert (second.ok, second.error, second.wait_s, second.latency_s) == (
         False, "outage", 1.5, 1.5,
     )  # fmt: skip
+
+
+def test_worst_case_tokens_cover_retried_prompts():
+    """A call never spends more than ``worst_case_tokens``, so a reservation is safe."""
+    env = simpy.Environment()
+    plain = endpoint(env, None, LognormalLatency(), TokenModel())
+    assert plain.worst_case_tokens("planner", 512) == 632
+    rate_only = EndpointFaults(rpm=10, max_retries=3, jitter="none")
+    assert endpoint(env, rate_only).worst_case_tokens("planner", 512) == 612  # 429s cost 0
+    faults = EndpointFaults(timeout_s=0.9, p_transient=0.3, max_retries=3, jitter="none")
+    ep = endpoint(env, faults, LognormalLatency(), TokenModel(), concurrency=1000)
+    worst = ep.worst_case_tokens("planner", 512)
+    assert worst == 632 + 3 * 120
+    out: list = []
+    calls_every(env, ep, 3000, 0.05, out)
+    env.run()
+    assert max(r.tokens for r in out) <= worst
+    assert max(r.attempts for r in out) == 4
+    assert any(r.ok and r.attempts == 4 for r in out)  # spent three prompts, then succeeded
 
 
 # -- equivalence, determinism, configuration --------------------------------------------

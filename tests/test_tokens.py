@@ -76,6 +76,8 @@ def test_worst_case_is_prompt_plus_cap():
     model = TokenModel({"planner": 150, "verifier": 90})
     assert model.worst_case("planner", 512) == 662
     assert model.worst_case("verifier", 256) == 346
+    assert (model.prompt("planner"), model.prompt("verifier")) == (150, 90)
+    assert UnitCostModel().prompt("planner") == 0
 
 
 def test_completion_cv_controls_spread():

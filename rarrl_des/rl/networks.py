@@ -203,9 +203,8 @@ class OrchestrationPolicy(nn.Module):
         ll = torch.log_softmax(level, dim=-1)
         think_joint = lt[:, 1:2, None] + lr[:, :, None] + ll[:, None, :]  # [B, roles, levels]
         joint = torch.cat((lt[:, :1], think_joint.reshape(-1, N_ROLES * N_LEVELS)), dim=1)
-        if mask is not None:
-            joint = joint.masked_fill(~mask, -math.inf)
-            joint = joint - torch.logsumexp(joint, dim=-1, keepdim=True)
+        if mask is not None:  # renormalise over the feasible actions (ACT always is one)
+            joint = torch.log_softmax(joint.masked_fill(~mask, -math.inf), dim=-1)
         return joint
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
@@ -230,9 +229,20 @@ class OrchestrationPolicy(nn.Module):
         if deterministic:
             action = joint.argmax(dim=-1)
         else:
-            action = torch.multinomial(joint.exp(), 1, generator=generator).squeeze(-1)
+            action = self.sample(joint, generator)
         logp = joint.gather(1, action[:, None]).squeeze(-1)
         return action, logp, self.value(obs)
+
+    @staticmethod
+    def sample(joint: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Gumbel-max sampling from log-probabilities [B, 7]; a masked (-inf) action never wins.
+
+        ``u`` in [0, 1) keeps ``-log(u) > 0``, so the Gumbel noise ``-log(-log(u))`` is finite or
+        -inf (u == 0) and ``joint + noise`` is never NaN. Faster than ``torch.multinomial``
+        for small batches, which validates its input on every call.
+        """
+        u = torch.rand(joint.shape, generator=generator, dtype=joint.dtype)
+        return (joint - torch.log(-torch.log(u))).argmax(dim=-1)
 
     def evaluate_actions(
         self, obs: torch.Tensor, mask: torch.Tensor | None, actions: torch.Tensor
@@ -252,7 +262,7 @@ class OrchestrationPolicy(nn.Module):
         joint = self.joint_logits(o, m)
         if deterministic:
             return int(joint.argmax(dim=-1).item())
-        return int(torch.multinomial(joint.exp(), 1).item())
+        return int(self.sample(joint).item())
 
     @torch.inference_mode()
     def action_probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

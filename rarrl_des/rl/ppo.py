@@ -29,12 +29,38 @@ from rarrl_des.rl.actions import ACT, N_ACTIONS
 from rarrl_des.rl.networks import ENCODERS, HistorySpec, OrchestrationPolicy
 
 
+#: The diagnostics of one update (the keys of ``callback(diag)``, the columns of a training log).
+#: Episode statistics are over the episodes that finished during that update's rollout (NaN
+#: if none did); losses are means over the update's minibatches.
+DIAGNOSTICS: dict[str, str] = {
+    "global_step": "environment steps collected so far (all envs)",
+    "update": "index of this update, from 1",
+    "episodes": "episodes finished so far (all envs)",
+    "return_mean": "mean undiscounted episode return (the env's reward, not r - lambda * cost)",
+    "tsr": "task success rate: mean of info['episode']['success']",
+    "tokens_mean": "mean tokens per episode",
+    "cost_mean": "mean reasoning cost per episode (info['episode']['cost'])",
+    "ep_len_mean": "mean decision steps per episode",
+    "policy_loss": "clipped surrogate loss",
+    "value_loss": "(clipped) value loss, 0.5 * squared error",
+    "entropy": "entropy of the masked 7-action distribution",
+    "approx_kl": "KL(old || new) estimate, (ratio - 1) - log ratio, over the last epoch run",
+    "clipfrac": "fraction of samples whose ratio left [1 - clip, 1 + clip]",
+    "explained_variance": "1 - Var[returns - values] / Var[returns] of the rollout",
+    "lr": "learning rate used in this update",
+    "sps": "environment steps per second of wall-clock time since train() started",
+    "lagrange_lambda": "(constrained) Lagrange multiplier after this update's dual step",
+    "ep_cost_mean": "(constrained) E[C] used by the dual step (the last known if none finished)",
+}
+
+
 @dataclass
 class PPOConfig:
     """Hyperparameters of PPO and constrained PPO (defaults: the paper / CleanRL)."""
 
     total_steps: int = 200_000
-    """Environment steps to collect in total, summed over all envs."""
+    """Environment steps to collect in total, summed over all envs (rounded down to whole
+    updates of ``num_envs * n_steps``; at least one update)."""
     num_envs: int = 8
     """Environments stepped in-process, in lockstep (one batched forward per step)."""
     n_steps: int = 128
@@ -80,7 +106,8 @@ class PPOConfig:
     seed: int = 0
     """Seeds network init, action sampling, minibatch shuffles and every env episode seed."""
     torch_threads: int = 1
-    """torch intra-op threads during ``train()`` (restored afterwards); 1 is fastest here."""
+    """torch intra-op threads for the update phase of ``train()`` (restored afterwards). The
+    rollout's forward passes (batches of ``num_envs`` rows) always run on one thread."""
     constrained: bool = False
     """Lagrangian constrained PPO on the expected episode reasoning cost (info["cost"])."""
     cost_limit: float = 0.0
@@ -409,7 +436,7 @@ class PPOTrainer:
     ``make_env(i)`` builds env ``i`` of the pool. ``history`` (a ``HistorySpec``) says where the
     history slice lies in the observation; if None, the env's ``history_spec`` or
     ``history_slice`` attribute is used when it has one (``env_history_spec``). ``callback(diag)`` is called after every update with the diagnostics
-    dict (keys: ``diag_keys``); returning False stops training.
+    dict (keys: ``diag_keys``, described in ``DIAGNOSTICS``); returning False stops training.
     """
 
     def __init__(
@@ -554,7 +581,11 @@ class PPOTrainer:
     # -- loop -----------------------------------------------------------------------------------
 
     def train_one_update(self) -> dict[str, float]:
-        """Rollout, (dual update), advantages, PPO update; the diagnostics dict."""
+        """Rollout, (dual update), advantages, PPO update; the diagnostics dict.
+
+        Sets torch's thread count (1 for the rollout, ``torch_threads`` for the update);
+        ``train()`` restores the caller's afterwards.
+        """
         cfg = self.config
         self.update_idx += 1
         lr = cfg.lr
@@ -563,7 +594,9 @@ class PPOTrainer:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
+        torch.set_num_threads(1)  # batches of num_envs rows: threads only add overhead
         episodes = self.collect_rollout()
+        torch.set_num_threads(cfg.torch_threads)
         costs = [e.cost for e in episodes]
         if cfg.constrained:
             if costs:
@@ -598,7 +631,6 @@ class PPOTrainer:
     def train(self) -> OrchestrationPolicy:
         """Run ``num_updates`` updates (or until the callback returns False); the policy."""
         threads = torch.get_num_threads()
-        torch.set_num_threads(self.config.torch_threads)
         self._t0 = time.perf_counter()
         try:
             self.policy.train()

@@ -18,13 +18,18 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Generator
 from dataclasses import dataclass, field
+from typing import Any
 
 import simpy
 
 from rarrl_des.sim.latency import LatencyModel
 from rarrl_des.sim.rng import BlockStream
 from rarrl_des.sim.tokens import TokenCostModel
+
+#: What ``LLMEndpoint.call`` returns: a SimPy process body whose value is the result.
+CallGenerator = Generator[simpy.Event, Any, "CallResult"]
 
 ERRORS = ("timeout", "transient", "rate_limited", "outage")
 JITTERS = ("none", "full", "equal")
@@ -55,7 +60,7 @@ class CallResult:
     backoff_s: float = 0.0
 
 
-@dataclass
+@dataclass(frozen=True)
 class EndpointFaults:
     """Fault model of the endpoint; every fault is off by default.
 
@@ -93,7 +98,7 @@ class EndpointFaults:
     factor: float = 2.0
     max_backoff_s: float = 8.0
     jitter: str = "full"
-    outages: list[tuple[float, float]] = field(default_factory=list)
+    outages: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.timeout_s is not None and not self.timeout_s > 0.0:
@@ -116,11 +121,11 @@ class EndpointFaults:
             raise ValueError("backoff needs base_s >= 0, factor >= 1 and max_backoff_s >= 0")
         if self.jitter not in JITTERS:
             raise ValueError(f"jitter must be one of {list(JITTERS)}, got {self.jitter!r}")
-        windows = sorted((float(a), float(b)) for a, b in self.outages)
+        windows = tuple(sorted((float(a), float(b)) for a, b in self.outages))
         for a, b in windows:
             if not b > a:
                 raise ValueError(f"outage window ({a}, {b}) must have end > start")
-        self.outages = windows
+        object.__setattr__(self, "outages", windows)  # any sequence of pairs, kept sorted
 
     @property
     def needs_stream(self) -> bool:
@@ -357,8 +362,18 @@ class LLMEndpoint:
         return self._resource.count
 
     def worst_case_tokens(self, role: str, max_tokens: int) -> int:
-        """Most tokens one attempt of this call can spend (the token model's worst case)."""
-        return self.tokens.worst_case(role, max_tokens)
+        """Most tokens one call can spend, retries included.
+
+        Without faults this is the token model's worst case (prompt + ``max_tokens``). With
+        faults that can fail an attempt after the model read its prompt (timeouts, transient
+        errors) and retries, each failed attempt adds one prompt: ``worst_case +
+        max_retries * prompt``. Reserving this much keeps a budget from going negative.
+        """
+        worst = self.tokens.worst_case(role, max_tokens)
+        f = self.faults
+        if f is not None and f.max_retries and (f.timeout_s is not None or f.p_transient > 0.0):
+            worst += f.max_retries * self.tokens.prompt(role)
+        return worst
 
     def _busy(self, now: float, delta: int) -> None:
         self._busy_area += self._n_busy * (now - self._busy_t)
@@ -386,7 +401,7 @@ class LLMEndpoint:
 
     # -- calls --------------------------------------------------------------------------
 
-    def call(self, role: str, max_tokens: int, priority: int = 0):
+    def call(self, role: str, max_tokens: int, priority: int = 0) -> CallGenerator:
         """Generator of one call: ``result = yield from endpoint.call(role, max_tokens)``.
 
         Also usable as ``env.process(endpoint.call(...))``; the process value is the
@@ -396,7 +411,7 @@ class LLMEndpoint:
             return self._call_plain(role, max_tokens, priority)
         return self._call_faulty(role, max_tokens, priority)
 
-    def _call_plain(self, role: str, max_tokens: int, priority: int):
+    def _call_plain(self, role: str, max_tokens: int, priority: int) -> CallGenerator:
         env = self.env
         t0 = env.now
         res = self._resource
@@ -405,12 +420,17 @@ class LLMEndpoint:
             start = env.now
             prompt, completion = self.tokens.draw(role, max_tokens, self.token_stream)
             service = self.latency.sample(self.latency_stream, completion)
-            self._busy(start, 1)
+            # Busy-time integral, inlined (see _busy): this is the hot path.
+            self._busy_area += self._n_busy * (start - self._busy_t)
+            self._busy_t = start
+            self._n_busy += 1
             try:
                 yield env.timeout(service)
             finally:
-                self._busy(env.now, -1)
-        end = env.now
+                end = env.now
+                self._busy_area += self._n_busy * (end - self._busy_t)
+                self._busy_t = end
+                self._n_busy -= 1
         r = CallResult(
             role, max_tokens, True, t0, start - t0, service, end - t0,
             prompt, completion, prompt + completion,
@@ -426,7 +446,7 @@ class LLMEndpoint:
                 return True
         return False
 
-    def _call_faulty(self, role: str, max_tokens: int, priority: int):
+    def _call_faulty(self, role: str, max_tokens: int, priority: int) -> CallGenerator:
         env = self.env
         f: EndpointFaults = self.faults  # type: ignore[assignment]
         res = self._resource
@@ -434,6 +454,7 @@ class LLMEndpoint:
         wait = service = backoff = 0.0
         prompt_spent = completion = 0
         attempt = 0
+        # What the token bucket counts per attempt: prompt + max_tokens.
         worst = self.tokens.worst_case(role, max_tokens) if self._limiters else 0
         while True:
             error = None

@@ -24,6 +24,8 @@ class TokenCostModel(Protocol):
 
     def draw(self, role: str, max_tokens: int, stream: BlockStream) -> tuple[int, int]: ...
 
+    def prompt(self, role: str) -> int: ...
+
     def worst_case(self, role: str, max_tokens: int) -> int: ...
 
     def mean_total(self, role: str, max_tokens: int) -> float: ...
@@ -115,6 +117,10 @@ class TokenModel:
         c = int(x + 0.5)
         return prompt, c if c >= 1 else 1
 
+    def prompt(self, role: str) -> int:
+        """Prompt tokens of a call of this role (spent even by an attempt that fails)."""
+        return self._prompt(role)
+
     def worst_case(self, role: str, max_tokens: int) -> int:
         """Most tokens a call can use: prompt + ``max_tokens``."""
         return self._prompt(role) + int(max_tokens)
@@ -185,6 +191,10 @@ class UnitCostModel:
         """``(0, tokens)`` of one call."""
         lo, width = self._range(role, max_tokens)
         return 0, int((lo + width * stream.random()) * self.tokens_per_unit + 0.5)
+
+    def prompt(self, role: str) -> int:
+        """Always 0: the whole unit cost is reported as completion."""
+        return 0
 
     def worst_case(self, role: str, max_tokens: int) -> int:
         lo, width = self._range(role, max_tokens)

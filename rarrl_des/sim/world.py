@@ -174,15 +174,19 @@ class RobotAgent:
         self.repeated = False
         self.step_index = 0
         # Worst-case token cost of each THINK action (constant for the episode).
-        # With retries, every attempt may spend its prompt: bound the call by all attempts.
+        # With retries, a failed attempt may spend its prompt (never a completion): bound a
+        # call by ``worst + retries * prompt``, the prompt being ``worst - max_tokens``.
         faults = getattr(endpoint, "faults", None)
-        attempts = 1 + (faults.max_retries if faults is not None else 0)
+        retries = faults.max_retries if faults is not None else 0
         self.worst_case = [0.0] * N_ACTIONS
         for a in range(1, N_ACTIONS):
             _, r, lv = decode_action(a)
             mt = LEVEL_MAX_TOKENS[lv]
-            self.worst_case[a] = float(attempts * sum(endpoint.worst_case_tokens(role, mt)
-                                                    for role in ROLE_SETS[r]))
+            total = 0.0
+            for role in ROLE_SETS[r]:
+                worst = endpoint.worst_case_tokens(role, mt)
+                total += worst + retries * max(0, worst - mt)
+            self.worst_case[a] = total
         self.allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
         self.allowed[ACT] = True
         self.ctx = DecisionContext()

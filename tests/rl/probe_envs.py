@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from rarrl_des.rl.actions import ACT, N_ACTIONS
+from rarrl_des.rl.ppo import PPOConfig
 
 
 class ProbeEnv(gym.Env):
@@ -160,3 +161,19 @@ ALL_PROBES = (
     ActionDependentRewardEnv,
     CostlyThinkingEnv,
 )
+
+
+def small_config(**overrides) -> PPOConfig:
+    """A PPO config sized for the probe envs (about a second on one core); defaults elsewhere."""
+    kw = dict(
+        total_steps=4 * 32 * 20,
+        num_envs=4,
+        n_steps=32,
+        minibatch_size=64,
+        actor_hidden=(64, 64),
+        critic_hidden=(64, 64),
+        lr=1e-3,
+        seed=0,
+    )
+    kw.update(overrides)
+    return PPOConfig(**kw)

@@ -6,8 +6,7 @@ import torch
 
 from rarrl_des.rl.ppo import PPOTrainer
 
-from .conftest import small_config
-from .probe_envs import CostlyThinkingEnv
+from .probe_envs import CostlyThinkingEnv, small_config
 
 
 def run(seed: int, **overrides):

@@ -7,8 +7,7 @@ import pytest
 
 from rarrl_des.rl.ppo import PPOTrainer, compute_gae, lagrange_update
 
-from .conftest import small_config
-from .probe_envs import CostlyThinkingEnv, TruncatedEnv
+from .probe_envs import CostlyThinkingEnv, TruncatedEnv, small_config
 
 
 def test_dual_update_arithmetic():
@@ -66,6 +65,7 @@ def test_multiplier_follows_the_mean_episode_cost_of_each_rollout():
     lam = [0.5, 0.5 + 0.5, 1.0 + 0.5, 1.5 + 0.5]
     np.testing.assert_allclose([d["lagrange_lambda"] for d in diags], lam)
     assert np.isnan(diags[0]["ep_cost_mean"]) and diags[3]["ep_cost_mean"] == 6.0
+    assert list(diags[0])[-2:] == ["lagrange_lambda", "ep_cost_mean"]
     assert np.isnan(diags[3]["cost_mean"])  # no episode finished in that rollout
 
 

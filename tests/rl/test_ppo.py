@@ -10,9 +10,15 @@ import pytest
 import torch
 
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
-from rarrl_des.rl.ppo import PPOConfig, PPOTrainer, compute_gae, env_history_spec, ppo_loss
+from rarrl_des.rl.ppo import (
+    DIAGNOSTICS,
+    PPOConfig,
+    PPOTrainer,
+    compute_gae,
+    env_history_spec,
+    ppo_loss,
+)
 
-from .conftest import small_config
 from .probe_envs import (
     ActionDependentRewardEnv,
     ConstantRewardEnv,
@@ -20,6 +26,7 @@ from .probe_envs import (
     ObsDependentRewardEnv,
     TruncatedEnv,
     TwoStepEnv,
+    small_config,
 )
 
 
@@ -102,6 +109,7 @@ def test_diagnostics_and_callback():
     assert policy is trainer.policy and not policy.training
     assert [d["update"] for d in diags] == [1, 2, 3, 4, 5]
     assert list(diags[0]) == list(trainer.diag_keys)
+    assert set(trainer.diag_keys) <= set(DIAGNOSTICS)  # every key is documented
     assert "lagrange_lambda" not in trainer.diag_keys
     d = diags[-1]
     assert d["global_step"] == 5 * cfg.batch_size and d["episodes"] == 5 * cfg.batch_size

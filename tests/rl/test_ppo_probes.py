@@ -10,7 +10,6 @@ import torch
 
 from rarrl_des.rl.ppo import PPOTrainer
 
-from .conftest import small_config
 from .probe_envs import (
     ALL_PROBES,
     ActionDependentRewardEnv,
@@ -18,6 +17,7 @@ from .probe_envs import (
     ObsDependentRewardEnv,
     TruncatedEnv,
     TwoStepEnv,
+    small_config,
 )
 
 

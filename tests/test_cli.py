@@ -1,0 +1,130 @@
+"""The command line, as a user runs it (a subprocess of ``rarrl_des.cli.main``)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from conftest import BASELINES, ROOT, SCENARIOS
+
+SHOCK = str(SCENARIOS / "budget_shock.yaml")
+FAST = ["--set", BASELINES, "--set", "evaluation.validation_episodes=10"]
+
+
+def cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    env.pop("CI", None)
+    return subprocess.run([sys.executable, "-m", "rarrl_des.cli", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=env, timeout=timeout)
+
+
+def one_line_error(r: subprocess.CompletedProcess) -> str:
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+def test_validate_ok():
+    r = cli("validate", SHOCK)
+    assert r.returncode == 0, r.stderr
+    assert "ok (delivery; policies: never, always" in r.stdout
+    assert "conditions: no_shock, shock" in r.stdout
+
+
+def test_validate_error_is_one_line_with_exit_code_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("task: {kind: delivery, p_naw: 0.1}\npolicies: [{kind: never}]\n")
+    line = one_line_error(cli("validate", str(bad)))
+    assert str(bad) in line and "task.p_naw: unknown key (did you mean 'p_nav'?)" in line
+
+
+def test_validate_error_traceback_with_debug(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- not a mapping\n")
+    r = cli("--debug", "validate", str(bad))
+    assert r.returncode != 0
+    assert "Traceback" in r.stderr and "ScenarioError" in r.stderr
+
+
+def test_validate_bad_set_and_missing_file(tmp_path):
+    line = one_line_error(cli("validate", SHOCK, "--set", "llm.latency.inflaton=2"))
+    assert "budget_shock.yaml" in line and "did you mean 'inflation'" in line
+    line = one_line_error(cli("validate", SHOCK, "--set", "llm.latency.inflation=fast"))
+    assert "llm.latency.inflation" in line
+    line = one_line_error(cli("validate", str(tmp_path / "nope.yaml")))
+    assert "no such scenario file" in line
+
+
+@pytest.mark.slow
+def test_run_writes_a_run_directory_and_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "run"
+    r = cli("run", SHOCK, "--seeds", "1", "--episodes", "5", "--out", str(out), *FAST)
+    assert r.returncode == 0, r.stderr
+    for name in ("summary.csv", "episodes.parquet", "report.md", "scenario.resolved.yaml"):
+        assert (out / name).is_file(), name
+    assert list(out.glob("*.png"))
+    summary = pd.read_csv(out / "summary.csv")
+    assert set(summary["condition"]) == {"no_shock", "shock"}
+    assert set(summary["policy"]) == {"never", "always", "fixed", "heuristic"}
+    assert (summary["n_episodes"] == 5).all() and (summary["n_seeds"] == 1).all()
+    for col in ("policy", "condition", "n_episodes", "n_seeds", "tsr", "tsr_std", "tsr_se", "el",
+                "time_s", "llm_time_s", "llm_wait_s", "tokens", "rf", "ri", "re"):
+        assert col in summary.columns, col
+    assert len(pd.read_parquet(out / "episodes.parquet")) == 40
+    assert not list(tmp_path.glob(".run.*"))  # no temporary folder left behind
+    before = (out / "summary.csv").stat().st_mtime_ns
+
+    line = one_line_error(cli("run", SHOCK, "--seeds", "1", "--episodes", "5", "--out", str(out), *FAST))
+    assert "already exists" in line and "--overwrite" in line
+    assert (out / "summary.csv").stat().st_mtime_ns == before
+
+    r = cli("run", SHOCK, "--seeds", "1", "--episodes", "3", "--out", str(out), "--overwrite", *FAST)
+    assert r.returncode == 0, r.stderr
+    assert (pd.read_csv(out / "summary.csv")["n_episodes"] == 3).all()
+
+
+def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
+    from rarrl_des.errors import UserError
+    from rarrl_des.experiment import run_scenario
+    from rarrl_des.scenario import load_scenario
+
+    (tmp_path / "run").mkdir()
+    started = []
+    with pytest.raises(UserError, match="already exists"):
+        run_scenario(load_scenario(SHOCK, [BASELINES]), tmp_path / "run", seeds=1, episodes=2,
+                     progress=lambda desc, total: started.append(desc))
+    assert started == []
+
+
+def test_trace_prints_the_steps():
+    r = cli("trace", SHOCK, "--policy", "never", *FAST[:2])
+    assert r.returncode == 0, r.stderr
+    steps = [ln for ln in r.stdout.splitlines() if " step " in ln]
+    assert steps and all(" ACT " in ln for ln in steps)
+    assert "  step  1  robot 0" in steps[0] and steps[0].lstrip().startswith("t=   0.00-")
+    assert any(ln.startswith("robot 0: ") for ln in r.stdout.splitlines())
+    again = cli("trace", SHOCK, "--policy", "never", *FAST[:2])
+    assert again.stdout == r.stdout  # the same episode, the same log
+
+
+def test_trace_unknown_policy_is_a_user_error():
+    line = one_line_error(cli("trace", SHOCK, "--policy", "nope", *FAST[:2]))
+    assert "unknown policy 'nope'" in line
+
+
+@pytest.mark.xfail(strict=True, reason="cli.main prints error text as rich markup: '[slow]' "
+                   "is swallowed as a style tag (bug reported to the lead; cli.py is theirs)")
+def test_error_text_is_printed_verbatim(tmp_path):
+    bad = tmp_path / "c.yaml"
+    bad.write_text("task: {kind: delivery}\npolicies: [{kind: never}]\n"
+                   "conditions: [{name: slow, set: {llm.latency.inflaton: 2}}]\n")
+    line = one_line_error(cli("validate", str(bad)))
+    assert "conditions[slow].set: llm.latency.inflaton" in line
