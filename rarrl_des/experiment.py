@@ -94,14 +94,17 @@ def describe_params(params: dict[str, Any]) -> str:
 
 # --- running ----------------------------------------------------------------------------
 
+# The condition scenarios of the scenario last run in this process. Keyed by identity and
+# holding the scenario itself: an ``id()`` key alone could be reused by a later scenario
+# once the first is freed (and would then hand out the wrong conditions), and would grow.
 _WORKER_CACHE: dict[str, Any] = {}
 
 
 def _condition_map(scn: Scenario) -> dict[str, Scenario]:
-    key = f"conds:{id(scn)}"
-    if key not in _WORKER_CACHE:
-        _WORKER_CACHE[key] = dict(scn.condition_scenarios())
-    return _WORKER_CACHE[key]
+    cached = _WORKER_CACHE.get("conds")
+    if cached is None or cached[0] is not scn:
+        cached = _WORKER_CACHE["conds"] = (scn, dict(scn.condition_scenarios()))
+    return cached[1]
 
 
 def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:

@@ -46,6 +46,17 @@ def summarize_group(g: pd.DataFrame) -> dict:
     budget = g["budget_total"].to_numpy(dtype=float)
     row["re"] = float(np.mean(success / (1.0 + tokens / budget)))
     row["return"] = float(g["return_"].mean())
+    if "fleet_robots" in g and g["fleet_robots"].max() > 1:
+        # Fleet figures, per episode then averaged: an episode is one world of N robots.
+        ep = g.groupby(["seed", "episode"]).agg(
+            successes=("success", "sum"), makespan=("makespan_s", "first"),
+            util=("endpoint_utilization", "first"), p50=("wait_p50_s", "first"),
+            p95=("wait_p95_s", "first"))
+        row["fleet_robots"] = int(g["fleet_robots"].max())
+        row["throughput_per_h"] = float((3600.0 * ep["successes"] / ep["makespan"]).mean())
+        row["utilization"] = float(ep["util"].mean())
+        row["wait_p50_s"] = float(ep["p50"].mean())
+        row["wait_p95_s"] = float(ep["p95"].mean())
     if g["shock_time_s"].notna().any():
         row["ri_before_shock"] = float(g["ri_before_shock"].mean())
         row["ri_after_shock"] = float(g["ri_after_shock"].mean())

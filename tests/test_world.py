@@ -218,10 +218,10 @@ def test_with_eta_zero_thinking_changes_no_outcome(kind):
 def test_verifier_cuts_pick_failures_by_alpha_end_to_end():
     """P_fail_think = (1 - eta * g(c) * u) * P_fail_exec, measured through the World.
 
-    Pick stage: u = u_pick = 0.8 exactly (uncertainty_blend 0), p_manip 0.5, difficulty 1,
+    Pick stage: u = u_pick = 0.8 exactly (uncertainty_blend 0), p_manip 0.9, difficulty 1,
     grasps are retried (p_break 0). A decider verifies at every pick (level c), else acts.
     """
-    task = {**SURE_DELIVERY, "p_manip": 0.5, "p_break": 0.0, "u_pick": 0.8}
+    task = {**SURE_DELIVERY, "p_manip": 0.9, "p_break": 0.0, "u_pick": 0.8, "horizon": 400}
     cfg = tiny_config(task, latency_s=None, reasoning={"uncertainty_blend": 0.0,
                                                        "eta_verifier": 0.9, "g1": 0.6})
 
@@ -237,7 +237,7 @@ def test_verifier_cuts_pick_failures_by_alpha_end_to_end():
         def decide(self, ctx):
             return self.action if (self.action and ctx.stage_name == "pick") else ACT
 
-    n = 1500
+    n = 1200
     for action, alpha in ((ACT, 0.0), (VERIFY1, 0.9 * 0.6 * 0.8), (VERIFY2, 0.9 * 1.0 * 0.8)):
         fails = picks = 0
         for seed in range(n):
@@ -245,7 +245,28 @@ def test_verifier_cuts_pick_failures_by_alpha_end_to_end():
             assert rec.success  # every other step is sure; the grasp is retried until it holds
             fails += rec.failures
             picks += rec.failures + 1
-        p = (1.0 - alpha) * 0.5
+        p = (1.0 - alpha) * 0.9
         p_hat = fails / picks
         se = np.sqrt(p * (1 - p) / picks)
         assert abs(p_hat - p) < 4 * se, (action, p_hat, p, se)
+
+
+def test_uncertainty_blends_the_stage_with_recent_failures():
+    """u = 1 - (1 - u_stage) * (1 - blend * failures among the last k steps / k)."""
+    task = {"kind": "delivery", "regions": 3, "p_manip": 0.6, "p_break": 0.0, "p_nav": 0.4,
+            "horizon": 40, "u_pick": 0.7, "u_deliver": 0.2, "u_search_floor": 0.3}
+    cfg = tiny_config(task, reasoning={"uncertainty_blend": 0.6}, observation={"history_k": 4})
+    u_stage = {"inspect": 1.0, "pick": 0.7, "deliver": 0.2}
+    checked = 0
+    for seed in range(10):
+        world, _ = run(cfg, RandomDecider(seed), seed)
+        steps = world.agents[0].steps
+        for i, s in enumerate(steps):
+            fails = sum(x.failed for x in steps[max(0, i - 4):i])
+            if s.stage in u_stage:
+                expected = 1 - (1 - u_stage[s.stage]) * (1 - 0.6 * fails / 4)
+                assert s.u == pytest.approx(expected, abs=1e-12), (seed, i)
+                checked += 1
+            else:  # search: max(floor, belief entropy), then blended
+                assert s.u >= 1 - (1 - 0.3) * (1 - 0.6 * fails / 4) - 1e-12
+    assert checked > 50

@@ -94,10 +94,14 @@ def layer_init(layer: nn.Linear, gain: float) -> nn.Linear:
 
 
 def mlp(in_dim: int, hidden: Sequence[int]) -> nn.Sequential:
-    """Hidden layers with ReLU, orthogonal init with gain sqrt(2)."""
+    """Hidden layers with ReLU, orthogonal init with gain sqrt(2).
+
+    ReLU works in place on the Linear output (autograd keeps what it needs: the layer input
+    for the Linear, the ReLU output for the ReLU), saving one allocation per layer.
+    """
     layers: list[nn.Module] = []
     for h in hidden:
-        layers += [layer_init(nn.Linear(in_dim, h), math.sqrt(2)), nn.ReLU()]
+        layers += [layer_init(nn.Linear(in_dim, h), math.sqrt(2)), nn.ReLU(inplace=True)]
         in_dim = h
     return nn.Sequential(*layers)
 
@@ -206,6 +210,12 @@ class OrchestrationPolicy(nn.Module):
         if mask is not None:  # renormalise over the feasible actions (ACT always is one)
             joint = torch.log_softmax(joint.masked_fill(~mask, -math.inf), dim=-1)
         return joint
+
+    def forward(
+        self, obs: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(joint_logits [B, 7], value [B])``."""
+        return self.joint_logits(obs, mask), self.value(obs)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """State value, shape [B]."""

@@ -37,6 +37,12 @@ class EpisodeRecord:
     ri_before_shock: int = 0
     steps_after_shock: int = 0
     ri_after_shock: int = 0
+    # Fleet-level figures of the episode (the same in every robot's row; one robot: its own).
+    fleet_robots: int = 1
+    makespan_s: float = 0.0  # until the last robot finished
+    endpoint_utilization: float = 0.0  # busy slot-seconds / (concurrency * makespan)
+    wait_p50_s: float = math.nan  # queue wait quantiles over the episode's calls
+    wait_p95_s: float = math.nan
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -422,4 +422,16 @@ class World:
     def run(self) -> list[EpisodeRecord]:
         """Run to the end of the episode (every robot finished)."""
         self.env.run(until=self.done)
-        return [ag.rec for ag in self.agents]
+        recs = [ag.rec for ag in self.agents]
+        ep = self.endpoint
+        stats = ep.stats
+        util = ep.utilization()
+        p50 = stats.wait_quantile(0.5) if stats.n_calls else math.nan
+        p95 = stats.wait_quantile(0.95) if stats.n_calls else math.nan
+        for rec in recs:
+            rec.fleet_robots = len(recs)
+            rec.makespan_s = self.env.now
+            rec.endpoint_utilization = util
+            rec.wait_p50_s = p50
+            rec.wait_p95_s = p95
+        return recs

@@ -70,6 +70,8 @@ class ProbeEnv(gym.Env):
             info["episode"] = {
                 "return": self._ret,
                 "length": self.t,
+                "r": self._ret,  # the keys SB3's logger reads
+                "l": self.t,
                 "success": float(terminated),
                 "tokens": self._tokens,
                 "cost": self._cost,
