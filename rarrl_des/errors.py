@@ -19,3 +19,13 @@ class DataFileError(UserError):
 
 class CheckpointError(UserError):
     """A checkpoint that is missing, corrupt, or does not fit the scenario."""
+
+
+class EpisodeError(Exception):
+    """An episode raised an unexpected exception (a bug, not a user mistake).
+
+    Its one-line message names the scenario, policy, condition, split, seed and episode, so the
+    episode can be replayed with ``rarrl-des trace``; the CLI exits with code 1.
+    """
+
+    exit_code = 1

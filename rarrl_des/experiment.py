@@ -5,29 +5,45 @@ split ``test`` has the same task instance and luck for every policy and every co
 Tunable baselines (a list of ``k`` or ``threshold``) are tuned on ``validation`` seeds, on
 the first (nominal) condition, by mean episode return, and then kept fixed across conditions
 (as a deployed heuristic would be). Every reported number comes from ``test`` seeds.
+
+Long runs stay bounded in memory: episodes run in jobs of at most ``MAX_JOB_EPISODES``; with a
+run directory each job's records go straight to a parquet part in the temporary run folder,
+the parts are combined into ``episodes.parquet`` at the end (one row group at a time) and the
+summary reads back only the columns it needs. The run directory is all-or-nothing: any error
+or Ctrl-C removes the temporary folder (``rundir.py``).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from .errors import CheckpointError, EpisodeError, UserError
 from .policies.baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
 from .scenario import Scenario, world_config
 from .sim.reasoning import ACTION_NAMES
+from .sim.records import EpisodeRecord
 from .sim.rng import episode_seed_sequence
 from .sim.world import World
 
 ProgressFn = Callable[[int], None]
+
+#: Most episodes in one job. A job's records are held in memory until they are written (or
+#: returned by a worker), so this bounds a run's memory whatever its size. Results do not
+#: depend on it: every episode draws from its own seed (common random numbers).
+MAX_JOB_EPISODES = 1000
+#: Episode columns the summary never reads (left out when it reads the records back).
+_NOT_SUMMARIZED = ("params", "split")
 
 
 @dataclass(frozen=True)
@@ -43,14 +59,39 @@ class Job:
     first_episode: int = 0
 
 
-@dataclass
 class Results:
-    """What a run produces: per-episode records and the summary table."""
+    """What a run produces: per-episode records and the summary table.
 
-    summary: pd.DataFrame
-    episodes: pd.DataFrame
-    tuned: dict[str, dict[str, Any]] = field(default_factory=dict)  # chosen parameters
-    out_dir: Path | None = None
+    With a run directory the records live in ``episodes_path`` (``episodes.parquet``) and
+    ``episodes`` reads the whole table back on first use; for a large run read only the
+    columns needed: ``pd.read_parquet(res.episodes_path, columns=[...])``.
+    """
+
+    def __init__(self, summary: pd.DataFrame, episodes: pd.DataFrame | None = None,
+                 tuned: dict[str, dict[str, Any]] | None = None, out_dir: Path | None = None,
+                 *, episodes_path: Path | None = None, n_episodes: int | None = None,
+                 n_steps: int | None = None) -> None:
+        if episodes is None and episodes_path is None:
+            raise ValueError("Results needs episodes or episodes_path")
+        self.summary = summary
+        self._episodes = episodes
+        self.tuned = tuned or {}  # chosen parameters of tuned baselines
+        self.out_dir = out_dir
+        self.episodes_path = episodes_path
+        self.n_episodes = len(episodes) if n_episodes is None and episodes is not None else n_episodes
+        self.n_steps = (int(episodes["steps"].sum()) if n_steps is None and episodes is not None
+                        else n_steps)
+
+    @property
+    def episodes(self) -> pd.DataFrame:
+        """One row per robot and episode (read from ``episodes_path`` on first use)."""
+        if self._episodes is None:
+            self._episodes = pd.read_parquet(self.episodes_path)
+        return self._episodes
+
+    def __repr__(self) -> str:
+        return (f"Results({len(self.summary)} summary rows, {self.n_episodes} episode rows, "
+                f"out_dir={self.out_dir})")
 
 
 # --- deciders ---------------------------------------------------------------------------
@@ -108,24 +149,46 @@ def _condition_map(scn: Scenario) -> dict[str, Scenario]:
 
 
 def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
-    """Run one batch of episodes and return one row per robot and episode."""
+    """Run one batch of episodes and return one row per robot and episode.
+
+    An unexpected exception inside an episode becomes an ``EpisodeError`` naming the
+    scenario, policy, condition, split, seed and episode (``rarrl-des trace`` replays it);
+    user errors (a bad checkpoint, say) pass through unchanged.
+    """
     cond_scn = _condition_map(scn)[job.condition]
     pcfg = next(p for p in scn.policies if p.label == job.policy)
     variant = getattr(pcfg, "variant", "full")
     cfg = world_config(cond_scn, variant=variant)
     params = dict(job.params)
+    described = describe_params(params)
     rows = []
     for e in range(job.first_episode, job.first_episode + job.episodes):
-        deciders = [make_decider(pcfg, params, scn) for _ in range(cfg.robots)]
-        for d in deciders:
-            d.reset(None)
-        world = World(cfg, episode_seed_sequence(job.split, job.seed, e), deciders)
-        for rec in world.run():
+        try:
+            deciders = [make_decider(pcfg, params, scn) for _ in range(cfg.robots)]
+            for d in deciders:
+                d.reset(None)
+            world = World(cfg, episode_seed_sequence(job.split, job.seed, e), deciders)
+            recs = world.run()
+        except UserError:
+            raise
+        except Exception as exc:
+            raise EpisodeError(_episode_failure(scn, job, e, described, exc)) from exc
+        for rec in recs:
             row = rec.as_dict()
             row.update(policy=job.policy, condition=job.condition, split=job.split,
-                       seed=job.seed, episode=e, params=describe_params(params))
+                       seed=job.seed, episode=e, params=described)
             rows.append(row)
     return rows
+
+
+def _episode_failure(scn: Scenario, job: Job, episode: int, params: str, exc: Exception) -> str:
+    text = " ".join(str(exc).split())
+    if len(text) > 300:
+        text = text[:297] + "..."
+    return (f"{scn.source or scn.name}: episode failed: policy {job.policy!r}"
+            + (f" ({params})" if params else "")
+            + f", condition {job.condition!r}, split {job.split!r}, seed {job.seed}, "
+            f"episode {episode}: {type(exc).__name__}" + (f": {text}" if text else ""))
 
 
 def _init_worker() -> None:
@@ -139,34 +202,137 @@ def _init_worker() -> None:
         pass
 
 
-def _run_jobs(scn: Scenario, jobs: list[Job], workers: int, progress: ProgressFn | None) -> list[dict]:
-    """Run jobs serially or in a process pool; results in job order (deterministic)."""
-    results: list[list[dict]] = [[] for _ in jobs]
+Sink = Callable[[int, list[dict]], None]
+
+
+def _run_jobs(scn: Scenario, jobs: list[Job], workers: int, progress: ProgressFn | None,
+              sink: Sink) -> None:
+    """Run jobs serially or in a process pool, handing each job's rows to ``sink(i, rows)``.
+
+    Jobs may finish in any order; ``i`` is the job's index, so consumers keep job order
+    (deterministic results). Only the rows of finished, not yet consumed jobs are in memory.
+    On an error or Ctrl-C the workers are stopped at once (not waited for).
+    """
     if workers <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
-            results[i] = run_job(scn, job)
+            sink(i, run_job(scn, job))
             if progress:
                 progress(job.episodes)
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                 initializer=_init_worker) as pool:
-            futures = {pool.submit(run_job, scn, job): i for i, job in enumerate(jobs)}
-            try:
-                for fut in as_completed(futures):
-                    i = futures[fut]
-                    results[i] = fut.result()
-                    if progress:
-                        progress(jobs[i].episodes)
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-    return [row for rs in results for row in rs]
+        return
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
+                               initializer=_init_worker)
+    try:
+        futures = {pool.submit(run_job, scn, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            i = futures.pop(fut)
+            rows = fut.result()
+            del fut
+            sink(i, rows)
+            del rows
+            if progress:
+                progress(jobs[i].episodes)
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
-def _split_episodes(n: int, parts: int) -> list[tuple[int, int]]:
-    """``(first, count)`` chunks covering ``range(n)``."""
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and terminate the workers (do not wait for their jobs)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
+
+
+def _split_episodes(n: int, parts: int, max_size: int | None = None) -> list[tuple[int, int]]:
+    """``(first, count)`` chunks covering ``range(n)``: ``parts`` of them, at most ``max_size`` each."""
     size = max(1, math.ceil(n / parts))
+    if max_size is not None:
+        size = min(size, max(1, max_size))
     return [(i, min(size, n - i)) for i in range(0, n, size)]
+
+
+# --- episode records: in memory, or streamed to parquet parts ----------------------------
+
+_ARROW_TYPES = {"int": "int64", "float": "float64", "bool": "bool_", "str": "string"}
+
+
+def _episode_schema(row: dict[str, Any]):
+    """The arrow schema of episode rows: typed from ``EpisodeRecord`` (so a float column that
+    happens to hold whole numbers in one job stays float), other columns inferred."""
+    import pyarrow as pa
+
+    declared = {f.name: getattr(pa, _ARROW_TYPES[f.type])() for f in fields(EpisodeRecord)
+                if isinstance(f.type, str) and f.type in _ARROW_TYPES}
+    declared.update(policy=pa.string(), condition=pa.string(), split=pa.string(),
+                    seed=pa.int64(), episode=pa.int64(), params=pa.string())
+    inferred = pa.Table.from_pylist([row]).schema
+    return pa.schema([(k, declared.get(k, inferred.field(k).type)) for k in row])
+
+
+class _EpisodeSink:
+    """Collects each job's episode rows as an arrow table: in memory, or as a parquet part
+    in ``parts_dir`` (written to a temporary name and renamed: a part is whole or absent)."""
+
+    def __init__(self, parts_dir: Path | None = None) -> None:
+        self.parts_dir = parts_dir
+        self.schema = None
+        self.tables: dict[int, Any] = {}
+        self.parts: dict[int, Path] = {}
+        self.n_rows = 0
+        self.n_steps = 0
+        if parts_dir is not None:
+            parts_dir.mkdir(parents=True, exist_ok=True)
+
+    def __call__(self, i: int, rows: list[dict]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if not rows:
+            return
+        if self.schema is None:
+            self.schema = _episode_schema(rows[0])
+        table = pa.Table.from_pylist(rows, schema=self.schema)
+        self.n_rows += table.num_rows
+        self.n_steps += sum(int(r["steps"]) for r in rows)
+        if self.parts_dir is None:
+            self.tables[i] = table
+            return
+        path = self.parts_dir / f"part-{i:06d}.parquet"
+        tmp = path.with_name(path.name + ".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+        self.parts[i] = path
+
+    def frame(self) -> pd.DataFrame:
+        """All rows in job order (in-memory sink)."""
+        import pyarrow as pa
+
+        return pa.concat_tables([self.tables[i] for i in sorted(self.tables)]).to_pandas()
+
+    def combine(self, target: Path) -> None:
+        """Concatenate the parts, in job order, into ``target`` (one part in memory at a time)."""
+        import pyarrow.parquet as pq
+
+        writer = pq.ParquetWriter(target, self.schema)
+        try:
+            for i in sorted(self.parts):
+                writer.write_table(pq.read_table(self.parts[i], schema=self.schema))
+        finally:
+            writer.close()
+        shutil.rmtree(self.parts_dir, ignore_errors=True)
+
+
+def _summary_frame(path: Path) -> pd.DataFrame:
+    """The episode columns the summary reads, from ``episodes.parquet``."""
+    import pyarrow.parquet as pq
+
+    names = pq.ParquetFile(path).schema_arrow.names
+    return pd.read_parquet(path, columns=[c for c in names if c not in _NOT_SUMMARIZED])
 
 
 def plan(scn: Scenario) -> tuple[list[tuple[str, Any, list[dict]]], list[str]]:
@@ -190,13 +356,50 @@ def run_scenario(
     """Run every policy x condition x seed x episode of ``scn`` and summarize.
 
     ``progress(description, total)`` returns a callback advanced by episodes done.
-    With ``out_dir`` the run directory is written (atomically: a temporary folder renamed
-    at the end); see ``rarrl_des.report`` for its contents.
+    With ``out_dir`` the run directory is written atomically: its temporary folder is made
+    (and checked to be writable) before anything runs, episode records stream into it, and
+    it is renamed into place at the end; on any error or Ctrl-C it is removed, so the run
+    directory either does not exist or is complete. See ``rarrl_des.report`` for its contents.
     """
-    if out_dir is not None:  # refuse an existing run directory before running anything
-        from .rundir import check_out_dir
+    tmp: Path | None = None
+    if out_dir is not None:  # refuse an existing or unwritable run directory before running
+        from .rundir import prepare_out_dir
 
-        check_out_dir(Path(out_dir), overwrite)
+        tmp = prepare_out_dir(Path(out_dir), overwrite)
+    try:
+        results = _run_scenario(scn, tmp, seeds=seeds, episodes=episodes, workers=workers,
+                                progress=progress)
+        if tmp is not None:
+            from .rundir import write_run_dir
+
+            ev = scn.evaluation
+            results.out_dir = write_run_dir(
+                scn, results, Path(out_dir), overwrite=overwrite, command=command,
+                seeds=seeds or ev.seeds, episodes=episodes or ev.episodes, tmp=tmp)
+            results.episodes_path = results.out_dir / "episodes.parquet"
+    except BaseException:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return results
+
+
+def _check_checkpoints(scn: Scenario) -> None:
+    """Load every checkpoint a scenario names, before any episode runs: a missing, corrupt or
+    misfitting file is one error naming the scenario file and the policy entry."""
+    from .policies.learned import make_learned_decider
+
+    for i, p in enumerate(scn.policies):
+        if p.kind in ("ppo", "constrained_ppo") and p.checkpoint:
+            try:
+                make_learned_decider(p, scn)
+            except CheckpointError as e:
+                raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
+                                      f"({p.label}): {e}") from None
+
+
+def _run_scenario(scn: Scenario, tmp: Path | None, *, seeds: int | None, episodes: int | None,
+                  workers: int | None, progress: Callable[[str, int], ProgressFn] | None) -> Results:
     ev = scn.evaluation
     seeds = seeds or ev.seeds
     episodes = episodes or ev.episodes
@@ -208,32 +411,43 @@ def run_scenario(
     if any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies):
         from .policies.learned import ensure_trained
 
+        _check_checkpoints(scn)
         ensure_trained(scn, progress)
 
-    # 1. Tune on validation seeds (nominal condition), by mean episode return.
+    # 1. Tune on validation seeds (nominal condition), by mean episode return. Only each
+    #    episode's return is kept, in job order.
     tune_jobs: list[Job] = []
     for label, _p, grid in tuning:
         if len(grid) > 1:
             for cand in grid:
                 for s in range(ev.validation_seeds):
-                    tune_jobs.append(Job(nominal, label, tuple(cand.items()), "validation",
-                                         ev.base_seed + s, ev.validation_episodes))
+                    for first, count in _split_episodes(ev.validation_episodes, max(1, workers),
+                                                        MAX_JOB_EPISODES):
+                        tune_jobs.append(Job(nominal, label, tuple(cand.items()), "validation",
+                                             ev.base_seed + s, count, first))
     chosen: dict[str, dict[str, Any]] = {label: grid[0] for label, _p, grid in tuning}
     if tune_jobs:
         total = sum(j.episodes for j in tune_jobs)
         cb = progress("tuning on validation seeds", total) if progress else None
-        rows = _run_jobs(scn, tune_jobs, workers, cb)
-        df = pd.DataFrame(rows)
+        returns_of: dict[int, list[float]] = {}
+
+        def keep_returns(i: int, rows: list[dict]) -> None:
+            returns_of[i] = [r["return_"] for r in rows]
+
+        _run_jobs(scn, tune_jobs, workers, cb, keep_returns)
         for label, _p, grid in tuning:
             if len(grid) > 1:
-                mine = df[df["policy"] == label]
-                returns = [mine.loc[mine["params"] == describe_params(c), "return_"].mean()
-                           for c in grid]
-                chosen[label] = grid[max(range(len(grid)), key=lambda i: (returns[i], -i))]
+                means = []
+                for c in grid:
+                    key = tuple(c.items())
+                    vals = [v for i, j in enumerate(tune_jobs)
+                            if j.policy == label and j.params == key for v in returns_of[i]]
+                    means.append(pd.Series(vals, dtype=float).mean())
+                chosen[label] = grid[max(range(len(grid)), key=lambda i: (means[i], -i))]
 
     # 2. Evaluate on test seeds, every condition.
     jobs: list[Job] = []
-    chunks = _split_episodes(episodes, max(1, workers)) if workers > 1 else [(0, episodes)]
+    chunks = _split_episodes(episodes, max(1, workers), MAX_JOB_EPISODES)
     for cond in conds:
         for label, _p, _grid in tuning:
             for s in range(seeds):
@@ -242,20 +456,21 @@ def run_scenario(
                                     ev.base_seed + s, count, first))
     total = sum(j.episodes for j in jobs)
     cb = progress("evaluating on test seeds", total) if progress else None
-    rows = _run_jobs(scn, jobs, workers, cb)
-    episodes_df = pd.DataFrame(rows)
+    sink = _EpisodeSink(None if tmp is None else tmp / ".episode-parts")
+    _run_jobs(scn, jobs, workers, cb, sink)
     from .metrics import summarize
 
     params = {(label, c): describe_params(chosen[label]) for label, _p, _g in tuning for c in conds}
-    summary = summarize(episodes_df, scn.reference_policy, params)
-    results = Results(summary=summary, episodes=episodes_df,
-                      tuned={label: v for label, v in chosen.items() if v})
-    if out_dir is not None:
-        from .rundir import write_run_dir
-
-        results.out_dir = write_run_dir(scn, results, Path(out_dir), overwrite=overwrite,
-                                        command=command, seeds=seeds, episodes=episodes)
-    return results
+    tuned = {label: v for label, v in chosen.items() if v}
+    if tmp is None:
+        episodes_df = sink.frame()
+        summary = summarize(episodes_df, scn.reference_policy, params)
+        return Results(summary=summary, episodes=episodes_df, tuned=tuned)
+    path = tmp / "episodes.parquet"
+    sink.combine(path)
+    summary = summarize(_summary_frame(path), scn.reference_policy, params)
+    return Results(summary=summary, tuned=tuned, episodes_path=path,
+                   n_episodes=sink.n_rows, n_steps=sink.n_steps)
 
 
 def trace_episode(

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import SURE_NAVIGATION, ScriptedDecider, tiny_config
+
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.budget import Budget
 from rarrl_des.sim.reasoning import ACT, FULL_REASONING, action_index

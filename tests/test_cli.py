@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from conftest import BASELINES, ROOT, SCENARIOS
+
+from rarrl_des.scenario import load_scenario
 
 SHOCK = str(SCENARIOS / "budget_shock.yaml")
 FAST = ["--set", BASELINES, "--set", "evaluation.validation_episodes=10"]
@@ -63,22 +64,35 @@ def test_validate_bad_set_and_missing_file(tmp_path):
     assert "no such scenario file" in line
 
 
+def tiny_training() -> list[str]:
+    """``--set``s that train the scenario's learned policies for a few steps only."""
+    out = []
+    for i, p in enumerate(load_scenario(SHOCK).policies):
+        if p.kind in ("ppo", "constrained_ppo"):
+            out += ["--set", f"policies[{i}].train_steps=2048"]
+    return out
+
+
 @pytest.mark.slow
-def test_run_writes_a_run_directory_and_refuses_to_overwrite(tmp_path):
+def test_run_writes_a_run_directory_and_refuses_to_overwrite(tmp_path, monkeypatch):
+    """The shipped scenario as is (learned policies trained briefly into a fresh cache)."""
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "run"
-    r = cli("run", SHOCK, "--seeds", "1", "--episodes", "5", "--out", str(out), *FAST)
+    r = cli("run", SHOCK, "--seeds", "1", "--episodes", "5", "--out", str(out), *tiny_training(),
+            "--set", "evaluation.validation_episodes=10")
     assert r.returncode == 0, r.stderr
     for name in ("summary.csv", "episodes.parquet", "report.md", "scenario.resolved.yaml"):
         assert (out / name).is_file(), name
     assert list(out.glob("*.png"))
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["condition"]) == {"no_shock", "shock"}
-    assert set(summary["policy"]) == {"never", "always", "fixed", "heuristic"}
+    policies = [p.label for p in load_scenario(SHOCK).policies]
+    assert list(summary["policy"]) == policies * 2
     assert (summary["n_episodes"] == 5).all() and (summary["n_seeds"] == 1).all()
     for col in ("policy", "condition", "n_episodes", "n_seeds", "tsr", "tsr_std", "tsr_se", "el",
                 "time_s", "llm_time_s", "llm_wait_s", "tokens", "rf", "ri", "re"):
         assert col in summary.columns, col
-    assert len(pd.read_parquet(out / "episodes.parquet")) == 40
+    assert len(pd.read_parquet(out / "episodes.parquet")) == 2 * 5 * len(policies)
     assert not list(tmp_path.glob(".run.*"))  # no temporary folder left behind
     before = (out / "summary.csv").stat().st_mtime_ns
 
@@ -94,7 +108,6 @@ def test_run_writes_a_run_directory_and_refuses_to_overwrite(tmp_path):
 def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
     from rarrl_des.errors import UserError
     from rarrl_des.experiment import run_scenario
-    from rarrl_des.scenario import load_scenario
 
     (tmp_path / "run").mkdir()
     started = []
@@ -105,18 +118,18 @@ def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
 
 
 def test_trace_prints_the_steps():
-    r = cli("trace", SHOCK, "--policy", "never", *FAST[:2])
+    r = cli("trace", SHOCK, "--policy", "never")
     assert r.returncode == 0, r.stderr
     steps = [ln for ln in r.stdout.splitlines() if " step " in ln]
     assert steps and all(" ACT " in ln for ln in steps)
     assert "  step  1  robot 0" in steps[0] and steps[0].lstrip().startswith("t=   0.00-")
     assert any(ln.startswith("robot 0: ") for ln in r.stdout.splitlines())
-    again = cli("trace", SHOCK, "--policy", "never", *FAST[:2])
+    again = cli("trace", SHOCK, "--policy", "never")
     assert again.stdout == r.stdout  # the same episode, the same log
 
 
 def test_trace_unknown_policy_is_a_user_error():
-    line = one_line_error(cli("trace", SHOCK, "--policy", "nope", *FAST[:2]))
+    line = one_line_error(cli("trace", SHOCK, "--policy", "nope"))
     assert "unknown policy 'nope'" in line
 
 

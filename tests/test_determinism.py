@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import BASELINES, SCENARIOS, RandomDecider
+
 from rarrl_des.experiment import run_scenario
 from rarrl_des.scenario import load_scenario, scenario_from_dict, world_config
 from rarrl_des.sim.rng import episode_seed_sequence

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pandas as pd
+from conftest import RandomDecider
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import RandomDecider
 from rarrl_des.metrics import summarize
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.rng import episode_seed_sequence

@@ -116,6 +116,7 @@ def test_shock_splits():
 
 def test_rates_are_fractions_on_a_real_run():
     from conftest import SCENARIOS
+
     from rarrl_des.experiment import run_scenario
     from rarrl_des.scenario import load_scenario
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from conftest import SCENARIOS
+
 from rarrl_des.errors import ScenarioError
 from rarrl_des.scenario import load_scenario, world_config
 

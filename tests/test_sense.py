@@ -7,8 +7,8 @@ paired differences at the sample sizes used here (measured when the tests were w
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import SCENARIOS
+
 from rarrl_des.experiment import run_scenario
 from rarrl_des.scenario import load_scenario
 

@@ -7,8 +7,8 @@ from collections import deque
 
 import numpy as np
 import pytest
-
 from conftest import RandomDecider, ScriptedDecider
+
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.reasoning import FULL_REASONING, Guidance
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams, episode_seed_sequence

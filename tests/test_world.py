@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import SURE_DELIVERY, SURE_NAVIGATION, RandomDecider, ScriptedDecider, tiny_config
+
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.reasoning import ACT, FULL_REASONING, action_index
 from rarrl_des.sim.tasks import TASKS

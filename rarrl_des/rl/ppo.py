@@ -28,7 +28,6 @@ import torch
 from rarrl_des.rl.actions import ACT, N_ACTIONS
 from rarrl_des.rl.networks import ENCODERS, HistorySpec, OrchestrationPolicy
 
-
 #: The diagnostics of one update (the keys of ``callback(diag)``, the columns of a training log).
 #: Episode statistics are over the episodes that finished during that update's rollout (NaN
 #: if none did); losses are means over the update's minibatches.

@@ -1,0 +1,208 @@
+"""Robustness to a budget shock (paper Table "Robustness to budget shock").
+
+The scenario's first condition is the nominal one (no shock); every condition with
+``budget.shocks`` is a shock condition. The study adds, for the first shock condition, a
+*sham* condition: the same shock windows with ``fraction: 0``. It cuts nothing, so the
+episodes are those of the nominal condition, but the shock time is drawn and recorded, so the
+reasoning rate before and after the shock time can be compared with the real shock on the
+same episodes (a policy may think less late in an episode anyway; the sham says how much).
+
+Table: TSR and RI (THINKs per episode) without and with the shock, and the within-episode
+reasoning rate (THINKs per step) before and after the shock time, sham and real. Paper rows:
+Heuristic and RARRL; every policy of the scenario is reported.
+
+    python analysis/budget_shock.py [SCENARIO] [--out DIR] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from analysis import common as C  # noqa: E402
+from rarrl_des.errors import UserError  # noqa: E402
+
+DEFAULTS = [C.SCENARIOS / "budget_shock.yaml"]
+SHAM = "sham_shock"
+ROWS = ["heuristic", "ppo"]  # the paper's rows first
+
+#: The paper's Table "Robustness to budget shock" (TSR %, RI before and after).
+PAPER = {"Heuristic": (78.5, 14.2, 61.8, 15.1), "RARRL": (87.6, 11.3, 74.9, 7.6)}
+
+
+def shock_conditions(scn) -> tuple[str, list[str]]:
+    """The nominal condition and the shock conditions of ``scn``."""
+    names = [c.name for c in scn.conditions]
+    shocked = [c.name for c in scn.conditions if c.name != SHAM
+               and any(k.startswith("budget.shocks") for k in c.set)]
+    if not names or not shocked:
+        raise UserError(f"{scn.source}: the budget-shock study needs a nominal condition and a "
+                        "condition that sets budget.shocks")
+    return names[0], shocked
+
+
+def with_sham(scn):
+    _nominal, shocked = shock_conditions(scn)
+    first = next(c for c in scn.conditions if c.name == shocked[0])
+    sham_set = {}
+    for k, v in first.set.items():
+        if k == "budget.shocks":
+            v = [dict(copy.deepcopy(s), fraction=0.0) for s in v]
+        elif k.startswith("budget.shocks") and k.endswith("fraction"):
+            v = 0.0
+        sham_set[k] = v
+
+    def fn(d: dict) -> None:
+        if SHAM not in [c["name"] for c in d["conditions"]]:
+            d["conditions"].append({"name": SHAM, "set": sham_set})
+
+    return C.modify(scn, fn)
+
+
+def prepared(opts: C.StudyOpts) -> list:
+    paths = C.scenario_paths(opts, DEFAULTS)
+    out = []
+    for path in paths:
+        scn = C.ensure_policies(C.load(path), [{"kind": "heuristic"}, {"kind": "ppo"}])
+        out.append(C.prepare(with_sham(scn), opts))
+    return out
+
+
+def plan(opts: C.StudyOpts) -> list:
+    return prepared(opts)
+
+
+def shock_table(res, scn) -> pd.DataFrame:
+    nominal, shocked = shock_conditions(scn)
+    s = res.summary.set_index(["policy", "condition"])
+    rows = []
+    for pol in dict.fromkeys(res.summary["policy"]):
+        for cond in shocked:
+            a, b, sh = s.loc[(pol, nominal)], s.loc[(pol, cond)], s.loc[(pol, SHAM)]
+            d_tsr = C.paired_diff(res.episodes, "success", {"policy": pol, "condition": nominal},
+                                  {"policy": pol, "condition": cond})
+            d_ri = C.paired_diff(res.episodes, "ri", {"policy": pol, "condition": nominal},
+                                 {"policy": pol, "condition": cond})
+            rows.append(dict(
+                policy=pol, shock_condition=cond, params=a["params"],
+                tsr_no_shock=a["tsr"], tsr_no_shock_std=a["tsr_std"],
+                tsr_shock=b["tsr"], tsr_shock_std=b["tsr_std"],
+                tsr_change=d_tsr["diff"], tsr_change_se=d_tsr["diff_se"], tsr_change_p=d_tsr["p"],
+                ri_no_shock=a["ri"], ri_shock=b["ri"], ri_change=d_ri["diff"], ri_change_p=d_ri["p"],
+                tokens_no_shock=a["tokens"], tokens_shock=b["tokens"],
+                sham_rate_before=sh.get("rate_before_shock", np.nan),
+                sham_rate_after=sh.get("rate_after_shock", np.nan),
+                shock_rate_before=b.get("rate_before_shock", np.nan),
+                shock_rate_after=b.get("rate_after_shock", np.nan),
+                sham_ri_after=sh.get("ri_after_shock", np.nan),
+                shock_ri_after=b.get("ri_after_shock", np.nan),
+                shocked_episodes=b.get("shocked_episodes", np.nan),
+                n_episodes=int(b["n_episodes"]),
+            ))
+    df = pd.DataFrame(rows)
+    order = {p: i for i, p in enumerate(ROWS)}
+    return df.sort_values("policy", key=lambda c: c.map(lambda p: order.get(p, 99)),
+                          kind="stable").reset_index(drop=True)
+
+
+def run(opts: C.StudyOpts) -> Path:
+    t0 = time.perf_counter()
+    out = opts.out
+    runs, sections, figs = [], [], []
+    from analysis.common import num, pm
+
+    for scn in prepared(opts):
+        rel = f"runs/{scn.name}"
+        res = C.run(scn, out / rel, opts)
+        runs.append((rel, scn))
+        df = shock_table(res, scn)
+        shown = []
+        for _, r in df.iterrows():
+            name = C.paper_name(r["policy"])
+            p = PAPER.get(name)
+            mark = "" if not np.isfinite(r["tsr_change_p"]) else (
+                "**" if r["tsr_change_p"] < 0.01 else "*" if r["tsr_change_p"] < 0.05 else "")
+            shown.append({
+                "Method": name + (f" ({r['params']})" if r["params"] else ""),
+                "TSR no shock (%)": pm(r["tsr_no_shock"], r["tsr_no_shock_std"], scale=100),
+                "RI no shock": num(r["ri_no_shock"], decimals=2),
+                "TSR shock (%)": pm(r["tsr_shock"], r["tsr_shock_std"], scale=100),
+                "RI shock": num(r["ri_shock"], decimals=2),
+                "ΔTSR (pp)": pm(r["tsr_change"], r["tsr_change_se"], scale=100, mark=mark),
+                "think rate before / after shock time, sham (%)":
+                    f"{num(r['sham_rate_before'], scale=100)} / {num(r['sham_rate_after'], scale=100)}",
+                "think rate before / after shock time, shock (%)":
+                    f"{num(r['shock_rate_before'], scale=100)} / {num(r['shock_rate_after'], scale=100)}",
+                "paper TSR / RI before": "—" if p is None else f"{p[0]:.1f} / {p[1]:.1f}",
+                "paper TSR / RI after": "—" if p is None else f"{p[2]:.1f} / {p[3]:.1f}",
+            })
+        n = int(df["n_episodes"].iloc[0])
+        sections.append(C.write_table(
+            df, out, f"budget_shock_{scn.name}" if len(runs) > 1 else "budget_shock",
+            shown=pd.DataFrame(shown), title=f"Budget shock ({scn.name}, {n} test episodes per condition)",
+            legend=("TSR ± std over test seeds. RI: THINKs per episode. ΔTSR: shock minus no shock "
+                    "on the same episodes (paired, ± SE; `*` p < 0.05, `**` p < 0.01). Think rate: "
+                    "THINKs per decision step started before / after the shock time; *sham* is the "
+                    "same shock time with nothing cut (the counterfactual on the same episodes). "
+                    "`paper`: the paper's table, whose \"before\" and \"after\" we read as without "
+                    "and with the shock (success is a property of the whole episode).")))
+        # Figure: think rate before/after the shock time, sham vs shock, per policy.
+        fig, axes = C.new_figure(9.0, 4.6, ncols=2)
+        from rarrl_des.report.figures import policy_colors
+
+        cols = policy_colors(list(df["policy"]))
+        for ax, which, title in ((axes[0][0], "sham", "sham shock (nothing cut)"),
+                                 (axes[0][1], "shock", f"shock ({df['shock_condition'].iloc[0]})")):
+            x = np.arange(2)
+            w = 0.8 / max(1, len(df))
+            for j, (_, r) in enumerate(df.iterrows()):
+                ax.bar(x - 0.4 + w * (j + 0.5), [100 * r[f"{which}_rate_before"], 100 * r[f"{which}_rate_after"]],
+                       width=w * 0.92, color=cols[r["policy"]], edgecolor="black", linewidth=0.5,
+                       label=C.paper_name(r["policy"]))
+            ax.set_xticks(x)
+            ax.set_xticklabels(["before the shock time", "after the shock time"])
+            ax.set_ylabel("THINK decisions per step (%)")
+            ax.set_title(title, fontsize=10)
+            ax.grid(axis="y", alpha=0.3)
+        axes[0][1].legend(title="policy", fontsize=8, title_fontsize=9)
+        fig.suptitle("Within-episode reasoning rate before and after the budget shock time", fontsize=11)
+        fn = "budget_shock_rates.png"
+        C.save_figure(fig, out / fn)
+        figs.append((fn, "Reasoning rate (THINKs per step, %) before and after the shock time"))
+        from rarrl_des.report.figures import plot_metric_bars
+
+        s = res.summary[res.summary["condition"] != SHAM].copy()
+        s["policy"] = s["policy"].map(C.paper_name)
+        fn = "budget_shock_tsr.png"
+        plot_metric_bars(s, "tsr", out / fn, "TSR (%)", err="tsr_std", pct=True,
+                         title="TSR without and with the budget shock (error bars: std over seeds)")
+        figs.append((fn, "TSR (%) per policy without and with the shock"))
+    cmd = C.command_line("budget_shock.py", opts, opts.scenarios)
+    C.write_study_report(out, "Robustness to a budget shock",
+                         "Paper Table \"Robustness to budget shock\": the remaining budget is cut "
+                         "mid-episode; which strategy shifts toward acting and keeps its success?",
+                         cmd, sections, figs, runs, elapsed_s=C.elapsed(t0),
+                         notes=[f"Condition `{SHAM}`: the first shock condition with fraction 0, "
+                                "added by the study (same shock time, nothing cut)."])
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    C.add_common_args(ap, DEFAULTS, "runs/budget_shock_study")
+    opts = C.opts_from_args(ap.parse_args(argv))
+    run(opts)
+    print(opts.out / "report.md")
+    return 0
+
+
+if __name__ == "__main__":
+    C.main_guard(main)
