@@ -95,13 +95,20 @@ def run(
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.perf_counter()
-    with progress_bars() as bars:
-        res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
-                           progress=bars, overwrite=overwrite, command=_command_line())
+    try:
+        with progress_bars() as bars:
+            res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
+                               progress=bars, overwrite=overwrite, command=_command_line())
+    except KeyboardInterrupt:
+        kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
+        learned = any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies)
+        _STATE["interrupted"] = (f"interrupted: nothing was written ({kept}; the run's temporary "
+                                 "folder was removed)" + ("; policies trained before the "
+                                 "interrupt stay in the cache" if learned else ""))
+        raise
     out_console.print(console_table(res.summary))
-    steps = int(res.episodes["steps"].sum())
     wall = time.perf_counter() - t0
-    console.print(f"{len(res.episodes)} episodes, {steps} decision steps in {wall:.1f} s; "
+    console.print(f"{res.n_episodes} episodes, {res.n_steps} decision steps in {wall:.1f} s; "
                   f"results in [bold]{res.out_dir}[/]")
 
 
@@ -212,30 +219,70 @@ def train(
     out = out or Path("runs") / f"train-{scn.name}-{policy}-s{seed}"
     if out.exists() and not overwrite:
         raise UserError(f"{out}: already exists (pass --overwrite to replace it)")
+    from .rundir import check_writable
+
+    check_writable(out)  # before training, not after
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount)
-    with progress_bars() as bars:
-        advance = bars(f"training {policy}", steps)
-        last = [0]
+    last = [0]
+    try:
+        with progress_bars() as bars:
+            advance = bars(f"training {policy}", steps)
 
-        def on_update(diag: dict) -> None:
-            advance(int(diag["global_step"]) - last[0], diag)
-            last[0] = int(diag["global_step"])
+            def on_update(diag: dict) -> None:
+                advance(int(diag["global_step"]) - last[0], diag)
+                last[0] = int(diag["global_step"])
 
-        path = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
+            path = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
+    except KeyboardInterrupt:
+        kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
+        _STATE["interrupted"] = (f"interrupted after {last[0]} of {steps} training steps: no "
+                                 f"checkpoint was written ({kept})")
+        raise
     console.print(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
 
 
 def main() -> None:
-    """Console entry point: one-line errors with exit code 2, tracebacks only with --debug."""
+    """Console entry point: one-line errors with exit code 2, tracebacks only with --debug.
+
+    Ctrl-C (and SIGTERM) stop the command and print what was kept; exit code 130 (143).
+    """
+    import signal
+
+    from rich.text import Text
+
+    from .errors import EpisodeError
+
     debug = "--debug" in sys.argv
+
+    def error_line(msg: str, hint: str = "") -> None:
+        # Plain text: a message is never read as rich markup (e.g. 'conditions[slow]').
+        console.print(Text.assemble(("error:", "red"), " ", msg, hint), soft_wrap=True)
+
+    def interrupted(code: int = 130) -> None:
+        console.print(_STATE.get("interrupted") or
+                      "interrupted: finished results already written are kept; "
+                      "nothing half-written was left", highlight=False, soft_wrap=True, markup=False)
+        sys.exit(code)
+
+    def on_sigterm(signum, frame) -> None:
+        _STATE["signal"] = signum
+        raise KeyboardInterrupt
+
+    with contextlib.suppress(ValueError):  # not in the main thread
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)
     except UserError as e:
         if debug:
             raise
-        console.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+        error_line(str(e))
+        sys.exit(e.exit_code)
+    except EpisodeError as e:
+        if debug:
+            raise
+        error_line(str(e), " (an internal error: rerun with --debug for the traceback)")
         sys.exit(e.exit_code)
     except (typer.Exit, SystemExit) as e:
         code = getattr(e, "exit_code", None)
@@ -243,8 +290,7 @@ def main() -> None:
             code = getattr(e, "code", 0)
         sys.exit(code or 0)
     except KeyboardInterrupt:
-        console.print("interrupted: finished results already written are kept; nothing half-written was left")
-        sys.exit(130)
+        interrupted(128 + _STATE["signal"] if "signal" in _STATE else 130)
     except Exception as e:  # click usage errors and the like
         import click
 
@@ -254,8 +300,14 @@ def main() -> None:
             e.show()
             sys.exit(2)
         if isinstance(e, click.exceptions.Abort):
-            sys.exit(130)
+            interrupted(130)
         raise
+    # Without standalone mode typer turns Ctrl-C into exit code 130 and returns the code of
+    # a ``typer.Exit`` instead of exiting with it.
+    if isinstance(rc, int) and not isinstance(rc, bool) and rc:
+        if rc == 130:
+            interrupted(128 + _STATE["signal"] if "signal" in _STATE else 130)
+        sys.exit(rc)
 
 
 if __name__ == "__main__":  # pragma: no cover

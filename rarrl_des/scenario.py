@@ -28,7 +28,7 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import ScenarioError
+from .errors import DataFileError, ScenarioError
 from .sim.reasoning import ACT, ACTION_NAMES, N_ACTIONS, PAPER_PRESET, ReasoningParams, action_index
 from .sim.robot import ACTION_KINDS, DEFAULT_DURATIONS
 from .sim.tasks import TASKS
@@ -40,7 +40,9 @@ PosInt = Annotated[int, Field(ge=1)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and infinity are refused everywhere: no parameter means anything with them (an
+    # infinite duration would stall an episode, a NaN probability compares false to all).
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _default(cls: type, name: str) -> Any:
@@ -662,6 +664,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         line = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(e, "problem", None) or "invalid YAML"
         raise ScenarioError(f"{p}: not valid YAML{line}: {problem}") from None
+    _check_size(data, p)
     scn = _validate(data, p.resolve())
     if overrides:
         d = scn.model_dump(mode="json")
@@ -673,6 +676,27 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
             _set_path(d, key, value, where=f"{p.resolve()}: --set")
         scn = _validate(d, p.resolve(), context="after --set")
     return scn
+
+
+#: Most values a scenario may hold once YAML aliases are expanded (a guard against alias
+#: bombs: a few lines of anchors can stand for billions of values).
+MAX_VALUES = 100_000
+
+
+def _check_size(data: Any, p: Path) -> None:
+    count = 0
+    stack = [data]
+    while stack:
+        x = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ScenarioError(f"{p}: more than {MAX_VALUES:,} values once YAML aliases are "
+                                "expanded; not a scenario")
+        if isinstance(x, dict):
+            stack.extend(x.keys())
+            stack.extend(x.values())
+        elif isinstance(x, list):
+            stack.extend(x)
 
 
 def scenario_from_dict(data: dict, source: str | Path | None = None) -> Scenario:
@@ -706,7 +730,10 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None):
     if lat.dist == "empirical":
         from .calibrate import load_latency_samples
 
-        samples = load_latency_samples(scn.resolve_path(lat.path), column=lat.column)
+        try:
+            samples = load_latency_samples(scn.resolve_path(lat.path), column=lat.column)
+        except DataFileError as e:  # name the scenario file and the field too
+            raise DataFileError(f"{scn.source or '<scenario>'}: llm.latency.path: {e}") from None
     # The models check what the schema cannot (e.g. p95/mean beyond any lognormal, a
     # cv_scale of 0): report those as scenario errors naming the file and the block.
     where = str(scn.source) if scn.source else "<scenario>"

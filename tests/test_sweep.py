@@ -378,7 +378,7 @@ def test_a_cell_failing_at_run_time_and_the_exit_code(tmp_path):
         base: base.yaml
         list:
           - {llm.concurrency: 1}
-          - {policies: [{kind: never}, {kind: ppo, checkpoint: missing.pt}]}
+          - {fleet.robots: 1, policies: [{kind: never}, {kind: ppo, checkpoint: missing.pt}]}
           - {llm.concurrency: 2}
         """)
     out = tmp_path / "out"
@@ -389,7 +389,7 @@ def test_a_cell_failing_at_run_time_and_the_exit_code(tmp_path):
     df = pd.read_parquet(out / "sweep.parquet")
     assert sorted(df["cell"].unique()) == [0, 2]
     # a key a cell does not set shows the base value; a list value is shown as JSON
-    assert df["llm.concurrency"].tolist() == [1, 1, 2, 2]
+    assert df["llm.concurrency"].tolist() == [1, 1, 2, 2] and df["fleet.robots"].tolist() == [2] * 4
     assert [p["kind"] for p in json.loads(df["policies"].iloc[0])] == ["never", "always"]
     fails = pd.read_csv(out / "failures.csv")
     assert fails["cell"].tolist() == [1] and "missing.pt" in fails["error"][0]

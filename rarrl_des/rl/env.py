@@ -207,6 +207,7 @@ class OrchestrationEnv(gym.Env):
             return ctx.obs(), li["reward"], False, False, info
         # The episode ended with this step.
         self._done = True
+        self.world.finish_records()
         rec = agent.rec
         self._feasible = list(_ACT_ONLY)
         mask = self._mask = np.array(_ACT_ONLY, dtype=bool)

@@ -422,6 +422,10 @@ class World:
     def run(self) -> list[EpisodeRecord]:
         """Run to the end of the episode (every robot finished)."""
         self.env.run(until=self.done)
+        return self.finish_records()
+
+    def finish_records(self) -> list[EpisodeRecord]:
+        """The robots' records with the episode's fleet-level figures filled in."""
         recs = [ag.rec for ag in self.agents]
         ep = self.endpoint
         stats = ep.stats
