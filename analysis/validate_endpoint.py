@@ -15,7 +15,6 @@ import argparse
 import math
 import multiprocessing
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -209,16 +208,53 @@ def queue_run(args: tuple) -> dict:
             env.process(client(i))
 
     env.process(source())
-    t0 = time.perf_counter()
     env.run()
-    cpu = time.perf_counter() - t0
     w = np.array(wait[warmup:])
     s = np.array(service[warmup:])
     return {
         "wait": float(w.mean()), "p_wait": float((w > 0).mean()), "util": ep.utilization(),
         "p95": float(np.quantile(w, 0.95)), "hist_p95": ep.stats.wait_quantile(0.95),
-        "es": float(s.mean()), "es2": float((s * s).mean()), "rate": total / cpu,
+        "es": float(s.mean()), "es2": float((s * s).mean()),
     }  # fmt: skip
+
+
+def kiefer_wolfowitz_waits(t_arrival: list[float], service: list[float], c: int) -> np.ndarray:
+    """FIFO c-server waits computed directly: each customer takes the server that frees first."""
+    free_at = [0.0] * c
+    out = np.empty(len(t_arrival))
+    for i, (t, s) in enumerate(zip(t_arrival, service, strict=True)):
+        j = min(range(c), key=free_at.__getitem__)
+        start = t if t > free_at[j] else free_at[j]
+        out[i] = start - t
+        free_at[j] = start + s
+    return out
+
+
+def exact_path_check(args: tuple) -> tuple[int, int, float, float]:
+    """Endpoint waits vs the recursion on one path: (c, customers, max |diff|, P(wait))."""
+    c, n, seed = args
+    env = simpy.Environment()
+    st = EpisodeStreams.from_seed(seed)
+    ep = LLMEndpoint(env, ExponentialLatency(1.0), TokenModel(), st.llm_latency, st.llm_tokens,
+                     concurrency=c)  # fmt: skip
+    t_req = [0.0] * n
+    wait = [0.0] * n
+    service = [0.0] * n
+
+    def client(i):
+        r = yield from ep.call("planner", 512)
+        t_req[i], wait[i], service[i] = r.t_request, r.wait_s, r.service_s
+
+    def source():
+        for i in range(n):
+            yield env.timeout(st.durations.exponential() / (0.9 * c))
+            env.process(client(i))
+
+    env.process(source())
+    env.run()
+    kw = kiefer_wolfowitz_waits(t_req, service, c)
+    w = np.array(wait)
+    return c, n, float(np.abs(kw - w).max()), float((w > 0).mean())
 
 
 def theory(dist: str, c: int, rho: float) -> tuple[float, float | None]:
@@ -241,8 +277,8 @@ def queueing_section(reps: int = 8, n: int = 200_000, warmup: int = 2_000) -> st
     ctx = multiprocessing.get_context("fork") if sys.platform != "win32" else None
     with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
         out = list(pool.map(queue_run, jobs, chunksize=1))
+        exact = list(pool.map(exact_path_check, [(c, n, 7 + c) for c in (1, 2, 4)]))
     rows = []
-    rate = []
     for k, (dist, c, rho) in enumerate(cases):
         res = out[k * reps : (k + 1) * reps]
         w = np.array([r["wait"] for r in res])
@@ -252,7 +288,6 @@ def queueing_section(reps: int = 8, n: int = 200_000, warmup: int = 2_000) -> st
         util = np.mean([r["util"] for r in res])
         p95 = np.mean([r["p95"] for r in res])
         hp95 = np.mean([r["hist_p95"] for r in res])
-        rate += [r["rate"] for r in res]
         label = f"M/M/{c}" if dist == "exponential" else "M/G/1 lognormal (P-K)"
         rows.append([
             label, c, rho, wq, float(w.mean()), f"+/- {half:.3g}", pct(w.mean() / wq - 1),
@@ -280,16 +315,26 @@ def queueing_section(reps: int = 8, n: int = 200_000, warmup: int = 2_000) -> st
             f"{warmup:,}-customer warm-up; `Wq sim` is their mean and the CI is "
             "`1.96 * sd / sqrt(reps)`. Utilization is the endpoint's own busy-time integral "
             "(`utilization()` after `reset_stats()`); the wait p95 column compares the exact "
-            "sample quantile with the endpoint's fixed-bin histogram (50 bins per decade). "
-            f"Speed: {np.mean(rate):,.0f} customers per CPU-second (SimPy, one process).",
+            "sample quantile with the endpoint's fixed-bin histogram (50 bins per decade).",
             "",
             table(head, rows),
             "",
-            "The exact check behind these numbers is in `tests/test_endpoint_queueing.py`: on one "
-            "sample path the endpoint's waits equal the Kiefer-Wolfowitz recursion for a FIFO "
-            "c-server queue to 1e-9 s. The statistical tests there use single long runs with "
-            "control variates (sample means of service and interarrival times), sized for a "
-            "standard deviation of about 1.2%, and assert 3%.",
+            "Exact check: on one sample path at utilization 0.9 the endpoint's waits are "
+            "compared with the Kiefer-Wolfowitz recursion for a FIFO c-server queue (each "
+            "customer takes the server that frees first), fed the same arrival and service times:",
+            "",
+            table(
+                ["c", "customers", "max abs difference (s)", "fraction that waited"],
+                [[c, f"{m:,}", f"{d:.3g}", round(pw, 4)] for c, m, d, pw in exact],
+            ),
+            "",
+            "`tests/test_endpoint_queueing.py` asserts the same exact equality (3,000 customers) "
+            "and the 3% agreement with Erlang C at utilization 0.5 and 0.8 for c = 1, 2, 4, "
+            "using single long runs and control variates (the sample means of service and "
+            "interarrival times, whose expectations are known), sized for a standard deviation "
+            "of about 1.2%. The spread of one 200,000-customer mean wait is large at these loads "
+            "(2.4% for M/M/2 at 0.8, measured over 30 replications of the bare recursion), so "
+            "single rows above can sit 1-2% off with 8 replications.",
             "",
         ]
     )
@@ -453,7 +498,10 @@ def main(argv: list[str] | None = None) -> None:
             "",
             f"Produced by `{SCRIPT} --out docs/validation.md` (all sections; each section also "
             "names the command that reproduces it alone). Fixed seeds: a rerun gives the same "
-            "numbers.",
+            "numbers. The properties behind these tables are asserted, with fixed seeds and "
+            "stated tolerances, by `pytest tests/test_latency.py tests/test_tokens.py "
+            "tests/test_endpoint.py tests/test_endpoint_queueing.py "
+            "tests/test_endpoint_faults.py`.",
             "",
         ]
     for name in names:

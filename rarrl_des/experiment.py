@@ -406,6 +406,11 @@ def _run_scenario(scn: Scenario, tmp: Path | None, *, seeds: int | None, episode
     workers = workers or ev.workers
     tuning, conds = plan(scn)
     nominal = conds[0]
+    # Build every world once before running anything: what only the models can check (a
+    # latency trace, a p95 beyond any lognormal) fails now, not in the middle of the run.
+    for _name, cs in scn.condition_scenarios():
+        for p in cs.policies:
+            world_config(cs, variant=getattr(p, "variant", "full"))
 
     # 0. Learned policies: load their checkpoints, or train them once (cached).
     if any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies):

@@ -37,6 +37,11 @@ Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 Pos = Annotated[float, Field(gt=0.0)]
 NonNeg = Annotated[float, Field(ge=0.0)]
 PosInt = Annotated[int, Field(ge=1)]
+# Guards: sizes that the simulation allocates per episode (lists of regions, legs, items,
+# robots, history slots) and the horizon are bounded, so a typo cannot exhaust memory or
+# make an episode that practically never ends.
+SizeInt = Annotated[int, Field(ge=1, le=10_000)]
+MAX_HORIZON = 1_000_000
 
 
 class Strict(BaseModel):
@@ -72,7 +77,7 @@ class DifficultyCfg(Strict):
 
 
 class TaskBase(Strict):
-    horizon: PosInt = 50
+    horizon: Annotated[int, Field(ge=1, le=MAX_HORIZON)] = 50
     deadline_s: Pos | None = None
     difficulty: DifficultyCfg = DifficultyCfg()
 
@@ -82,12 +87,12 @@ class TaskBase(Strict):
 
 _D, _N, _I = TASKS["delivery"], TASKS["navigation"], TASKS["inspection"]
 _C, _S = TASKS["decomposition"], TASKS["structured_navigation"]
-IntRange = tuple[PosInt, PosInt]
+IntRange = tuple[SizeInt, SizeInt]
 
 
 class DeliveryCfg(TaskBase):
     kind: Literal["delivery"]
-    regions: PosInt = _default(_D, "regions")
+    regions: SizeInt = _default(_D, "regions")
     p_nav: Prob = _default(_D, "p_nav")
     p_fp: Prob = _default(_D, "p_fp")
     p_fn: Prob = _default(_D, "p_fn")
@@ -153,7 +158,7 @@ class DecompositionCfg(TaskBase):
 
 class StructuredNavigationCfg(TaskBase):
     kind: Literal["structured_navigation"]
-    size: Annotated[int, Field(ge=2, le=64)] = _default(_S, "size")
+    size: Annotated[int, Field(ge=2, le=32)] = _default(_S, "size")
     obstacle_density: Annotated[float, Field(ge=0.0, le=0.6)] = _default(_S, "obstacle_density")
     p_slip: Prob = _default(_S, "p_slip")
     u_open: Prob = _default(_S, "u_open")
@@ -262,7 +267,7 @@ class FaultsCfg(Strict):
     p_transient: Prob = 0.0
     rpm: Pos | None = None
     tpm: Pos | None = None
-    max_retries: Annotated[int, Field(ge=0)] = 2
+    max_retries: Annotated[int, Field(ge=0, le=100)] = 2
     backoff_base_s: NonNeg = 0.5
     backoff_factor: Annotated[float, Field(ge=1.0)] = 2.0
     max_backoff_s: NonNeg = 8.0
@@ -329,7 +334,7 @@ class RewardCfg(Strict):
 
 
 class ObservationCfg(Strict):
-    history_k: PosInt = 5
+    history_k: Annotated[int, Field(ge=1, le=1000)] = 5
     include_budget: bool = True
     include_history: bool = True
     include_latency: bool = False
@@ -413,7 +418,7 @@ class EvaluationCfg(Strict):
 
 
 class FleetCfg(Strict):
-    robots: PosInt = 1
+    robots: Annotated[int, Field(ge=1, le=1000)] = 1
     priority_by_robot: bool = False
 
 

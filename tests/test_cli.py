@@ -133,9 +133,8 @@ def test_trace_unknown_policy_is_a_user_error():
     assert "unknown policy 'nope'" in line
 
 
-@pytest.mark.xfail(strict=True, reason="cli.main prints error text as rich markup: '[slow]' "
-                   "is swallowed as a style tag (bug reported to the lead; cli.py is theirs)")
 def test_error_text_is_printed_verbatim(tmp_path):
+    """Error text is never read as rich markup: '[slow]' must not vanish as a style tag."""
     bad = tmp_path / "c.yaml"
     bad.write_text("task: {kind: delivery}\npolicies: [{kind: never}]\n"
                    "conditions: [{name: slow, set: {llm.latency.inflaton: 2}}]\n")

@@ -174,19 +174,13 @@ class RobotAgent:
         self.repeated = False
         self.step_index = 0
         # Worst-case token cost of each THINK action (constant for the episode).
-        # With retries, a failed attempt may spend its prompt (never a completion): bound a
-        # call by ``worst + retries * prompt``, the prompt being ``worst - max_tokens``.
-        faults = getattr(endpoint, "faults", None)
-        retries = faults.max_retries if faults is not None else 0
+        # Worst-case tokens of each THINK (retries included: see LLMEndpoint.worst_case_tokens).
         self.worst_case = [0.0] * N_ACTIONS
         for a in range(1, N_ACTIONS):
             _, r, lv = decode_action(a)
             mt = LEVEL_MAX_TOKENS[lv]
-            total = 0.0
-            for role in ROLE_SETS[r]:
-                worst = endpoint.worst_case_tokens(role, mt)
-                total += worst + retries * max(0, worst - mt)
-            self.worst_case[a] = total
+            self.worst_case[a] = float(sum(endpoint.worst_case_tokens(role, mt)
+                                           for role in ROLE_SETS[r]))
         self.allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
         self.allowed[ACT] = True
         self.ctx = DecisionContext()

@@ -112,7 +112,7 @@ class StructuredNavigationTask(Task):
         self.p_slip = scaled(p_slip, difficulty)
         self.u_stage = (u_open, u_constrained)
         # Obstacle density also grows with difficulty (more clutter); regenerate until solvable.
-        density = min(0.45, obstacle_density * (0.75 + 0.25 * difficulty))
+        density = min(0.4, obstacle_density * (0.75 + 0.25 * difficulty))
         while True:
             blocked = [[layout.random() < density for _ in range(size)] for _ in range(size)]
             self.start = (0, 0)
@@ -151,7 +151,8 @@ class StructuredNavigationTask(Task):
     def _update_stage(self) -> None:
         free = len(self._neighbours())
         self._blocked_frac = (4 - free) / 4
-        self.stage = 1 if free <= 2 else 0
+        # Constrained: a corridor or dead end, or a cell visited before (the robot is looping).
+        self.stage = 1 if free <= 2 or self.visits.get(self.pos, 0) > 1 else 0
 
     def stage_uncertainty(self) -> float:
         return self.u_stage[self.stage]
