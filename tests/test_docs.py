@@ -297,7 +297,7 @@ def test_model_md_defaults_tables_match_the_code() -> None:
 
 @pytest.fixture(scope="module")
 def tiny_run():
-    """A few episodes of every kind of group: tuned, untuned, with and without a shock."""
+    """A few episodes of every kind of group: tuned, untuned, with and without a shock, a fleet."""
     from rarrl_des.experiment import run_scenario
 
     scn = S.scenario_from_dict({
@@ -309,6 +309,7 @@ def tiny_run():
             {"name": "nominal"},
             {"name": "shock",
              "set": {"budget.shocks": [{"fraction": 0.5, "window_s": [0.5, 1.0]}]}},
+            {"name": "fleet", "set": {"fleet.robots": 2}},
         ],
         "evaluation": {"seeds": 2, "episodes": 3, "validation_seeds": 1,
                        "validation_episodes": 2, "reference": "fixed"},
