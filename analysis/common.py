@@ -264,27 +264,55 @@ def _train_group(scns: list[Scenario]) -> list[str]:
     return paths
 
 
-def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], None] | None = None) -> None:
-    """Train every learned policy the scenarios need, ``workers`` trainings at a time.
+def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
+    """The trainings the scenarios need, as groups that must run in order.
 
-    Scenarios whose nominal worlds are equal share checkpoints (the cache key is the world and
-    the training spec), so they are trained in one group, one after the other; different
-    worlds train in parallel. Each training itself is single-threaded and deterministic.
+    Each learned policy without a checkpoint becomes a one-policy scenario; a constrained PPO
+    without a ``cost_limit`` joins the group of the RARRL policy (same world, variant, seed and
+    steps) whose cost sets its C_max. Equal trainings (same cache key) are kept once. Groups are
+    independent of each other and may train in parallel.
     """
+    from dataclasses import replace as dc_replace
+
+    from rarrl_des.rl.train import cached_checkpoint, spec_for
+
     groups: dict[str, list[Scenario]] = {}
+    seen: set[str] = set()
     for scn in scns:
-        if not learned_indices(scn):
-            continue
-        key = scn.condition_scenarios()[0][1].world_hash()
-        groups.setdefault(key, []).append(scn)
-    if not groups:
+        for p in scn.policies:
+            if p.kind not in LEARNED or p.checkpoint:
+                continue
+            spec = spec_for(p, scn)
+            path = str(cached_checkpoint(scn, spec))
+            if path in seen:
+                continue
+            seen.add(path)
+            partner = dc_replace(spec, kind="ppo", cost_limit=None)
+            key = str(cached_checkpoint(scn, partner)) if p.cost_limit is None else path
+            one = modify(scn, lambda d, p=p: (d.__setitem__("policies", [p.model_dump(mode="json")]),
+                                              d["evaluation"].__setitem__("reference", None)))
+            groups.setdefault(key, []).append(one)
+    for g in groups.values():  # RARRL before the constrained PPO that takes its cost
+        g.sort(key=lambda s: s.policies[0].kind != "ppo")
+    return list(groups.values())
+
+
+def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], None] | None = None,
+             progress: ProgressFactory | None = None) -> None:
+    """Train every learned policy the scenarios need (``training_groups``), ``workers``
+    trainings at a time, into the cache (``$RARRL_DES_CACHE``). Each training itself is
+    single-threaded and deterministic, so the checkpoints do not depend on ``workers``."""
+    todo = training_groups(scns)
+    if not todo:
         return
     say = log or _stderr
-    todo = list(groups.values())
     t0 = time.perf_counter()
+    advance = progress("training learned policies", len(todo)) if progress else None
     if workers <= 1 or len(todo) == 1:
         for g in todo:
             _train_group(g)
+            if advance:
+                advance(1)
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
@@ -294,7 +322,9 @@ def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], No
             futs = [pool.submit(_train_group, g) for g in todo]
             for fut in as_completed(futs):
                 fut.result()
-    say(f"  trained/checked the learned policies of {len(todo)} world(s) in "
+                if advance:
+                    advance(1)
+    say(f"  trained/checked {sum(len(g) for g in todo)} learned policies in "
         f"{time.perf_counter() - t0:.0f} s")
 
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from analysis import common as C  # noqa: E402
 
-VARIANCE = C.SCENARIOS / "latency_variance.yaml"
+VARIANCE = [C.SCENARIOS / "latency_variance.yaml", C.SCENARIOS / "studies" / "latency_variance_tight.yaml"]
 INFLATION = C.SCENARIOS / "latency_inflation.yaml"
 CV = [1.0, 1.5, 2.0, 2.5, 3.0]
 CV_QUICK = [1.0, 3.0]
@@ -45,69 +45,84 @@ def _scales(opts: C.StudyOpts) -> list[float]:
 
 
 def prepared(opts: C.StudyOpts):
-    var = C.ensure_policies(C.load(opts.extra.get("variance") or VARIANCE), [{"kind": "ppo"}])
     conds = cv_conditions(_scales(opts))
-    var = C.modify(var, lambda d: d.__setitem__("conditions", conds))
-    var = C.prepare(var, opts)
+    variance = []
+    for path in opts.extra.get("variance") or VARIANCE:
+        var = C.ensure_policies(C.load(path), [{"kind": "ppo"}])
+        var = C.modify(var, lambda d: d.__setitem__("conditions", conds))
+        variance.append(C.prepare(var, opts))
     inf = C.ensure_policies(C.load(opts.extra.get("inflation") or INFLATION), [{"kind": "ppo"}])
     inf = C.prepare(inf, opts)
-    return var, inf
+    return variance, inf
 
 
 def plan(opts: C.StudyOpts) -> list:
-    return list(prepared(opts))
+    variance, inf = prepared(opts)
+    return variance + [inf]
 
 
 def run(opts: C.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
-    var, inf = prepared(opts)
+    variance, inf = prepared(opts)
     scales = _scales(opts)
     from rarrl_des.report.figures import plot_lines
 
-    # 1. variance sweep
-    rel_v = f"runs/{var.name}"
-    res_v = C.run(var, out / rel_v, opts)
-    stats = C.per_seed(res_v.episodes)
-    cmap = {f"cv_x{s:g}": s for s in scales}
-    stats.insert(2, "cv_scale", stats["condition"].map(cmap))
-    params = res_v.summary.drop_duplicates("policy").set_index("policy")["params"].to_dict()
-    stats["policy_name"] = stats["policy"].map(C.paper_name)
-    wide_rows = []
-    for pol, g in stats.groupby("policy", sort=False):
-        row = {"Method": C.paper_name(pol) + (f" ({params[pol]})" if params.get(pol) else "")}
-        for _, r in g.sort_values("cv_scale").iterrows():
-            row[f"TSR (%) at CV x{r['cv_scale']:g}"] = C.pm(r["tsr"], r["tsr_std"], scale=100)
-        for _, r in g.sort_values("cv_scale").iterrows():
-            row[f"RI at x{r['cv_scale']:g}"] = C.num(r["ri"], decimals=2)
-        first, last = g.sort_values("cv_scale").iloc[0], g.sort_values("cv_scale").iloc[-1]
-        row[f"ΔTSR x{first['cv_scale']:g}→x{last['cv_scale']:g} (pp)"] = C.num(
-            last["tsr"] - first["tsr"], scale=100, signed=True)
-        wide_rows.append(row)
-    n_seeds = int(stats["n_seeds"].iloc[0])
-    sections = [C.write_table(
-        stats, out, "latency_variance", shown=pd.DataFrame(wide_rows),
-        title=f"Latency variance ({var.name}): TSR as the CV of LLM and action latency grows",
-        legend=(f"Mean ± std over {n_seeds} test seeds ({var.evaluation.episodes} episodes each). "
-                "CV x s: `llm.latency.cv_scale = robot.cv_scale = s` at constant means. RI: THINKs "
-                "per episode. Baselines tuned and RARRL trained at x1 only."))]
-    figs = []
-    fn = "latency_variance_tsr.png"
-    plot_lines(stats, "cv_scale", "tsr", "policy_name", out / fn,
-               "latency spread: CV multiplier of LLM and action durations (x nominal)",
-               "task success rate, TSR (%)", yerr="tsr_std", yscale=100.0, hue_label="method",
-               title="TSR under growing latency variance (error bars: std over seeds)")
-    figs.append((fn, "TSR (%) against the latency CV multiplier, per method"))
-    fn = "latency_variance_ri.png"
-    plot_lines(stats, "cv_scale", "ri", "policy_name", out / fn,
-               "latency spread: CV multiplier of LLM and action durations (x nominal)",
-               "reasoning invocations per episode (RI)", yerr="ri_std", hue_label="method",
-               title="Reasoning under growing latency variance (error bars: std over seeds)")
-    figs.append((fn, "THINKs per episode against the latency CV multiplier"))
+    # 1. variance sweeps
+    sections, figs, runs = [], [], []
+    for var in variance:
+        rel_v = f"runs/{var.name}"
+        res_v = C.run(var, out / rel_v, opts)
+        runs.append((rel_v, var))
+        stats = C.per_seed(res_v.episodes)
+        cmap = {f"cv_x{s:g}": s for s in scales}
+        stats.insert(2, "cv_scale", stats["condition"].map(cmap))
+        dl = C.per_seed(res_v.episodes.assign(success=res_v.episodes["deadline_hit"]),
+                        metrics={"deadline_hit": "success"})
+        stats["deadline_hit"] = dl["deadline_hit"].to_numpy()
+        params = res_v.summary.drop_duplicates("policy").set_index("policy")["params"].to_dict()
+        stats["policy_name"] = stats["policy"].map(C.paper_name)
+        wide_rows = []
+        for pol, g in stats.groupby("policy", sort=False):
+            g = g.sort_values("cv_scale")
+            row = {"Method": C.paper_name(pol) + (f" ({params[pol]})" if params.get(pol) else "")}
+            for _, r in g.iterrows():
+                row[f"TSR (%) at CV x{r['cv_scale']:g}"] = C.pm(r["tsr"], r["tsr_std"], scale=100)
+            first, last = g.iloc[0], g.iloc[-1]
+            row[f"ΔTSR x{first['cv_scale']:g}→x{last['cv_scale']:g} (pp)"] = C.num(
+                last["tsr"] - first["tsr"], scale=100, signed=True)
+            row[f"RI x{first['cv_scale']:g} → x{last['cv_scale']:g}"] = (
+                f"{C.num(first['ri'], decimals=2)} → {C.num(last['ri'], decimals=2)}")
+            row[f"deadline misses x{first['cv_scale']:g} → x{last['cv_scale']:g} (%)"] = (
+                f"{C.num(first['deadline_hit'], scale=100)} → {C.num(last['deadline_hit'], scale=100)}")
+            wide_rows.append(row)
+        n_seeds = int(stats["n_seeds"].iloc[0])
+        deadline = var.task.deadline_s
+        sections.append(C.write_table(
+            stats, out, f"{var.name}", shown=pd.DataFrame(wide_rows),
+            title=f"Latency variance ({var.name}, deadline {deadline:g} s): TSR as the CV of LLM and "
+                  "action latency grows" if deadline else f"Latency variance ({var.name})",
+            legend=(f"Mean ± std over {n_seeds} test seeds ({var.evaluation.episodes} episodes each). "
+                    "CV x s: `llm.latency.cv_scale = robot.cv_scale = s` at constant means. RI: THINKs "
+                    "per episode; deadline misses: episodes ended by the wall-clock deadline. Baselines "
+                    "tuned and RARRL trained at x1 only.")))
+        fn = f"{var.name}_tsr.png"
+        plot_lines(stats, "cv_scale", "tsr", "policy_name", out / fn,
+                   "latency spread: CV multiplier of LLM and action durations (x nominal)",
+                   "task success rate, TSR (%)", yerr="tsr_std", yscale=100.0, hue_label="method",
+                   title=f"TSR under growing latency variance ({var.name}; error bars: std over seeds)")
+        figs.append((fn, f"{var.name}: TSR (%) against the latency CV multiplier, per method"))
+        fn = f"{var.name}_ri.png"
+        plot_lines(stats, "cv_scale", "ri", "policy_name", out / fn,
+                   "latency spread: CV multiplier of LLM and action durations (x nominal)",
+                   "reasoning invocations per episode (RI)", yerr="ri_std", hue_label="method",
+                   title=f"Reasoning under growing latency variance ({var.name}; error bars: std over seeds)")
+        figs.append((fn, f"{var.name}: THINKs per episode against the latency CV multiplier"))
 
     # 2. inflation
     rel_i = f"runs/{inf.name}"
     res_i = C.run(inf, out / rel_i, opts)
+    runs.append((rel_i, inf))
     conds = list(dict.fromkeys(res_i.summary["condition"]))
     nominal = conds[0]
     s = res_i.summary.set_index(["policy", "condition"])
@@ -163,7 +178,7 @@ def run(opts: C.StudyOpts) -> Path:
 
     extra = []
     if opts.extra.get("variance"):
-        extra += ["--variance", str(C._rel(opts.extra["variance"]))]
+        extra += ["--variance"] + [str(C._rel(v)) for v in opts.extra["variance"]]
     if opts.extra.get("inflation"):
         extra += ["--inflation", str(C._rel(opts.extra["inflation"]))]
     if opts.extra.get("cv"):
@@ -173,7 +188,7 @@ def run(opts: C.StudyOpts) -> Path:
                          "Paper Figure \"Robustness to latency uncertainty\" and the appendix's shift "
                          "robustness: as latency gets more variable, or 1.5x slower, how much success "
                          "does each strategy lose, and does it reason less?",
-                         cmd, sections, figs, [(rel_v, var), (rel_i, inf)], elapsed_s=C.elapsed(t0),
+                         cmd, sections, figs, runs, elapsed_s=C.elapsed(t0),
                          notes=[f"Variance conditions: CV x {', '.join(f'{s:g}' for s in scales)} "
                                 "(replacing the scenario's own conditions)."])
     return out
@@ -182,8 +197,9 @@ def run(opts: C.StudyOpts) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     C.add_common_args(ap, None, "runs/latency_robustness")
-    ap.add_argument("--variance", type=Path, default=None,
-                    help=f"scenario of the variance sweep (default: {C._rel(VARIANCE)})")
+    ap.add_argument("--variance", type=Path, nargs="+", default=None,
+                    help="scenario(s) of the variance sweep (default: "
+                         + " ".join(str(C._rel(v)) for v in VARIANCE) + ")")
     ap.add_argument("--inflation", type=Path, default=None,
                     help=f"scenario of the inflation comparison (default: {C._rel(INFLATION)})")
     ap.add_argument("--cv", type=float, nargs="+", default=None,

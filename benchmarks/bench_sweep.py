@@ -6,13 +6,15 @@ inflation x endpoint concurrency. Every backend runs the same cells into a fresh
 plots, so that only the running is timed); the results must be identical. The ray time
 includes starting the local ray instance.
 
-    python benchmarks/bench_sweep.py                # 16 cells, 2 workers
+    python benchmarks/bench_sweep.py                # 16 cells, 50 episodes x 3 seeds each, 2 workers
     python benchmarks/bench_sweep.py --workers 4 --backends serial process
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -44,9 +46,15 @@ grid:
 """
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (pool workers, ray's processes)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=20, help="episodes per seed in each cell")
+    ap.add_argument("--episodes", type=int, default=50, help="episodes per seed in each cell")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--backends", nargs="+", default=["serial", "process", "ray"])
     args = ap.parse_args()
@@ -58,26 +66,37 @@ def main() -> None:
         sweep = load_sweep(path)
         n = len(sweep.cells())
         times: dict[str, float] = {}
+        cpu: dict[str, float] = {}
         frames: dict[str, pd.DataFrame] = {}
         for backend in args.backends:
             workers = 1 if backend == "serial" else args.workers
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_seconds()
             frames[backend] = run_sweep(sweep, t / backend, backend=backend, workers=workers,
                                         plots=False)
             times[backend] = time.perf_counter() - t0
-            print(f"{backend}: {times[backend]:.1f} s", flush=True)
+            cpu[backend] = cpu_seconds() - c0
+            print(f"{backend}: {times[backend]:.1f} s wall, {cpu[backend]:.1f} s CPU", flush=True)
         ref = next(iter(frames.values()))
         for b, f in frames.items():
             pd.testing.assert_frame_equal(f, ref, obj=f"{b} vs {args.backends[0]}")
     base = times.get("serial")
+    load = os.getloadavg()[0]
     print(f"\n{n} cells x {len(sweep.base.policies)} policies, {args.episodes} episodes x 3 seeds "
-          f"per cell (4 robots); results identical across {', '.join(frames)}\n")
-    print("| backend | workers | wall time (s) | speed-up vs serial |")
-    print("|---|---|---|---|")
+          f"per cell (4 robots); results identical across {', '.join(frames)}; "
+          f"{os.cpu_count()} CPUs, load average {load:.1f} at the end\n")
+    print("| backend | workers | wall time (s) | speed-up vs serial | CPU time (s) |")
+    print("|---|---|---|---|---|")
     for b, s in times.items():
         w = 1 if b == "serial" else args.workers
         ratio = f"{base / s:.2f}x" if base else "-"
-        print(f"| {b} | {w} | {s:.1f} | {ratio} |")
+        print(f"| {b} | {w} | {s:.1f} | {ratio} | {cpu[b]:.1f} |")
+    print("\nCPU time counts this process and its finished children; ray's worker processes "
+          "are not all children of this process, so its CPU time is incomplete.")
+    if "serial" in cpu and "process" in cpu:
+        eff = cpu["serial"] / cpu["process"]
+        print(f"process pool: {100 * eff:.0f}% of its CPU time is the cells' own work (the rest "
+              f"starts and feeds the workers): on {args.workers} idle cores at most "
+              f"{args.workers * eff:.2f}x serial.")
 
 
 if __name__ == "__main__":

@@ -54,10 +54,21 @@ def remove_stale_temporaries(out: Path) -> list[Path]:
     return removed
 
 
+def _file_in_the_way(out: Path) -> Path | None:
+    """The first ancestor of ``out`` that exists but is not a folder (a regular file)."""
+    for a in reversed(out.parents):
+        if a.exists() and not a.is_dir():
+            return a
+    return None
+
+
 def check_writable(out: Path) -> None:
     """Fail now, not after the work, if a folder ``out`` could not be created."""
     out = Path(out).resolve()
     parent = out.parent
+    blocker = _file_in_the_way(out)
+    if blocker is not None:
+        raise UserError(f"{out}: cannot be written ({blocker} is a file, not a folder)")
     try:
         parent.mkdir(parents=True, exist_ok=True)
         probe = Path(tempfile.mkdtemp(prefix=f".{out.name}.probe-{os.getpid()}-", dir=parent))
@@ -71,6 +82,9 @@ def prepare_out_dir(out: Path, overwrite: bool) -> Path:
     out = out.resolve()
     check_out_dir(out, overwrite)
     parent = out.parent
+    blocker = _file_in_the_way(out)
+    if blocker is not None:
+        raise UserError(f"{out}: cannot write the run directory ({blocker} is a file, not a folder)")
     try:
         parent.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(out)

@@ -525,17 +525,20 @@ def _split_path(path: str) -> list[str | int]:
 
 
 def _set_path(d: dict, path: str, value: Any, where: str = "--set") -> None:
-    parts = _split_path(path)
+    try:
+        parts = _split_path(path)
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
     cur: Any = d
     fresh = False  # the mapping at this level was null and has just been created
     for i, p in enumerate(parts):
         last = i == len(parts) - 1
-        shown = ".".join(str(x) for x in parts[: i + 1])
+        shown = _shown(parts[: i + 1])
         if isinstance(p, int):
             if not isinstance(cur, list) or not -len(cur) <= p < len(cur):
                 raise ScenarioError(f"{where}: {path}: there is no item [{p}] at {shown}")
         elif not isinstance(cur, dict):
-            raise ScenarioError(f"{where}: {path}: {'.'.join(str(x) for x in parts[:i])} is not a mapping")
+            raise ScenarioError(f"{where}: {path}: {_shown(parts[:i])} is not a mapping")
         elif p not in cur and not fresh and not _is_open_mapping(parts[:i]):
             hint = difflib.get_close_matches(str(p), list(cur), n=1)
             raise ScenarioError(f"{where}: {path}: no key {p!r} at {shown}"
@@ -548,6 +551,11 @@ def _set_path(d: dict, path: str, value: Any, where: str = "--set") -> None:
             cur[p] = {}
             fresh = True
         cur = cur[p]
+
+
+def _shown(parts: list[str | int]) -> str:
+    """A path as written in the file: ``policies[9].k``."""
+    return ".".join(f"[{x}]" if isinstance(x, int) else str(x) for x in parts).replace(".[", "[")
 
 
 def _is_open_mapping(parts: list[str | int]) -> bool:
@@ -620,8 +628,23 @@ def _format_error(err: dict, context: str) -> str:
     elif err.get("type") == "union_tag_invalid":
         ctx = err.get("ctx", {})
         msg = f"unknown kind {ctx.get('tag')!r}; expected one of {ctx.get('expected_tags')}"
+    elif err.get("type") == "union_tag_not_found":
+        kinds = {"task": list(TASKS), "policies": ["never", "always", "fixed", "heuristic", "ppo",
+                                                   "constrained_ppo"]}.get(str(loc[0]) if loc else "")
+        msg = "no 'kind' given" + (f"; expected one of {kinds}" if kinds else "")
+    elif err.get("type") == "value_error" and msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
     prefix = f"{context}: " if context else ""
     return f"{prefix}{field}: {msg}" if field else f"{prefix}{msg}"
+
+
+def _field_key(err: dict) -> tuple:
+    """An error's location up to the first union-member tag (the field as the user sees it)."""
+    loc = tuple(err.get("loc", ()))
+    for i, p in enumerate(loc):
+        if isinstance(p, str) and p not in _TAGGED and _UNION_MEMBER.search(p):
+            return loc[:i]
+    return loc
 
 
 def _validate(data: Any, source: Path | None, context: str = "") -> Scenario:
@@ -632,8 +655,15 @@ def _validate(data: Any, source: Path | None, context: str = "") -> Scenario:
         scn = Scenario.model_validate(data)
     except ValidationError as e:
         errs = e.errors()
-        first = _format_error(errs[0], context)
-        more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+        # A value that fits no member of a union (k: a number or a list) gives one error per
+        # member: report the one that got furthest (k: [0, 5] -> "k[0] >= 1", not "k is not
+        # an integer"), and count fields, not members, as "more".
+        key0 = _field_key(errs[0])
+        same = [er for er in errs if _field_key(er) == key0]
+        best = max(same, key=lambda er: len(er.get("loc", ())))
+        fields = {_field_key(er) for er in errs}
+        first = _format_error(best, context)
+        more = f" (and {len(fields) - 1} more)" if len(fields) > 1 else ""
         raise ScenarioError(f"{where}: {first}{more}") from None
     scn._source = source
     return scn

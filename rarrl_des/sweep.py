@@ -45,10 +45,10 @@ import signal
 import sys
 import traceback
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any
 
 import pandas as pd
 import yaml
@@ -96,13 +96,13 @@ class SweepSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
-    name: Optional[str] = None
+    name: str | None = None
     description: str = ""
     base: str
     set_: dict[str, Any] = Field(default_factory=dict, alias="set")
-    grid: Optional[dict[str, NonEmptyList]] = None
-    list_: Optional[Annotated[list[dict[str, Any]], Field(min_length=1)]] = Field(default=None, alias="list")
-    zip_: Optional[dict[str, NonEmptyList]] = Field(default=None, alias="zip")
+    grid: dict[str, NonEmptyList] | None = None
+    list_: Annotated[list[dict[str, Any]], Field(min_length=1)] | None = Field(default=None, alias="list")
+    zip_: dict[str, NonEmptyList] | None = Field(default=None, alias="zip")
 
     @model_validator(mode="after")
     def _one_kind(self) -> SweepSpec:
@@ -476,8 +476,8 @@ def _mismatch(old: dict, sweep: Sweep, settings: dict) -> str:
                 f"not {show(settings)}")
     if old.get("sweep_file") != str(sweep.path):
         return f"holds another sweep ({old.get('sweep_file')})"
-    return ("holds a different definition of this sweep (the sweep file or its base scenario "
-            "changed since)")
+    return ("holds a different definition of this sweep (the sweep file, its base scenario or "
+            "a file they name changed since)")
 
 
 # --- running a cell ---------------------------------------------------------------------
@@ -552,13 +552,12 @@ def _ray(payloads: list, on_result: OnResult, workers: int, address: str | None 
 
     started = False
     if not ray.is_initialized():
-        kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                              "logging_level": logging.WARNING}
         try:
-            if address:
-                ray.init(address=address, **kw)
+            if address:  # an existing cluster: its own resources and settings
+                ray.init(address=address, logging_level=logging.WARNING)
             else:
-                ray.init(num_cpus=workers, **kw)
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                         logging_level=logging.WARNING)
         except (ConnectionError, RuntimeError, ValueError) as e:
             where = f"the ray cluster at {address}" if address else "a local ray instance"
             raise UserError(f"--backend ray: cannot start or join {where}: {e}") from None
@@ -853,12 +852,12 @@ def sweep_command(
 
 def sweep(
     sweep_file: Annotated[Path, typer_arg("Sweep YAML file (base scenario + grid, list or zip).")],
-    out: Annotated[Optional[Path], typer_opt("--out", "Sweep folder (default: runs/sweeps/<name>); re-running into it resumes.")] = None,
+    out: Annotated[Path | None, typer_opt("--out", "Sweep folder (default: runs/sweeps/<name>); re-running into it resumes.")] = None,
     backend: Annotated[str, typer_opt("--backend", "serial, process or ray.")] = "serial",
-    workers: Annotated[Optional[int], typer_opt("--workers", "Parallel cells (process, ray; default 2).", min=1)] = None,
-    address: Annotated[Optional[str], typer_opt("--address", "Join the ray cluster at ADDR (with --backend ray).")] = None,
-    episodes: Annotated[Optional[int], typer_opt("--episodes", "Episodes per seed in every cell (default: the scenario's).", min=1)] = None,
-    seeds: Annotated[Optional[int], typer_opt("--seeds", "Test seeds in every cell (default: the scenario's).", min=1)] = None,
+    workers: Annotated[int | None, typer_opt("--workers", "Parallel cells (process, ray; default 2).", min=1)] = None,
+    address: Annotated[str | None, typer_opt("--address", "Join the ray cluster at ADDR (with --backend ray).")] = None,
+    episodes: Annotated[int | None, typer_opt("--episodes", "Episodes per seed in every cell (default: the scenario's).", min=1)] = None,
+    seeds: Annotated[int | None, typer_opt("--seeds", "Test seeds in every cell (default: the scenario's).", min=1)] = None,
     overwrite: Annotated[bool, typer_opt("--overwrite/--no-overwrite", "Replace a sweep folder that holds another sweep (or start over).")] = False,
     plots: Annotated[bool, typer_opt("--plots/--no-plots", "Draw TSR, time, tokens and queue wait against the swept keys.")] = True,
 ) -> None:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from conftest import ROOT, SCENARIOS
+
 from rarrl_des import sweep as S
 from rarrl_des.errors import UserError
 

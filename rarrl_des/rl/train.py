@@ -109,10 +109,18 @@ def train_policy(
     def make(i: int):
         return make_env(nominal, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
 
-    trainer = PPOTrainer(make, cfg, callback=callback)
+    if nominal.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
+        from ..scenario import world_config
+        from .fleet import FleetPPOTrainer
+
+        trainer = FleetPPOTrainer(world_config(nominal, variant=spec.variant), cfg,
+                                  callback=callback)
+    else:
+        trainer = PPOTrainer(make, cfg, callback=callback)
     try:
         policy = trainer.train()
-        env0 = trainer.envs[0]
+        feature_names = (trainer.feature_names if nominal.fleet.robots > 1
+                         else trainer.envs[0].feature_names)
     finally:
         trainer.close()
     out_dir = Path(out_dir)
@@ -120,7 +128,7 @@ def train_policy(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
         meta = CheckpointMeta.for_policy(
-            policy, obs_features=list(env0.feature_names), policy_kind=spec.kind,
+            policy, obs_features=list(feature_names), policy_kind=spec.kind,
             scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
             seed=spec.seed, ppo_config=cfg.to_dict(),
         )
@@ -152,9 +160,8 @@ def final_cost(checkpoint: Path) -> float:
 
 def load_policy(path: Path, scn: Any, variant: str = "full", include_latency: bool | None = None):
     """Load a checkpoint and check that it fits the scenario's observation and actions."""
-    env = make_env(scn.condition_scenarios()[0][1], variant=variant, include_latency=include_latency)
-    try:
-        return load_checkpoint(path, expected_obs_dim=env.observation_space.shape[0],
-                               expected_obs_features=list(env.feature_names))
-    finally:
-        env.close()
+    from ..scenario import world_config  # (any fleet size: the features are per robot)
+
+    names = world_config(scn.condition_scenarios()[0][1], variant=variant,
+                         include_latency=include_latency).feature_names()
+    return load_checkpoint(path, expected_obs_dim=len(names), expected_obs_features=names)

@@ -9,6 +9,7 @@ simulation step around it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,18 +24,46 @@ class BlockStream:
 
     Each kind of draw (uniform, standard normal, standard exponential) keeps its own block,
     so the values a caller gets depend only on the order of its own calls.
+
+    ``BlockStream.lazy(seed_sequence)`` defers building the Generator to the first draw:
+    building one costs more than a short episode's whole decision loop, and most episodes
+    use only some of their purposes' streams (a policy that never thinks draws nothing
+    from the LLM streams).
     """
 
-    __slots__ = ("gen", "_u", "_ui", "_z", "_zi", "_e", "_ei")
+    __slots__ = ("_gen", "_seed", "_u", "_ui", "_z", "_zi", "_e", "_ei")
 
-    def __init__(self, gen: np.random.Generator) -> None:
-        self.gen = gen
+    def __init__(self, gen: np.random.Generator | None) -> None:
+        self._gen = gen
+        self._seed: Any = None  # what a lazy stream builds its Generator from
         self._u: list[float] = []
         self._ui = 0
         self._z: list[float] = []
         self._zi = 0
         self._e: list[float] = []
         self._ei = 0
+
+    @classmethod
+    def lazy(cls, seed: np.random.SeedSequence | tuple[Any, tuple[int, ...]]) -> BlockStream:
+        """A stream whose ``Generator(PCG64(seed))`` is built on its first draw.
+
+        ``seed`` is a ``SeedSequence`` or ``(entropy, spawn_key)``, the arguments of one
+        (then not even the ``SeedSequence`` is built until the first draw).
+        """
+        stream = cls(None)
+        stream._seed = seed
+        return stream
+
+    @property
+    def gen(self) -> np.random.Generator:
+        """The underlying numpy Generator (built now if the stream is lazy)."""
+        if self._gen is None:
+            seed = self._seed
+            if isinstance(seed, tuple):
+                seed = np.random.SeedSequence(seed[0], spawn_key=seed[1])
+            self._gen = np.random.Generator(np.random.PCG64(seed))
+            self._seed = None
+        return self._gen
 
     def random(self) -> float:
         """Uniform on [0, 1)."""
@@ -94,9 +123,18 @@ class EpisodeStreams:
 
     @classmethod
     def from_seed(cls, seed: int | np.random.SeedSequence) -> EpisodeStreams:
+        """Streams from ``seed.spawn(len(PURPOSES))`` (each Generator built on first use)."""
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        children = ss.spawn(len(PURPOSES))
-        return cls(*(BlockStream(np.random.Generator(np.random.PCG64(c))) for c in children))
+        return cls(*(BlockStream.lazy(c) for c in ss.spawn(len(PURPOSES))))
+
+    @classmethod
+    def from_key(cls, entropy: Any, spawn_key: tuple[int, ...]) -> EpisodeStreams:
+        """``from_seed(SeedSequence(entropy, spawn_key=spawn_key))`` without building it.
+
+        Purpose ``j`` draws from ``SeedSequence(entropy, spawn_key=spawn_key + (j,))``, what
+        ``spawn`` gives a fresh sequence; each is only built (with its Generator) on first use.
+        """
+        return cls(*(BlockStream.lazy((entropy, spawn_key + (j,))) for j in range(len(PURPOSES))))
 
 
 #: Seed splits: baselines are tuned on ``validation``, policies trained on ``train``, and every

@@ -397,13 +397,13 @@ class World:
         self.cfg = cfg
         self.env = simpy.Environment()
         # Robot i draws from child i of the episode's seed sequence; the endpoint from its own.
-        self.endpoint_streams = EpisodeStreams.from_seed(
-            np.random.SeedSequence(seed.entropy, spawn_key=tuple(seed.spawn_key) + (2**31 - 1,)))
+        # (``from_key``: the same streams as ``from_seed(SeedSequence(entropy, spawn_key=...))``,
+        # each built only when first drawn from.)
+        key = tuple(seed.spawn_key)
+        self.endpoint_streams = EpisodeStreams.from_key(seed.entropy, key + (2**31 - 1,))
         self.endpoint = cfg.make_endpoint(self.env, self.endpoint_streams)
         self.agents = [
-            RobotAgent(self.env, cfg,
-                       EpisodeStreams.from_seed(np.random.SeedSequence(
-                           seed.entropy, spawn_key=tuple(seed.spawn_key) + (i,))),
+            RobotAgent(self.env, cfg, EpisodeStreams.from_key(seed.entropy, key + (i,)),
                        self.endpoint, deciders[i], robot_id=i, record_steps=record_steps)
             for i in range(cfg.robots)
         ]

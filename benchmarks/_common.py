@@ -1,0 +1,95 @@
+"""Shared helpers of the benchmark scripts: timing, medians, machine description, tables.
+
+Timings are CPU seconds of this process (``time.process_time``) unless a benchmark says
+otherwise: on a shared machine they move less with other tenants' load than wall time
+does (the work timed is single-threaded; torch is set to one thread). Each benchmark runs
+the variants it compares in turn, ``repeats`` times (A, B, A, B, ...), and reports medians
+and the ratio of medians measured in the same run.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+DELIVERY = SCENARIOS / "runtime_delivery.yaml"
+
+cpu_time = time.process_time
+
+
+def limit_threads() -> None:
+    """One BLAS / OpenMP / torch thread: the benchmarks time single-threaded work."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def interleaved(variants: dict[str, Callable[[], float]], repeats: int) -> dict[str, list[float]]:
+    """Run every variant once per round, ``repeats`` rounds; each call returns one figure."""
+    out: dict[str, list[float]] = {k: [] for k in variants}
+    for _ in range(repeats):
+        for name, fn in variants.items():
+            out[name].append(fn())
+    return out
+
+
+def med(xs: list[float]) -> float:
+    return statistics.median(xs)
+
+
+def spread(xs: list[float]) -> str:
+    """``min-max`` of the repeats, for the tables."""
+    return f"{min(xs):,.0f}-{max(xs):,.0f}"
+
+
+def machine() -> dict[str, str]:
+    """CPU model, cores, load, versions: the header of every report."""
+    model = platform.processor() or "unknown"
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        load = " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover
+        load = "n/a"
+    versions = {}
+    for mod in ("numpy", "simpy", "torch", "stable_baselines3", "gymnasium"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except ImportError:
+            versions[mod] = "-"
+    return {
+        "cpu": model,
+        "cores": str(os.cpu_count()),
+        "load (1/5/15 min)": load,
+        "python": sys.version.split()[0],
+        **versions,
+    }
+
+
+def table(header: list[str], rows: list[list[object]]) -> str:
+    """A Markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def verdict(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"

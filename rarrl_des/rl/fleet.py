@@ -1,0 +1,624 @@
+"""PPO with parameter sharing in a fleet: every robot's decisions are samples of one policy.
+
+The robots of a fleet share one ``LLMEndpoint`` and decide at different wall-clock instants, so
+gymnasium's lockstep ``step`` does not fit. ``FleetPPOTrainer`` drives ``num_envs`` fleet
+worlds itself (``_WorldDriver`` of the single-robot adapter, one ``_ExternalDecider`` per
+robot):
+
+1. each world is advanced event by event until some robot needs an answer to continue
+   (decisions are instantaneous: the world pauses at that instant; every robot that asked at
+   that instant is pending);
+2. the pending decisions of *all* worlds go through ONE policy forward (masked sampling as in
+   ``PPOTrainer``) and are answered;
+3. repeat until every world has completed its share of the rollout.
+
+Trajectories are per robot. A robot's transition is (obs, mask, action, logp, value) at its
+decision and, when the robot next asks for a decision (or its episode ends), the reward of
+that decision step (``agent.last_info["reward"]``: everything the step cost the robot: queue
+wait, LLM time, execution, failure, success), its ``dt``, tokens and terminated/truncated.
+Other robots' events in between belong to *their* trajectories. GAE (``compute_gae``, one
+robot trajectory at a time; ``gamma ** dt`` with ``per_second_discount``) runs over each
+robot's own transitions; the PPO update (``ppo_loss``, the same ``PPOConfig``, the same
+diagnostics, the dual step of constrained PPO) is the one of ``PPOTrainer``.
+
+Exactness of the pause. ``_ExternalDecider.decide`` returns an event that the robot process
+sleeps on. The sequential reference (``batch_decisions=False``) answers every request right
+after the ``Environment.step`` that made it, with its own forward, as the single-robot adapter
+does. The batched driver schedules the decision event at that same moment (so its place in
+SimPy's queue is the same), with a placeholder value, and keeps processing events; it pauses a
+world only when the next event to process *is* an unanswered decision, and writes the answer
+into the event before it is processed. Every event therefore runs in the same order as in the
+sequential reference, and each observation is taken at the moment of its request: batched and
+sequential decisions give the same worlds (tests/rl/test_fleet.py checks it).
+
+Rollout cut. A rollout has ``n_steps`` completed transitions per world (``num_envs * n_steps``
+in all, the batch of ``PPOTrainer``; a few more when several robots complete at the same
+instant). A world is frozen (no simulated time passes) at the instant its share is complete.
+A robot then is either pending (its next observation is known: its trajectory is bootstrapped
+with V(that observation)), finished (its last transition ended its episode), or in the middle
+of a step it decided earlier. Such an *open* decision is bootstrapped the same way (V of its
+observation) and carried into the next rollout, where it completes; its log-probability and
+value are then re-evaluated by the current policy (the policy PPO's ratio is anchored on),
+while its action was sampled by the previous one: at most ``robots - 1`` of the
+``n_steps * robots``-ish transitions of a world, a small off-policy fraction. With one robot
+per world there is never an open decision at the cut and the trainer reproduces
+``PPOTrainer`` on ``OrchestrationEnv`` exactly (same seed: same parameters, up to floating
+point; bit-identical on one thread in practice).
+
+Seeding: as ``PPOTrainer``: ``torch.manual_seed(seed)`` (network init), a torch generator
+(sampling, shuffles), a numpy generator drawing one seed per world reset, turned into the
+episode's ``SeedSequence`` as ``OrchestrationEnv.reset(seed=...)`` does (split ``train``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.utils import seeding
+
+from ..sim.reasoning import N_ACTIONS
+from ..sim.rng import SPLITS
+from ..sim.world import WorldConfig
+from .env import _WorldDriver
+from .networks import HistorySpec, OrchestrationPolicy
+from .ppo import (
+    EpisodeStats,
+    PPOConfig,
+    _adam,
+    _nanmean,
+    compute_gae,
+    explained_variance,
+    lagrange_update,
+    ppo_loss,
+)
+
+__all__ = ["FleetPPOTrainer", "FleetBatch", "fleet_gae", "episode_seed_for"]
+
+
+def episode_seed_for(split_id: int, seed: int) -> np.random.SeedSequence:
+    """The episode seed ``OrchestrationEnv.reset(seed=seed)`` uses (gymnasium seeding)."""
+    rng, _ = seeding.np_random(int(seed))
+    return np.random.SeedSequence([split_id, int(rng.integers(0, 2**63))])
+
+
+def fleet_gae(
+    robot: np.ndarray,
+    rewards: np.ndarray,
+    values: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    final_values: np.ndarray,
+    last_values: np.ndarray,
+    gammas: np.ndarray | float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE over a flat batch of transitions of several robots, each robot on its own.
+
+    ``robot[j]`` is the robot (trajectory) of transition ``j``; a robot's transitions appear in
+    the batch in its chronological order, interleaved with other robots' in any way.
+    ``last_values[g]`` = V(robot g's next observation at the rollout cut) (ignored when its last
+    transition ended an episode). Everything else as in ``compute_gae``. Returns
+    ``(advantages, returns)``, flat, in the batch order.
+    """
+    robot = np.asarray(robot)
+    rewards = np.asarray(rewards)
+    n = len(rewards)
+    gam = np.broadcast_to(np.asarray(gammas, dtype=np.float64), (n,))
+    adv = np.zeros(n, dtype=np.float64)
+    ret = np.zeros(n, dtype=np.float64)
+    for g in np.unique(robot):
+        idx = np.flatnonzero(robot == g)
+        a, r = compute_gae(
+            rewards[idx, None], np.asarray(values)[idx, None],
+            np.asarray(last_values, dtype=np.float64)[g : g + 1],
+            np.asarray(terminated)[idx, None], np.asarray(truncated)[idx, None],
+            np.asarray(final_values)[idx, None], gam[idx, None], lam,
+        )  # fmt: skip
+        adv[idx] = a[:, 0]
+        ret[idx] = r[:, 0]
+    return adv, ret
+
+
+@dataclass
+class FleetBatch:
+    """One rollout's completed transitions, flat, in decision order (torch views in ``t``)."""
+
+    obs: np.ndarray
+    masks: np.ndarray
+    actions: np.ndarray
+    logp: np.ndarray
+    values: np.ndarray
+    robot: np.ndarray  # global robot index: world * robots + robot
+    rewards: np.ndarray
+    costs: np.ndarray
+    dts: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    final_values: np.ndarray
+    last_values: np.ndarray  # [num_envs * robots]
+    advantages: np.ndarray
+    returns: np.ndarray
+    t: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+
+class _Tr:
+    """One transition while it is being collected."""
+
+    __slots__ = ("obs", "mask", "action", "logp", "value", "robot", "reward", "cost", "dt",
+                 "terminated", "truncated", "final_obs", "final_value", "done")
+
+    def __init__(self, obs, mask, robot):
+        self.obs = obs
+        self.mask = mask
+        self.robot = robot
+        self.action = 0
+        self.logp = 0.0
+        self.value = 0.0
+        self.reward = 0.0
+        self.cost = 0.0
+        self.dt = 1.0
+        self.terminated = False
+        self.truncated = False
+        self.final_obs = None
+        self.final_value = 0.0
+        self.done = False  # completed (reward known)
+
+
+class _Slot:
+    """A robot of a world: what it waits for."""
+
+    __slots__ = ("pending", "obs", "mask", "open", "finished")
+
+    def __init__(self) -> None:
+        self.pending = None  # the _ExternalDecider awaiting an answer (batched: event scheduled)
+        self.obs: np.ndarray | None = None  # observation of the pending or open decision
+        self.mask: np.ndarray | None = None
+        self.open: _Tr | None = None  # answered decision whose step has not completed yet
+        self.finished = False
+
+
+class _FleetWorld:
+    """One fleet world of the trainer: its driver, its robots' slots, its rollout quota."""
+
+    def __init__(self, trainer: FleetPPOTrainer, index: int) -> None:
+        self.trainer = trainer
+        self.index = index
+        self.R = trainer.world_cfg.robots
+        self.driver: _WorldDriver | None = None
+        self.slots = [_Slot() for _ in range(self.R)]
+        self.waiting: list[int] = []  # robots with a pending decision, in request order
+        self.completions = 0
+        self.cut = False
+        self.episode_seed: np.random.SeedSequence | None = None
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        tr = self.trainer
+        s = int(tr.seed_rng.integers(0, 2**32))
+        self.episode_seed = episode_seed_for(tr.split_id, s)
+        self.driver = _WorldDriver(tr.world_cfg, self.episode_seed, record_steps=tr.record_steps)
+        self.slots = [_Slot() for _ in range(self.R)]
+        self.waiting = []
+        tr.worlds_started += 1
+
+    # -- driving ----------------------------------------------------------------------------
+
+    def pending(self) -> list[tuple[int, _Slot]]:
+        return [(r, self.slots[r]) for r in self.waiting]
+
+    def advance(self) -> None:
+        """Process events until an unanswered decision is next, or the quota is complete.
+
+        A world whose episode ends as (or after) its quota completes starts its next episode
+        at once (as ``PPOTrainer``'s pool resets) and, batched, runs to that episode's first
+        decisions before it is cut, so that they are pending at the cut.
+        """
+        tr = self.trainer
+        batched = tr.batch_decisions
+        q = tr.config.n_steps
+        placeholders = tr._placeholders
+        fresh_past_quota = False
+        if not batched and self.waiting:  # requests left unanswered at the last cut
+            tr._decide_now(self)
+        while not self.cut:
+            drv = self.driver
+            env = drv.env
+            queue = env._queue  # SimPy's event heap: (time, priority, eid, event)
+            while True:
+                if batched and queue and queue[0][3] in placeholders:
+                    if fresh_past_quota:
+                        self.cut = True
+                    return  # the next event needs a decision: pause at this instant
+                env.step()  # the world always has a next event until every robot is done
+                if drv.requests:
+                    self._requests()
+                if self._scan_finished():
+                    break  # every robot done: start the next episode
+                if not fresh_past_quota and self.completions >= q:
+                    self.cut = True
+                    return
+                if not batched and self.waiting:
+                    tr._decide_now(self)  # the sequential reference: answer right away
+            drv.world.finish_records()
+            self.reset()
+            if self.completions >= q:
+                if not batched:
+                    self.cut = True
+                    return
+                fresh_past_quota = True
+
+    def _requests(self) -> None:
+        tr = self.trainer
+        drv = self.driver
+        reqs = list(drv.requests)
+        drv.requests.clear()
+        for d in reqs:
+            slot = self.slots[d.robot_id]
+            ctx = d.ctx
+            slot.obs = ctx.obs()
+            slot.mask = np.array(ctx.feasible, dtype=bool)
+            if slot.open is not None:  # this request completes the robot's previous step
+                li = drv.agents[d.robot_id].last_info
+                self._complete(slot.open, li, False, False)
+                slot.open = None
+            slot.pending = d
+            self.waiting.append(d.robot_id)
+            if tr.batch_decisions:
+                d.event.succeed(None)  # scheduled now, as an immediate answer would be
+                tr._placeholders.add(d.event)
+
+    def _scan_finished(self) -> bool:
+        drv = self.driver
+        all_done = True
+        for r, slot in enumerate(self.slots):
+            if slot.finished:
+                continue
+            agent = drv.agents[r]
+            if not agent.finished.triggered:
+                all_done = False
+                continue
+            slot.finished = True
+            rec = agent.rec
+            tr_ = slot.open
+            slot.open = None
+            if tr_ is not None:
+                term = bool(rec.terminated)
+                trunc = bool(rec.truncated) and not term
+                self._complete(tr_, agent.last_info, term, trunc)
+                if trunc:
+                    tr_.final_obs = agent.observation()
+                    self.trainer._finals.append(tr_)
+            tokens = float(rec.tokens)
+            self.trainer._finished.append(EpisodeStats(
+                ret=float(rec.return_), length=int(rec.steps), success=float(rec.success),
+                tokens=tokens, cost=tokens / 1000.0))
+        return all_done
+
+    def _complete(self, t: _Tr, li: dict, terminated: bool, truncated: bool) -> None:
+        t.reward = li["reward"]
+        t.cost = li["tokens"] / 1000.0
+        t.dt = li["dt"]
+        t.terminated = terminated
+        t.truncated = truncated
+        t.done = True
+        self.completions += 1
+
+
+class FleetPPOTrainer:
+    """PPO / constrained PPO with one shared policy over every robot of ``num_envs`` fleets.
+
+    ``world`` is the fleet's ``WorldConfig`` (``world.robots`` robots sharing one endpoint;
+    one robot works too). ``config`` is a ``PPOConfig``: ``num_envs`` worlds, ``n_steps``
+    completed decisions per world per rollout, everything else as in ``PPOTrainer``.
+    ``callback(diag)`` gets the diagnostics of ``PPOTrainer`` after every update (episode
+    statistics are per robot episode); returning False stops training. ``batch_decisions=False``
+    is the sequential reference (one forward per decision, for tests). ``record_steps`` keeps
+    ``StepRecord``s on the worlds' agents. ``split`` is the seed split of the episodes.
+    """
+
+    def __init__(
+        self,
+        world: WorldConfig,
+        config: PPOConfig,
+        callback: Callable[[dict[str, float]], bool | None] | None = None,
+        history: HistorySpec | Any | None = None,
+        policy: OrchestrationPolicy | None = None,
+        *,
+        split: str = "train",
+        batch_decisions: bool = True,
+        record_steps: bool = False,
+    ) -> None:
+        cfg = self.config = config
+        self.callback = callback
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
+        self.world_cfg = world
+        self.split_id = SPLITS[split]
+        self.batch_decisions = batch_decisions
+        self.record_steps = record_steps
+        self.robots = int(world.robots)
+        self.feature_names: list[str] = world.feature_names()
+        self.obs_dim = len(self.feature_names)
+
+        # Seeding, in PPOTrainer's order.
+        torch.manual_seed(cfg.seed)
+        self.torch_gen = torch.Generator().manual_seed(cfg.seed)
+        self.seed_rng = np.random.default_rng(cfg.seed)
+
+        if history is None:
+            history = world.history_slice()
+        if policy is None:
+            policy = OrchestrationPolicy(
+                self.obs_dim, history=history, encoder=cfg.history_encoder,
+                actor_hidden=cfg.actor_hidden, critic_hidden=cfg.critic_hidden,
+                gru_hidden=cfg.gru_hidden,
+            )  # fmt: skip
+        if policy.config.obs_dim != self.obs_dim:
+            raise ValueError(f"policy expects obs_dim {policy.config.obs_dim}, world gives {self.obs_dim}")
+        self.policy = policy
+        self.optimizer = _adam(policy, cfg)
+        self.worlds = [_FleetWorld(self, i) for i in range(cfg.num_envs)]
+        self.batch: FleetBatch | None = None
+        self.lagrange_lambda = float(cfg.lagrange_init)
+        self.ep_cost_estimate: float | None = None
+        self.global_step = 0
+        self.update_idx = 0
+        self.episodes = 0
+        self.worlds_started = 0
+        self.decisions = 0  # decisions answered so far (all worlds)
+        self.forwards = 0  # policy forwards made for them
+        self._started = False
+        self._t0 = time.perf_counter()
+        self._placeholders: set = set()
+        self._buf: list[_Tr] = []
+        self._finals: list[_Tr] = []
+        self._finished: list[EpisodeStats] = []
+        self.diag_keys: tuple[str, ...] = (
+            "global_step", "update", "episodes", "return_mean", "tsr", "tokens_mean",
+            "cost_mean", "ep_len_mean", "policy_loss", "value_loss", "entropy", "approx_kl",
+            "clipfrac", "explained_variance", "lr", "sps",
+        ) + (("lagrange_lambda", "ep_cost_mean") if cfg.constrained else ())  # fmt: skip
+
+    @property
+    def num_updates(self) -> int:
+        return self.config.num_updates
+
+    # -- decisions --------------------------------------------------------------------------
+
+    def _answer(self, items: list[tuple[_FleetWorld, int, _Slot]]) -> None:
+        """One forward for the given pending decisions; record and answer them."""
+        obs = torch.from_numpy(np.stack([s.obs for _, _, s in items]))
+        masks = torch.from_numpy(np.stack([s.mask for _, _, s in items]))
+        action, logp, value = self.policy.act(obs, masks, generator=self.torch_gen)
+        self.forwards += 1
+        self.decisions += len(items)
+        acts = action.tolist()
+        lps = logp.tolist()
+        vals = value.tolist()
+        buf = self._buf
+        R = self.robots
+        for k, (w, r, slot) in enumerate(items):
+            t = _Tr(slot.obs, slot.mask, w.index * R + r)
+            t.action, t.logp, t.value = acts[k], lps[k], vals[k]
+            buf.append(t)
+            slot.open = t
+            w.waiting.remove(r)
+            d = slot.pending
+            slot.pending = None
+            ev = d.event
+            d.event = None
+            if self.batch_decisions:
+                self._placeholders.discard(ev)
+                ev._value = acts[k]  # the scheduled decision event now carries the answer
+            else:
+                ev.succeed(acts[k])
+
+    def _decide_now(self, w: _FleetWorld) -> None:
+        """Sequential reference: answer ``w``'s pending decisions one forward each."""
+        with torch.inference_mode():
+            for r, s in w.pending():
+                self._answer([(w, r, s)])
+
+    # -- rollout ----------------------------------------------------------------------------
+
+    def _final_values(self) -> None:
+        if self._finals:
+            obs = torch.from_numpy(np.stack([t.final_obs for t in self._finals]))
+            for t, v in zip(self._finals, self.policy.value(obs).tolist(), strict=True):
+                t.final_value = v
+            self._finals = []
+
+    def collect_rollout(self) -> list[EpisodeStats]:
+        """Collect ``n_steps`` completed transitions per world; return the finished episodes."""
+        cfg = self.config
+        worlds = self.worlds
+        self._finished = []
+        # Open decisions carried from the previous rollout: re-evaluated by the current policy.
+        carried = [s.open for w in worlds for s in w.slots if s.open is not None]
+        self._buf = list(carried)
+        with torch.inference_mode():
+            if carried:
+                obs = torch.from_numpy(np.stack([t.obs for t in carried]))
+                masks = torch.from_numpy(np.stack([t.mask for t in carried]))
+                acts = torch.as_tensor([t.action for t in carried], dtype=torch.int64)
+                logp, _, val = self.policy.evaluate_actions(obs, masks, acts)
+                for t, lp, v in zip(carried, logp.tolist(), val.tolist(), strict=True):
+                    t.logp, t.value = lp, v
+            if not self._started:
+                for w in worlds:
+                    w.reset()
+                self._started = True
+            for w in worlds:
+                w.completions = 0
+                w.cut = False
+            for w in worlds:
+                w.advance()
+            self._final_values()
+            active = [w for w in worlds if not w.cut]
+            while active:
+                items = [(w, r, s) for w in active for r, s in w.pending()]
+                if items:
+                    self._answer(items)
+                elif not self.batch_decisions:  # pragma: no cover - advance runs to the cut
+                    raise RuntimeError("sequential driver paused without a cut")
+                for w in active:
+                    w.advance()
+                self._final_values()
+                active = [w for w in active if not w.cut]
+            # Bootstrap: V(next observation) of every robot that is pending or in a step.
+            R = self.robots
+            last_values = np.zeros(len(worlds) * R, dtype=np.float32)
+            nxt = [(w.index * R + r, s.obs) for w in worlds for r, s in enumerate(w.slots)
+                   if s.obs is not None and not s.finished]
+            if nxt:
+                obs = torch.from_numpy(np.stack([o for _, o in nxt]))
+                vals = self.policy.value(obs).numpy()
+                last_values[[g for g, _ in nxt]] = vals
+        done = [t for t in self._buf if t.done]
+        self._buf = []
+        self.batch = self._make_batch(done, last_values)
+        self.global_step += len(done)
+        self.episodes += len(self._finished)
+        return self._finished
+
+    def _make_batch(self, trs: list[_Tr], last_values: np.ndarray) -> FleetBatch:
+        n = len(trs)
+        f32 = np.float32
+        b = FleetBatch(
+            obs=np.stack([t.obs for t in trs]).astype(f32, copy=False) if n
+            else np.zeros((0, self.obs_dim), f32),
+            masks=np.stack([t.mask for t in trs]) if n else np.ones((0, N_ACTIONS), bool),
+            actions=np.asarray([t.action for t in trs], dtype=np.int64),
+            logp=np.asarray([t.logp for t in trs], dtype=f32),
+            values=np.asarray([t.value for t in trs], dtype=f32),
+            robot=np.asarray([t.robot for t in trs], dtype=np.int64),
+            rewards=np.asarray([t.reward for t in trs], dtype=f32),
+            costs=np.asarray([t.cost for t in trs], dtype=f32),
+            dts=np.asarray([t.dt for t in trs], dtype=f32),
+            terminated=np.asarray([t.terminated for t in trs], dtype=bool),
+            truncated=np.asarray([t.truncated for t in trs], dtype=bool),
+            final_values=np.asarray([t.final_value for t in trs], dtype=f32),
+            last_values=last_values,
+            advantages=np.zeros(n, dtype=f32),
+            returns=np.zeros(n, dtype=f32),
+        )
+        b.t = {k: torch.from_numpy(getattr(b, k)) for k in
+               ("obs", "masks", "actions", "logp", "values", "advantages", "returns")}
+        return b
+
+    def compute_advantages(self) -> None:
+        """Per-robot GAE on ``r - lambda * cost`` (constrained) or ``r``, into the batch."""
+        cfg, b = self.config, self.batch
+        rewards = b.rewards
+        if cfg.constrained:
+            rewards = rewards - self.lagrange_lambda * b.costs
+        gammas = cfg.gamma ** b.dts.astype(np.float64) if cfg.per_second_discount else cfg.gamma
+        adv, ret = fleet_gae(b.robot, rewards, b.values, b.terminated, b.truncated,
+                             b.final_values, b.last_values, gammas, cfg.gae_lambda)
+        b.advantages[:] = adv
+        b.returns[:] = ret
+
+    # -- update (PPOTrainer.update on a batch of any size) -----------------------------------
+
+    def update(self) -> dict[str, float]:
+        cfg, b = self.config, self.batch.t
+        n = len(self.batch)
+        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clipfrac": 0.0}
+        n_mb = 0
+        epoch_kl: list[float] = []
+        for _ in range(cfg.n_epochs):
+            perm = torch.randperm(n, generator=self.torch_gen)
+            epoch_kl = []
+            for start in range(0, n, cfg.minibatch_size):
+                idx = perm[start : start + cfg.minibatch_size]
+                terms = ppo_loss(
+                    self.policy, b["obs"][idx], b["masks"][idx], b["actions"][idx],
+                    b["logp"][idx], b["values"][idx], b["advantages"][idx], b["returns"][idx], cfg,
+                )  # fmt: skip
+                self.optimizer.zero_grad(set_to_none=True)
+                terms.loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                sums["policy_loss"] += terms.pg_loss.item()
+                sums["value_loss"] += terms.v_loss.item()
+                sums["entropy"] += terms.entropy.item()
+                sums["clipfrac"] += terms.clipfrac.item()
+                epoch_kl.append(terms.approx_kl.item())
+                n_mb += 1
+            if cfg.target_kl is not None and epoch_kl and epoch_kl[-1] > cfg.target_kl:
+                break
+        stats = {k: v / max(1, n_mb) for k, v in sums.items()}
+        stats["approx_kl"] = float(np.mean(epoch_kl)) if epoch_kl else math.nan
+        return stats
+
+    # -- loop (as PPOTrainer) -----------------------------------------------------------------
+
+    def train_one_update(self) -> dict[str, float]:
+        cfg = self.config
+        self.update_idx += 1
+        lr = cfg.lr
+        if cfg.anneal_lr:
+            lr = cfg.lr * (1.0 - (self.update_idx - 1) / cfg.num_updates)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        torch.set_num_threads(1)
+        episodes = self.collect_rollout()
+        torch.set_num_threads(cfg.torch_threads)
+        costs = [e.cost for e in episodes]
+        if cfg.constrained:
+            if costs:
+                self.ep_cost_estimate = float(np.mean(costs))
+            if self.ep_cost_estimate is not None:
+                self.lagrange_lambda = lagrange_update(
+                    self.lagrange_lambda, self.ep_cost_estimate, cfg.cost_limit, cfg.lagrange_lr)
+        self.compute_advantages()
+        stats = self.update()
+        diag = {
+            "global_step": self.global_step,
+            "update": self.update_idx,
+            "episodes": self.episodes,
+            "return_mean": _nanmean([e.ret for e in episodes]),
+            "tsr": _nanmean([e.success for e in episodes]),
+            "tokens_mean": _nanmean([e.tokens for e in episodes]),
+            "cost_mean": _nanmean(costs),
+            "ep_len_mean": _nanmean([e.length for e in episodes]),
+            **stats,
+            "explained_variance": explained_variance(self.batch.values, self.batch.returns),
+            "lr": lr,
+            "sps": self.global_step / max(time.perf_counter() - self._t0, 1e-9),
+        }
+        if cfg.constrained:
+            diag["lagrange_lambda"] = self.lagrange_lambda
+            est = self.ep_cost_estimate
+            diag["ep_cost_mean"] = math.nan if est is None else est
+        return {k: diag[k] for k in self.diag_keys}
+
+    def train(self) -> OrchestrationPolicy:
+        """Run ``num_updates`` updates (or until the callback returns False); the policy."""
+        threads = torch.get_num_threads()
+        self._t0 = time.perf_counter()
+        try:
+            self.policy.train()
+            for _ in range(self.num_updates - self.update_idx):
+                diag = self.train_one_update()
+                if self.callback is not None and self.callback(diag) is False:
+                    break
+        finally:
+            torch.set_num_threads(threads)
+        self.policy.eval()
+        return self.policy
+
+    def close(self) -> None:
+        for w in self.worlds:
+            w.driver = None
+        self._placeholders.clear()

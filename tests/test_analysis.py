@@ -1,0 +1,274 @@
+"""The analysis studies (analysis/*.py) and ``rarrl_des.reproduce``.
+
+Fast unit tests of the shared helpers and of each study's scenario construction, and one
+slow smoke test that runs ``reproduce(quick=True)`` end to end and checks that every table and
+figure exists and is not empty.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from analysis import common as C  # noqa: E402
+
+SCN = REPO / "scenarios"
+
+
+def _episodes() -> pd.DataFrame:
+    rows = []
+    for pol, p_succ in (("a", 0.5), ("b", 1.0)):
+        for seed in (0, 1):
+            for e in range(4):
+                success = (e % 2 == 0) if pol == "a" else True
+                rows.append(dict(policy=pol, condition="default", seed=seed, episode=e, robot=0,
+                                 success=success, steps=2 + seed, ri=1 if pol == "b" else 0,
+                                 tokens=100.0 * (pol == "b"), budget_total=100.0,
+                                 time_s=1.0 + seed, llm_time_s=0.5 * (pol == "b")))
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# common
+
+
+def test_per_seed_means_and_std():
+    st = C.per_seed(_episodes()).set_index("policy")
+    assert st.loc["a", "tsr"] == pytest.approx(0.5)
+    assert st.loc["a", "tsr_std"] == pytest.approx(0.0)
+    assert st.loc["b", "re"] == pytest.approx(0.5)  # success / (1 + tokens / budget)
+    assert st.loc["a", "el"] == pytest.approx(2.5)
+    assert st.loc["a", "el_std"] == pytest.approx(np.std([2, 3], ddof=1))
+    assert st.loc["b", "rf"] == pytest.approx(np.mean([1 / 2, 1 / 3]))
+    assert st.loc["b", "n_seeds"] == 2
+
+
+def test_paired_diff_on_common_episodes():
+    ep = _episodes()
+    d = C.paired_diff(ep, "success", {"policy": "a"}, {"policy": "b"})
+    assert d["n"] == 8
+    assert d["diff"] == pytest.approx(0.5)
+    assert d["diff_se"] == pytest.approx(np.std([0, 1] * 4, ddof=1) / math.sqrt(8))
+    assert 0 < d["p"] < 0.05
+    same = C.paired_diff(ep, "success", {"policy": "b"}, {"policy": "b"})
+    assert same["diff"] == 0 and math.isnan(same["p"])
+
+
+def test_formatting():
+    assert C.pm(0.825, 0.0123, scale=100) == "82.5 ± 1.2"
+    assert C.pm(float("nan")) == "—"
+    assert C.pm(1234.4, None, decimals=0, mark="**") == "1,234**"
+    assert C.num(-0.0251, scale=100, signed=True) == "-2.5"
+    assert C.paper_name("ppo") == "RARRL" and C.paper_name("custom") == "custom"
+
+
+def test_sizing_overrides_quick_and_explicit(tmp_path):
+    scn = C.load(SCN / "runtime_delivery.yaml")
+    quick = C.sizing_overrides(scn, C.StudyOpts(out=tmp_path, quick=True))
+    assert f"evaluation.seeds={C.QUICK['seeds']}" in quick
+    assert f"evaluation.episodes={C.QUICK['episodes']}" in quick
+    learned = C.learned_indices(scn)
+    assert learned and all(f"policies[{i}].train_steps={C.QUICK['train_steps']}" in quick for i in learned)
+    assert C.sizing_overrides(scn, C.StudyOpts(out=tmp_path)) == []
+    opts = C.StudyOpts(out=tmp_path, seeds=3, train_steps=4096, train_seed=2, overrides=["task.p_nav=0.2"])
+    s = C.prepare(scn, opts)
+    assert s.evaluation.seeds == 3 and s.task.p_nav == 0.2
+    assert all(s.policies[i].train_steps == 4096 and s.policies[i].train_seed == 2 for i in learned)
+
+
+def test_ensure_and_set_policies_keep_the_source():
+    scn = C.load(SCN / "abstract_decomposition.yaml")
+    with_ppo = C.ensure_policies(scn, [{"kind": "ppo"}])
+    assert [p.label for p in with_ppo.policies][-1] == "ppo"
+    assert C.ensure_policies(with_ppo, [{"kind": "ppo"}]).policies == with_ppo.policies
+    assert with_ppo.source == scn.source
+    only = C.set_policies(scn, [{"kind": "never"}, {"kind": "heuristic", "threshold": 0.4}], "never")
+    assert [p.label for p in only.policies] == ["never", "heuristic"]
+    assert only.reference_policy == "never"
+
+
+def test_training_groups_pair_constrained_with_rarrl_and_deduplicate():
+    scn = C.load(SCN / "runtime_delivery.yaml")  # constrained_ppo and ppo
+    groups = C.training_groups([scn, scn])
+    assert len(groups) == 1
+    assert [s.policies[0].kind for s in groups[0]] == ["ppo", "constrained_ppo"]
+    other = C.load(SCN / "runtime_navigation.yaml")
+    assert len(C.training_groups([scn, other])) == 2
+    ckpt = C.set_policies(scn, [{"kind": "ppo", "checkpoint": "/nonexistent/policy.pt"}])
+    assert C.training_groups([ckpt]) == []
+
+
+def test_write_table_and_report(tmp_path):
+    df = pd.DataFrame({"policy": ["a"], "tsr": [0.5]})
+    block = C.write_table(df, tmp_path, "t", shown=pd.DataFrame({"Policy": ["a"], "TSR (%)": ["50.0"]}),
+                          title="Title", legend="Legend.")
+    assert (tmp_path / "t.csv").read_text().startswith("policy,tsr")
+    md = (tmp_path / "t.md").read_text()
+    assert "**Title**" in md and "| Policy" in md and "Legend." in md and block in md
+    scn = C.load(SCN / "budget_shock.yaml")
+    C.write_study_report(tmp_path, "T", "Q?", "python x", [block], [("f.png", "cap")], [("runs/x", scn)])
+    rep = (tmp_path / "report.md").read_text()
+    assert "test seeds 0..4 x 200 episodes" in rep and "![cap](f.png)" in rep
+    assert "runs/x" in (tmp_path / "seeds.json").read_text()
+
+
+def test_command_line(tmp_path):
+    opts = C.StudyOpts(out=REPO / "runs" / "x", quick=True, overrides=["llm.latency.inflation=1.5"])
+    cmd = C.command_line("budget_shock.py", opts, [SCN / "budget_shock.yaml"])
+    assert cmd == ("python analysis/budget_shock.py scenarios/budget_shock.yaml --out runs/x --quick "
+                   "--set llm.latency.inflation=1.5")
+
+
+# --------------------------------------------------------------------------------------------
+# the studies' scenarios
+
+
+def test_main_results_adds_rarrl(tmp_path):
+    from analysis import main_results
+
+    scns = main_results.plan(C.StudyOpts(out=tmp_path))
+    assert [s.task.kind for s in scns] == ["decomposition", "structured_navigation"]
+    assert all(s.policies[-1].kind == "ppo" for s in scns)
+    assert all(s.evaluation.seeds == 5 and s.evaluation.episodes == 200 for s in scns)
+
+
+def test_runtime_table_reference_and_size(tmp_path):
+    from analysis import runtime_table
+
+    scns = runtime_table.plan(C.StudyOpts(out=tmp_path))
+    assert [s.task.kind for s in scns] == ["navigation", "inspection", "delivery"]
+    for s in scns:
+        assert s.reference_policy == "constrained_ppo"
+        assert (s.evaluation.seeds, s.evaluation.episodes) == (runtime_table.SEEDS, runtime_table.EPISODES)
+
+
+def test_budget_shock_sham_condition(tmp_path):
+    from analysis import budget_shock
+
+    (scn,) = budget_shock.plan(C.StudyOpts(out=tmp_path))
+    conds = dict(scn.condition_scenarios())
+    assert list(conds) == ["no_shock", "shock", budget_shock.SHAM]
+    assert [s.fraction for s in conds[budget_shock.SHAM].budget.shocks] == [0.0]
+    assert conds[budget_shock.SHAM].budget.shocks[0].window_s == conds["shock"].budget.shocks[0].window_s
+    assert budget_shock.shock_conditions(scn) == ("no_shock", ["shock"])
+
+
+def test_latency_conditions(tmp_path):
+    from analysis import latency_robustness as L
+
+    scns = L.plan(C.StudyOpts(out=tmp_path, extra={"cv": [1, 2.5]}))
+    var = scns[0]
+    conds = dict(var.condition_scenarios())
+    assert list(conds) == ["cv_x1", "cv_x2.5"]
+    assert conds["cv_x2.5"].llm.latency.cv_scale == 2.5 and conds["cv_x2.5"].robot.cv_scale == 2.5
+    assert all(s.policies[-1].kind == "ppo" for s in scns)
+    assert scns[-1].name == "latency_inflation"
+
+
+def test_ceiling_cells(tmp_path):
+    from analysis import ceiling
+
+    cells = ceiling.prepared(C.StudyOpts(out=tmp_path, extra={"exec_scale": [2.0], "eta": [0.5]}))
+    ((f, eta, scn),) = cells
+    base = C.load(SCN / "abstract_decomposition.yaml")
+    assert scn.task.difficulty.low == pytest.approx(2 * base.task.difficulty.low)
+    assert scn.task.difficulty.high == pytest.approx(2 * base.task.difficulty.high)
+    assert scn.reasoning.eta_planner == scn.reasoning.eta_verifier == 0.5
+    assert sorted(p.kind for p in scn.policies) == ["always", "heuristic", "never", "ppo"]
+    assert dict(scn.condition_scenarios())[ceiling.UNLIMITED].budget.tokens >= 1e9
+
+
+def test_ablation_variants(tmp_path):
+    from analysis import ablation
+
+    (scn,) = ablation.plan(C.StudyOpts(out=tmp_path, extra={"train_seeds": 2}))
+    assert len(scn.policies) == 2 * len(ablation.VARIANTS)
+    assert {(p.variant, p.train_seed) for p in scn.policies} == {
+        (v, s) for v in ablation.VARIANTS for s in (0, 1)}
+    assert scn.reference_policy == "full_s0"
+
+
+def test_calibration_maps_units_to_tokens(tmp_path):
+    from analysis import calibration_transfer as T
+
+    w, info = T.worlds(C.StudyOpts(out=tmp_path))
+    # default unit ranges at 512 tokens: planner [10, 20], verifier [8, 15]: 13.25 units on average
+    assert info["mean_units_level2"] == pytest.approx(13.25)
+    assert info["tokens_per_unit"] == pytest.approx(380 / 13.25)
+    cal = w["C"]
+    assert cal.llm.tokens.model == "units" and cal.llm.latency.dist == "lognormal"
+    assert (cal.llm.latency.mean_s, cal.llm.latency.std_s) == (0.82, 0.27)
+    assert cal.budget.tokens == w["R"].budget.tokens
+    # the observation is the same in all three worlds (checkpoints transfer)
+    from rarrl_des.scenario import world_config
+
+    names = {k: world_config(s).feature_names() for k, s in w.items()}
+    assert names["A"] == names["C"] == names["R"]
+
+
+def test_reproduce_rejects_unknown_study(tmp_path):
+    from rarrl_des.errors import UserError
+    from rarrl_des.reproduce import reproduce
+
+    with pytest.raises(UserError, match="unknown study"):
+        reproduce(tmp_path, quick=True, studies=["nope"])
+
+
+# --------------------------------------------------------------------------------------------
+# end to end
+
+
+EXPECTED = {
+    "main_results": ["main_results.csv", "main_results_decomposition.md",
+                     "main_results_structured_navigation.md", "main_results_tsr_vs_tokens.png"],
+    "runtime_table": ["runtime_table.csv", "runtime_navigation.md", "runtime_inspection.md",
+                      "runtime_delivery.md", "runtime_tsr.png", "runtime_llm_time_s.png"],
+    "budget_shock": ["budget_shock.csv", "budget_shock.md", "budget_shock_rates.png", "budget_shock_tsr.png"],
+    "latency_robustness": ["latency_variance.md", "latency_variance_tight.md", "latency_inflation.md",
+                           "latency_variance_tsr.png", "latency_variance_ri.png",
+                           "latency_inflation_tsr.png"],
+    "ceiling": ["ceiling.csv", "ceiling.md", "ceiling_tsr.png", "ceiling_gap.png"],
+    "ablation": ["ablation.csv", "ablation_no_shock.md", "ablation_shock.md", "ablation.png"],
+    "calibration_transfer": ["calibration_transfer.csv", "calibration_transfer.md",
+                             "calibration_summary.md", "calibration_transfer.png"],
+}
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
+    from rarrl_des.reproduce import STUDIES, reproduce
+
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "out"
+    readme = reproduce(out, quick=True, workers=2, log=lambda m: None)
+    assert readme == out / "README.md" and readme.stat().st_size > 0
+    assert any((tmp_path / "cache" / "checkpoints").iterdir())
+    assert not (out / "cache").exists()  # the given cache was used
+    for study in STUDIES:
+        d = out / study
+        assert (d / "report.md").stat().st_size > 0, study
+        assert (d / "seeds.json").stat().st_size > 0, study
+        for name in EXPECTED[study]:
+            f = d / name
+            assert f.is_file() and f.stat().st_size > 0, f"{study}/{name}"
+        for f in list(d.glob("*.csv")) + list(d.glob("*.md")) + list(d.glob("*.png")):
+            assert f.stat().st_size > 0, f
+        for png in d.glob("*.png"):
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+        runs = list((d / "runs").iterdir())
+        assert runs, study
+        for r in runs:
+            for name in ("summary.csv", "episodes.parquet", "report.md", "scenario.resolved.yaml"):
+                assert (r / name).stat().st_size > 0, f"{r}/{name}"
+        for csv in d.glob("*.csv"):
+            assert len(pd.read_csv(csv)) > 0, csv
+    assert "Main results" in readme.read_text()
