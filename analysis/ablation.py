@@ -33,6 +33,8 @@ VARIANTS = ["full", "no_budget", "no_history", "planner_only", "verifier_only", 
 NAMES = {"full": "Full (Ours)", "no_budget": "w/o Budget State (-b_t)",
          "no_history": "w/o History (-h_t)", "planner_only": "Planner-only (no verifier)",
          "verifier_only": "Verifier-only (no planner)", "fixed_level": "Fixed Budget (no c)"}
+SHORT = {"full": "full", "no_budget": "−b_t", "no_history": "−h_t", "planner_only": "planner\nonly",
+         "verifier_only": "verifier\nonly", "fixed_level": "fixed c"}
 TRAIN_SEEDS = 3
 #: The paper's Table "Ablation study": TSR (%), RI, Cost (normalized).
 PAPER = {"full": (87.6, 11.3, 1.00), "no_budget": (80.9, 15.8, 1.18), "no_history": (78.7, 13.9, 1.12),
@@ -149,7 +151,7 @@ def run(opts: C.StudyOpts) -> Path:
             ax.set_ylabel(lab)
     for ax in axes[0]:
         ax.set_xticks(x)
-        ax.set_xticklabels([NAMES[v].replace(" (", "\n(") for v in VARIANTS], fontsize=7.5)
+        ax.set_xticklabels([SHORT[v] for v in VARIANTS], fontsize=8)
         ax.set_xlabel("variant")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(title="condition", fontsize=8, title_fontsize=9)

@@ -114,6 +114,7 @@ def run(opts: C.StudyOpts) -> Path:
     learned = [{"kind": "ppo", "name": lab, "checkpoint": ckpt[lab]} for lab in RARRL]
     runs, res = [], {}
     tuned: dict[str, dict] = {}
+    ev = w["A"].evaluation.model_dump(mode="json")
     for key in "ACR":
         pols = []
         for p in base_policies:
@@ -122,7 +123,6 @@ def run(opts: C.StudyOpts) -> Path:
                 p[k] = v  # deploy the parameters tuned in A unchanged
             pols.append(p)
         scn = C.set_policies(w[key], pols + learned, reference=None)
-        ev = w["A"].evaluation.model_dump(mode="json")
 
         def fn(d: dict, key: str = key) -> None:
             d["name"] = f"transfer_{key}_{w[key].name}"

@@ -163,11 +163,12 @@ def run(opts: C.StudyOpts) -> Path:
         ax.set_ylabel("task success rate, TSR (%)")
         ax.set_ylim(0, 102)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7.5, loc="lower right")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(lines), fontsize=8, frameon=False)
     fig.suptitle("Performance ceiling: TSR by execution and reasoning strength "
                  "(error bars: std over seeds)", fontsize=11)
     figs = [("ceiling_tsr.png", "TSR (%) against reasoning strength, one panel per execution strength")]
-    C.save_figure(fig, out / figs[0][0])
+    C.save_figure(fig, out / figs[0][0], rect=(0, 0.07, 1, 1))
     from rarrl_des.report.figures import plot_heatmap
 
     hm = df.assign(execution=df["exec_strength"].round(3), gap=df["gap_rarrl"])

@@ -528,10 +528,10 @@ def new_figure(width: float, height: float, ncols: int = 1, nrows: int = 1):
     return fig, axes
 
 
-def save_figure(fig: Any, path: Path) -> Path:
+def save_figure(fig: Any, path: Path, rect: Sequence[float] | None = None) -> Path:
     from rarrl_des.report.tables import atomic_write
 
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110), binary=True)
 
 

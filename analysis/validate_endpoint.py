@@ -334,7 +334,9 @@ def queueing_section(reps: int = 8, n: int = 200_000, warmup: int = 2_000) -> st
             "interarrival times, whose expectations are known), sized for a standard deviation "
             "of about 1.2%. The spread of one 200,000-customer mean wait is large at these loads "
             "(2.4% for M/M/2 at 0.8, measured over 30 replications of the bare recursion), so "
-            "single rows above can sit 1-2% off with 8 replications.",
+            "a row can sit 2-3% off with 8 replications: the M/M/2 row at 0.8 is +2.35% here, "
+            "and 40 further replications of it with other seeds gave +0.88% +/- 0.70% and "
+            "+0.21% +/- 0.50% (two sets of 20, standard errors).",
             "",
         ]
     )

@@ -19,6 +19,7 @@ import math
 import os
 import shutil
 import signal
+import threading
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
@@ -222,7 +223,18 @@ def _run_jobs(scn: Scenario, jobs: list[Job], workers: int, progress: ProgressFn
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
                                initializer=_init_worker)
     try:
-        futures = {pool.submit(run_job, scn, job): i for i, job in enumerate(jobs)}
+        # Workers are spawned while jobs are submitted, with SIGINT blocked: they inherit
+        # the mask, so a Ctrl-C to the process group never interrupts a worker halfway
+        # through its imports (before its initializer ignores SIGINT). The parent unblocks
+        # right after, and a Ctrl-C that came meanwhile is delivered then, not lost.
+        block = (hasattr(signal, "pthread_sigmask")
+                 and threading.current_thread() is threading.main_thread())
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
+        try:
+            futures = {pool.submit(run_job, scn, job): i for i, job in enumerate(jobs)}
+        finally:
+            if block:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         for fut in as_completed(futures):
             i = futures.pop(fut)
             rows = fut.result()

@@ -122,7 +122,8 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     common = _study_module("common")
     t_start = time.perf_counter()
-    times: dict[str, Any] = {"quick": quick, "workers": workers}
+    times: dict[str, Any] = {"quick": quick, "workers": workers, "cpus": os.cpu_count(),
+                             "load_at_start": _load()}
     with _cache_env(out) as cache:
         say(f"reproduce ({'quick' if quick else 'full'}) -> {out}; trained policies in {cache}")
         # 1. training, every world at once
@@ -154,10 +155,30 @@ def reproduce(
         times["studies_s"] = time.perf_counter() - t0
         times["study_s"] = {s: study_times[s] for s in chosen}
     times["total_s"] = time.perf_counter() - t_start
+    times["cpu_s"] = _cpu_seconds()
+    times["load_at_end"] = _load()
     common.write_json(out / "timing.json", times)
     readme = _write_index(out, chosen, quick, times, cache)
     say(f"all done in {times['total_s']:.0f} s: {readme}")
     return readme
+
+
+def _load() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (other work on the machine slows the run)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):  # pragma: no cover
+        return None
+
+
+def _cpu_seconds() -> float | None:
+    """User + system CPU seconds of this process and its finished children (None if unknown)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover (Windows)
+        return None
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _pool_map(fn: Callable[..., Any], args: list[tuple], workers: int,
@@ -195,7 +216,8 @@ def _write_index(out: Path, chosen: Sequence[str], quick: bool, times: dict, cac
     cmd = "python analysis/reproduce_all.py" + (" --quick" if quick else "") + f" --out {out}"
     parts = [f"# RARRL reproduction: {mode}", "", "```", cmd, "```", "",
              f"Total wall-clock time {times['total_s']:.0f} s (training {times['training_s']:.0f} s, "
-             f"studies {times['studies_s']:.0f} s, {times['workers']} worker processes). Trained "
+             f"studies {times['studies_s']:.0f} s, {times['workers']} worker processes; "
+             f"{times['cpu_s'] or float('nan'):.0f} CPU seconds in all). Trained "
              f"policies: `{cache}`.", "", "| study | report | time (s) |", "|---|---|---:|"]
     for s in chosen:
         parts.append(f"| {TITLES[s]} | [{s}/report.md]({s}/report.md) | {times['study_s'][s]:.0f} |")

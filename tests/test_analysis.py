@@ -26,7 +26,7 @@ SCN = REPO / "scenarios"
 
 def _episodes() -> pd.DataFrame:
     rows = []
-    for pol, p_succ in (("a", 0.5), ("b", 1.0)):
+    for pol in ("a", "b"):
         for seed in (0, 1):
             for e in range(4):
                 success = (e % 2 == 0) if pol == "a" else True

@@ -320,6 +320,42 @@ def test_ray_backend_gives_identical_results(study, tmp_path):
     assert (tmp_path / "r" / "sweep.csv").read_bytes() == (d / "reference" / "sweep.csv").read_bytes()
 
 
+HEAD = """\
+import sys, ray
+ray.init(num_cpus=2, include_dashboard=False)
+print(ray.get_runtime_context().gcs_address, flush=True)
+sys.stdin.readline()  # until the test is done
+ray.shutdown()
+"""
+
+
+@pytest.mark.slow
+def test_ray_address_joins_an_existing_cluster(study, tmp_path):
+    pytest.importorskip("ray")
+    d, path, ref = study
+    head = subprocess.Popen([sys.executable, "-c", HEAD], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        address = head.stdout.readline().strip()
+        assert address, "the ray head did not start"
+        # ray >= 2.5x starts local clusters with token authentication: a client opts in
+        env = {**os.environ, "RAY_AUTH_MODE": "token"}
+        r = subprocess.run([sys.executable, "-c",
+                            "import sys; from rarrl_des.sweep import run_sweep; run_sweep("
+                            "sys.argv[1], sys.argv[2], backend='ray', address=sys.argv[3], plots=False)",
+                            str(path), str(tmp_path / "a"), address],
+                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stderr[-3000:]
+    finally:
+        head.stdin.close()  # the head shuts its cluster down
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            head.kill()
+            head.wait()
+    assert (tmp_path / "a" / "sweep.csv").read_bytes() == (d / "reference" / "sweep.csv").read_bytes()
+
+
 def test_bad_backend_options(study, tmp_path):
     _, path, _ = study
     sw = S.load_sweep(path)

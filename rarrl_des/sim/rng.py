@@ -8,7 +8,7 @@ simulation step around it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
 from typing import Any
 
 import numpy as np
@@ -16,39 +16,53 @@ import numpy as np
 #: Stream purposes, in spawn order. Appending a purpose keeps earlier streams unchanged.
 PURPOSES = ("layout", "outcomes", "durations", "llm_latency", "llm_tokens", "shocks", "faults", "policy")
 
+#: Scalars drawn per refill of a block. Part of the streams' definition: a stream that serves
+#: two kinds of draws (the gamma latency model: normals and uniforms) interleaves its blocks
+#: in the bit stream, so another size would change its values.
 _BLOCK = 256
+_CHUNK = 16  # values turned into Python floats at a time (divides _BLOCK)
+
+_DRAWS = (np.random.Generator.random, np.random.Generator.standard_normal,
+          np.random.Generator.standard_exponential)
+_UNIFORM, _NORMAL, _EXPONENTIAL = range(3)
 
 
 class BlockStream:
     """A numpy Generator that hands out scalars from blocks drawn ahead.
 
-    Each kind of draw (uniform, standard normal, standard exponential) keeps its own block,
-    so the values a caller gets depend only on the order of its own calls.
+    Each kind of draw (uniform, standard normal, standard exponential) keeps its own block
+    of ``_BLOCK`` values, so the values a caller gets depend only on the order of its own
+    calls. A block stays a numpy array; its values become Python floats ``_CHUNK`` at a time
+    (converting a whole block costs more than drawing it, and many streams use a handful).
 
-    ``BlockStream.lazy(seed_sequence)`` defers building the Generator to the first draw:
-    building one costs more than a short episode's whole decision loop, and most episodes
-    use only some of their purposes' streams (a policy that never thinks draws nothing
-    from the LLM streams).
+    ``BlockStream.lazy(seed)`` is the stream of ``Generator(PCG64(seed))`` without building
+    that Generator: building one (``SeedSequence`` plus ``PCG64``, tens of microseconds) costs
+    more than a short episode's whole decision loop, and most episodes draw from only some of
+    their streams. A lazy stream keeps the PCG64 *state* (computed when first drawn from,
+    ``pcg64_state``) and draws its blocks with a per-thread shared Generator set to that state.
     """
 
-    __slots__ = ("_gen", "_seed", "_u", "_ui", "_z", "_zi", "_e", "_ei")
+    __slots__ = ("_gen", "_seed", "_state", "_blocks", "_u", "_ui", "_z", "_zi", "_e", "_ei")
 
     def __init__(self, gen: np.random.Generator | None) -> None:
         self._gen = gen
-        self._seed: Any = None  # what a lazy stream builds its Generator from
-        self._u: list[float] = []
+        self._seed: Any = None  # lazy: a SeedSequence, or (entropy, spawn_key[, words])
+        self._state: dict | None = None  # lazy: the PCG64 state after the blocks drawn so far
+        self._blocks: list | None = None  # per kind: [numpy block, offset of the next chunk]
+        self._u: Any = ()  # the current chunk of each kind, and the index in it
         self._ui = 0
-        self._z: list[float] = []
+        self._z: Any = ()
         self._zi = 0
-        self._e: list[float] = []
+        self._e: Any = ()
         self._ei = 0
 
     @classmethod
-    def lazy(cls, seed: np.random.SeedSequence | tuple[Any, tuple[int, ...]]) -> BlockStream:
-        """A stream whose ``Generator(PCG64(seed))`` is built on its first draw.
+    def lazy(cls, seed: np.random.SeedSequence | tuple) -> BlockStream:
+        """The stream of ``Generator(PCG64(seed))``, set up on its first draw.
 
         ``seed`` is a ``SeedSequence`` or ``(entropy, spawn_key)``, the arguments of one
-        (then not even the ``SeedSequence`` is built until the first draw).
+        (which is then never built: see ``pcg64_state``), optionally with a third item, the
+        sequence's words (``seed_words(entropy, spawn_key)``) when the caller has them.
         """
         stream = cls(None)
         stream._seed = seed
@@ -56,19 +70,49 @@ class BlockStream:
 
     @property
     def gen(self) -> np.random.Generator:
-        """The underlying numpy Generator (built now if the stream is lazy)."""
+        """A Generator of this stream (a lazy stream gets its own one from now on)."""
         if self._gen is None:
+            bg = np.random.PCG64()
+            bg.state = self._current_state()
+            self._gen = np.random.Generator(bg)
+        return self._gen
+
+    def _current_state(self) -> dict:
+        if self._state is None:
             seed = self._seed
             if isinstance(seed, tuple):
-                seed = np.random.SeedSequence(seed[0], spawn_key=seed[1])
-            self._gen = np.random.Generator(np.random.PCG64(seed))
-            self._seed = None
-        return self._gen
+                self._state = pcg64_state(*seed)
+            else:
+                self._state = np.random.PCG64(seed).state
+        return self._state
+
+    def _draw_block(self, kind: int) -> np.ndarray:
+        gen = self._gen
+        if gen is not None:
+            return _DRAWS[kind](gen, _BLOCK)
+        bg, shared = _shared_generator()
+        bg.state = self._current_state()
+        block = _DRAWS[kind](shared, _BLOCK)
+        self._state = bg.state
+        return block
+
+    def _chunk(self, kind: int) -> list[float]:
+        """The next ``_CHUNK`` values of ``kind`` as Python floats (a new block if needed)."""
+        blocks = self._blocks
+        if blocks is None:
+            blocks = self._blocks = [None, 0, None, 0, None, 0]
+        i = 2 * kind
+        block, off = blocks[i], blocks[i + 1]
+        if block is None or off >= _BLOCK:
+            block = blocks[i] = self._draw_block(kind)
+            off = 0
+        blocks[i + 1] = off + _CHUNK
+        return block[off:off + _CHUNK].tolist()
 
     def random(self) -> float:
         """Uniform on [0, 1)."""
         if self._ui >= len(self._u):
-            self._u = self.gen.random(_BLOCK).tolist()
+            self._u = self._chunk(_UNIFORM)
             self._ui = 0
         v = self._u[self._ui]
         self._ui += 1
@@ -77,7 +121,7 @@ class BlockStream:
     def normal(self) -> float:
         """Standard normal."""
         if self._zi >= len(self._z):
-            self._z = self.gen.standard_normal(_BLOCK).tolist()
+            self._z = self._chunk(_NORMAL)
             self._zi = 0
         v = self._z[self._zi]
         self._zi += 1
@@ -86,7 +130,7 @@ class BlockStream:
     def exponential(self) -> float:
         """Standard exponential (mean 1)."""
         if self._ei >= len(self._e):
-            self._e = self.gen.standard_exponential(_BLOCK).tolist()
+            self._e = self._chunk(_EXPONENTIAL)
             self._ei = 0
         v = self._e[self._ei]
         self._ei += 1
@@ -108,18 +152,178 @@ class BlockStream:
         return len(weights) - 1
 
 
-@dataclass(frozen=True)
-class EpisodeStreams:
-    """One ``BlockStream`` per purpose, all derived from one seed."""
+_LOCAL = threading.local()
 
-    layout: BlockStream
-    outcomes: BlockStream
-    durations: BlockStream
-    llm_latency: BlockStream
-    llm_tokens: BlockStream
-    shocks: BlockStream
-    faults: BlockStream
-    policy: BlockStream
+
+def _shared_generator() -> tuple[np.random.PCG64, np.random.Generator]:
+    """This thread's Generator that lazy streams borrow for their block draws."""
+    pair = getattr(_LOCAL, "pair", None)
+    if pair is None:
+        bg = np.random.PCG64(0)
+        pair = _LOCAL.pair = (bg, np.random.Generator(bg))
+    return pair
+
+
+# --- PCG64(SeedSequence(entropy, spawn_key)).state in plain integer arithmetic ------------
+#
+# numpy's SeedSequence hashes the entropy words into a pool of 4 words (``mix_entropy``),
+# then expands the pool into the generator's seed words (``generate_state``); PCG64 turns 4
+# 64-bit words into its 128-bit state and increment. The same arithmetic on Python ints, with
+# the pools of common prefixes cached (every stream of an episode shares the episode's
+# entropy, every stream of a robot its spawn-key prefix), costs a fraction of building the
+# numpy objects. ``pcg64_state`` checks itself against numpy once per process and uses numpy
+# from then on if they ever disagree (and for any input it does not handle).
+
+_M32 = 0xFFFFFFFF
+_M128 = (1 << 128) - 1
+_MULT_A, _MULT_B = 0x931E8875, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_PCG_MULT = 0x2360ED051FC65DA44385DF649FCCF645
+_POOL = 4
+_MAX_WORDS = 32  # entropy + spawn-key words handled here (numpy beyond)
+
+
+def _hash_constants(init: int, mult: int, n: int) -> tuple[int, ...]:
+    out = [init]
+    for _ in range(n):
+        out.append(out[-1] * mult & _M32)
+    return tuple(out)
+
+
+# hash_const of mix_entropy before each hashmix: 4 fills, 12 cross-mixes, 4 per extra word.
+_HA = _hash_constants(0x43B0D7E5, _MULT_A, 16 + 4 * _MAX_WORDS + 1)
+_HB = _hash_constants(0x8B51F9DD, _MULT_B, 8)
+_MIXED: dict[tuple[int, ...], list[int]] = {}
+_numpy_only = False  # set when the self-check fails
+_checked = False
+
+
+def _words(x: Any) -> list[int] | None:
+    """numpy's ``_coerce_to_uint32_array`` for ints and sequences of ints (None: other input)."""
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        x = int(x)
+        if x < 0:
+            return None
+        if x == 0:
+            return [0]
+        out = []
+        while x > 0:
+            out.append(x & _M32)
+            x >>= 32
+        return out
+    if isinstance(x, (list, tuple)):
+        out = []
+        for v in x:
+            w = _words(v)
+            if w is None:
+                return None
+            out += w
+        return out
+    return None
+
+
+def _pool(words: tuple[int, ...]) -> list[int]:
+    """The SeedSequence pool after mixing in ``words`` (entropy padded, then spawn key)."""
+    pool = _MIXED.get(words)
+    if pool is not None:
+        return pool
+    n = len(words)
+    if n <= _POOL:
+        ha = _HA
+        pool = []
+        for i in range(_POOL):
+            v = (words[i] if i < n else 0) ^ ha[i]
+            v = v * ha[i + 1] & _M32
+            pool.append(v ^ (v >> 16))
+        k = _POOL
+        for src in range(_POOL):
+            for dst in range(_POOL):
+                if src != dst:
+                    v = (pool[src] ^ ha[k]) * ha[k + 1] & _M32
+                    v ^= v >> 16
+                    r = (_MIX_L * pool[dst] - _MIX_R * v) & _M32
+                    pool[dst] = r ^ (r >> 16)
+                    k += 1
+    else:
+        pool = list(_pool(words[:-1]))
+        w = words[-1]
+        k = 16 + 4 * (n - 1 - _POOL)
+        for dst in range(_POOL):
+            v = (w ^ _HA[k]) * _HA[k + 1] & _M32
+            v ^= v >> 16
+            r = (_MIX_L * pool[dst] - _MIX_R * v) & _M32
+            pool[dst] = r ^ (r >> 16)
+            k += 1
+    if len(_MIXED) >= 4096:
+        _MIXED.clear()
+    _MIXED[words] = pool
+    return pool
+
+
+def seed_words(entropy: Any, spawn_key: tuple[int, ...]) -> tuple[int, ...] | None:
+    """The 32-bit words ``SeedSequence(entropy, spawn_key=spawn_key)`` mixes into its pool,
+    in order (entropy padded to the pool size, then the spawn key); None for input that
+    ``pcg64_state`` leaves to numpy."""
+    run = _words(entropy)
+    spawn = _words(list(spawn_key))
+    if run is None or spawn is None or len(run) + len(spawn) > _MAX_WORDS:
+        return None
+    if spawn and len(run) < _POOL:
+        run += [0] * (_POOL - len(run))
+    return tuple(run + spawn)
+
+
+def _pcg64_state_fast(words: tuple[int, ...]) -> dict:
+    pool = _pool(words)
+    hb = _HB
+    w = []
+    for i in range(8):
+        v = (pool[i & 3] ^ hb[i]) * hb[i + 1] & _M32
+        w.append(v ^ (v >> 16))
+    initstate = (w[0] | w[1] << 32) << 64 | (w[2] | w[3] << 32)
+    initseq = (w[4] | w[5] << 32) << 64 | (w[6] | w[7] << 32)
+    inc = (initseq << 1 | 1) & _M128
+    state = ((inc + initstate) & _M128) * _PCG_MULT + inc & _M128
+    return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc},
+            "has_uint32": 0, "uinteger": 0}
+
+
+def _pcg64_state_numpy(entropy: Any, spawn_key: tuple[int, ...]) -> dict:
+    return np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=spawn_key)).state
+
+
+def pcg64_state(entropy: Any, spawn_key: tuple[int, ...],
+                words: tuple[int, ...] | None = None) -> dict:
+    """``PCG64(SeedSequence(entropy, spawn_key=spawn_key)).state``, computed cheaply.
+
+    ``words``: ``seed_words(entropy, spawn_key)`` if the caller has it already.
+    """
+    global _checked, _numpy_only
+    if words is None:
+        words = seed_words(entropy, spawn_key)
+    if words is None or _numpy_only:
+        return _pcg64_state_numpy(entropy, spawn_key)
+    state = _pcg64_state_fast(words)
+    if not _checked:
+        _checked = True
+        if state != _pcg64_state_numpy(entropy, spawn_key):  # pragma: no cover - numpy changed
+            _numpy_only = True
+            return _pcg64_state_numpy(entropy, spawn_key)
+    return state
+
+
+class EpisodeStreams:
+    """One ``BlockStream`` per purpose (``PURPOSES``: ``layout``, ``outcomes``, ...), all
+    derived from one seed. Each stream is made when first accessed."""
+
+    __slots__ = PURPOSES + ("_source",)
+
+    def __init__(self, *streams: BlockStream) -> None:
+        if len(streams) != len(PURPOSES):
+            raise TypeError(f"EpisodeStreams needs {len(PURPOSES)} streams, got {len(streams)}")
+        for name, stream in zip(PURPOSES, streams):
+            object.__setattr__(self, name, stream)
+        object.__setattr__(self, "_source", None)
 
     @classmethod
     def from_seed(cls, seed: int | np.random.SeedSequence) -> EpisodeStreams:
@@ -132,9 +336,26 @@ class EpisodeStreams:
         """``from_seed(SeedSequence(entropy, spawn_key=spawn_key))`` without building it.
 
         Purpose ``j`` draws from ``SeedSequence(entropy, spawn_key=spawn_key + (j,))``, what
-        ``spawn`` gives a fresh sequence; each is only built (with its Generator) on first use.
+        ``spawn`` gives a fresh sequence; neither is built (see ``BlockStream.lazy``).
         """
-        return cls(*(BlockStream.lazy((entropy, spawn_key + (j,))) for j in range(len(PURPOSES))))
+        self = cls.__new__(cls)
+        key = tuple(spawn_key)
+        words = seed_words(entropy, key + (0,))  # purpose j: the same with its last word j
+        object.__setattr__(self, "_source", (entropy, key, None if words is None else words[:-1]))
+        return self
+
+    def __getattr__(self, name: str) -> BlockStream:  # a purpose not accessed yet
+        source = object.__getattribute__(self, "_source")
+        if source is None or name not in PURPOSES:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        entropy, key, words = source
+        j = PURPOSES.index(name)
+        stream = BlockStream.lazy((entropy, key + (j,), None if words is None else words + (j,)))
+        object.__setattr__(self, name, stream)
+        return stream
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"{type(self).__name__} is read-only")
 
 
 #: Seed splits: baselines are tuned on ``validation``, policies trained on ``train``, and every

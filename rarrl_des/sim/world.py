@@ -15,6 +15,7 @@ A fleet is several robot processes sharing one ``LLMEndpoint``.
 from __future__ import annotations
 
 import math
+import weakref
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,6 +42,14 @@ from .robot import ACTION_KINDS, ActionDurations
 from .tasks import TASKS, Task
 
 PAIR_DIM = 5  # history pair: think, planner called, verifier called, level 2, action failed
+
+#: ``decode_action`` of every action index, and the history pair of every (action, failed).
+_DECODED = tuple(decode_action(a) for a in range(N_ACTIONS))
+_PAIRS = tuple(
+    tuple((1.0, float(r != 1), float(r != 0), float(lv == 2), float(f)) if think
+          else (0.0, 0.0, 0.0, 0.0, float(f)) for f in (False, True))
+    for think, r, lv in _DECODED
+)
 
 
 @dataclass(frozen=True)
@@ -117,6 +126,26 @@ class WorldConfig:
         return names.index("h0_think"), self.observation.history_k, PAIR_DIM
 
 
+def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[list[float], list[bool], tuple[float, ...]]:
+    """``(worst_case, allowed, limits)`` of the 7 actions for a robot on ``endpoint``.
+
+    ``worst_case[a]``: most tokens THINK ``a`` can spend (retries included: see
+    ``LLMEndpoint.worst_case_tokens``; 0 for ACT). ``allowed[a]``: the config allows ``a``
+    (ACT always). ``limits[a]``: ``worst_case[a]`` where allowed, else inf, so that
+    ``limits[a] <= remaining`` is the feasibility of ``a``. The same for every robot of a
+    world: ``World`` computes it once.
+    """
+    worst_case = [0.0] * N_ACTIONS
+    for a in range(1, N_ACTIONS):
+        _, r, lv = decode_action(a)
+        mt = LEVEL_MAX_TOKENS[lv]
+        worst_case[a] = float(sum(endpoint.worst_case_tokens(role, mt) for role in ROLE_SETS[r]))
+    allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
+    allowed[ACT] = True
+    limits = tuple(w if ok else math.inf for w, ok in zip(worst_case, allowed))
+    return worst_case, allowed, limits
+
+
 class DecisionContext:
     """What a decider may look at: observable state only (no latent difficulty, no truth)."""
 
@@ -128,7 +157,7 @@ class DecisionContext:
 
     def obs(self) -> np.ndarray:
         """The observation vector (float32), computed on demand."""
-        return self._agent.observation()
+        return self._agent().observation()
 
     def action_mask(self) -> np.ndarray:
         return np.array(self.feasible, dtype=bool)
@@ -146,6 +175,7 @@ class RobotAgent:
         decider: Any,
         robot_id: int = 0,
         record_steps: bool = False,
+        limits: tuple[list[float], list[bool], tuple[float, ...]] | None = None,
     ) -> None:
         self.env = env
         self.cfg = cfg
@@ -166,6 +196,7 @@ class RobotAgent:
         self.history: deque[tuple[float, float, float, float, float]] = deque(
             [(0.0,) * PAIR_DIM] * k, maxlen=k)
         self.recent_fail: deque[int] = deque([0] * k, maxlen=k)
+        self.n_recent_fail = 0  # sum(recent_fail), kept up to date by the decision loop
         self.recent_latency: deque[tuple[float, float]] = deque(maxlen=k)
         self.last_kind = -1
         self.last_arg = -1
@@ -173,18 +204,15 @@ class RobotAgent:
         self.last_thought = False
         self.repeated = False
         self.step_index = 0
-        # Worst-case token cost of each THINK action (constant for the episode).
-        # Worst-case tokens of each THINK (retries included: see LLMEndpoint.worst_case_tokens).
-        self.worst_case = [0.0] * N_ACTIONS
-        for a in range(1, N_ACTIONS):
-            _, r, lv = decode_action(a)
-            mt = LEVEL_MAX_TOKENS[lv]
-            self.worst_case[a] = float(sum(endpoint.worst_case_tokens(role, mt)
-                                           for role in ROLE_SETS[r]))
-        self.allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
-        self.allowed[ACT] = True
+        # Worst-case token cost of each THINK action (constant for the episode), and which
+        # actions the config allows; ``_limits[a]``: the cost, or inf where ``a`` is not allowed.
+        # (``limits``: what ``think_limits(cfg, endpoint)`` returned, shared by a fleet.)
+        wc, allowed, self._limits = limits if limits is not None else think_limits(cfg, endpoint)
+        self.worst_case, self.allowed = list(wc), list(allowed)
         self.ctx = DecisionContext()
-        self.ctx._agent = self
+        # A weak reference: no agent <-> context cycle, so a finished episode is freed by
+        # reference counting instead of waiting for the cyclic garbage collector.
+        self.ctx._agent = weakref.ref(self)
         self.ctx.robot = robot_id
         self.ctx.horizon = cfg.horizon
         self.ctx.deadline_s = cfg.deadline_s
@@ -214,7 +242,7 @@ class RobotAgent:
         if cfg.observation.include_budget:
             f += [self.budget.fraction_left, self._time_used()]
         if cfg.observation.include_history:
-            f.append(sum(self.recent_fail) / len(self.recent_fail))
+            f.append(self.n_recent_fail / len(self.recent_fail))
             for pair in self.history:
                 f += pair
         if cfg.observation.include_latency:
@@ -237,15 +265,18 @@ class RobotAgent:
         c.last_kind = self.last_kind
         c.last_failed = self.last_failed
         c.last_thought = self.last_thought
-        c.recent_fail_rate = sum(self.recent_fail) / len(self.recent_fail)
+        c.recent_fail_rate = self.n_recent_fail / len(self.recent_fail)
         c.repeated = self.repeated
-        c.guidance_active = self.guidance.active
-        c.plan_steps_left = self.guidance.plan_steps_left
-        c.budget_left = self.budget.fraction_left
-        remaining = self.budget.remaining
-        wc = self.worst_case
-        al = self.allowed
-        c.feasible = [True] + [al[a] and wc[a] <= remaining for a in range(1, N_ACTIONS)]
+        g = self.guidance
+        c.guidance_active = g.plan_steps_left > 0 or g.verify_strength > 0.0  # g.active
+        c.plan_steps_left = g.plan_steps_left
+        b = self.budget
+        remaining = b.remaining
+        c.budget_left = (remaining + b.reserved) / b.total  # b.fraction_left
+        # ``allowed[a] and worst_case[a] <= remaining`` for each THINK (N_ACTIONS == 7).
+        _, l1, l2, l3, l4, l5, l6 = self._limits
+        c.feasible = [True, l1 <= remaining, l2 <= remaining, l3 <= remaining,
+                      l4 <= remaining, l5 <= remaining, l6 <= remaining]
         return c
 
     # -- the decision loop ---------------------------------------------------------------
@@ -257,7 +288,7 @@ class RobotAgent:
         uncertain when things keep failing (a cluttered scene), uncertain ones stay so.
         """
         b = self.cfg.reasoning.uncertainty_blend
-        fail_rate = sum(self.recent_fail) / len(self.recent_fail)
+        fail_rate = self.n_recent_fail / len(self.recent_fail)
         return 1.0 - (1.0 - self.task.stage_uncertainty()) * (1.0 - b * fail_rate)
 
     def run(self):
@@ -265,12 +296,23 @@ class RobotAgent:
         cfg = self.cfg
         rec = self.rec
         rw = cfg.reward
+        neg_lam, t_ref, r_success, r_mu, lam_tok = -rw.lam, rw.t_ref_s, rw.success, rw.mu, rw.lam_tokens
         rp = cfg.reasoning
+        blend = rp.uncertainty_blend
         task = self.task
         guidance = self.guidance
         endpoint = self.endpoint
+        budget = self.budget
+        recent_fail = self.recent_fail
+        k = len(recent_fail)
+        history = self.history
+        outcomes = self.streams.outcomes
+        durations = self.streams.durations
+        sample_duration = cfg.durations.sample
         deadline = cfg.deadline_s
+        horizon = cfg.horizon
         priority = self.robot_id if cfg.priority_by_robot else 0
+        tracing = self.steps is not None
         while True:
             t0 = env.now
             ctx = self._fill_context()
@@ -281,10 +323,10 @@ class RobotAgent:
             if a != ACT and not ctx.feasible[a]:
                 rec.downgraded += 1
                 a = ACT
-            think, role_set, level = decode_action(a)
+            think, role_set, level = _DECODED[a]
             step_tokens = 0
             llm_time = 0.0
-            calls = [] if self.steps is not None else None
+            calls = [] if tracing else None
             before_shock = math.isnan(self.shock_time) or t0 < self.shock_time
             if think:
                 rec.ri += 1
@@ -293,7 +335,7 @@ class RobotAgent:
                 else:
                     rec.ri_after_shock += 1
                 reserved = self.worst_case[a]
-                self.budget.reserve(reserved)
+                budget.reserve(reserved)
                 max_tokens = LEVEL_MAX_TOKENS[level]
                 for role in ROLE_SETS[role_set]:
                     res = yield from endpoint.call(role, max_tokens, priority)
@@ -314,15 +356,16 @@ class RobotAgent:
                     else:
                         guidance.verify_strength = strength
                         rec.ri_verifier += 1
-                self.budget.settle(reserved, step_tokens)
+                budget.settle(reserved, step_tokens)
                 rec.tokens += step_tokens
                 rec.llm_time_s += llm_time
             # Execute one action of the fixed executor under the current guidance.
             t_exec = env.now
-            u = self.uncertainty()
-            stage_name = task.STAGES[task.stage]
-            kind, arg, failed = task.step(guidance, u, self.streams.outcomes)
-            duration = cfg.durations.sample(kind, self.streams.durations)
+            # u(s): see ``uncertainty``.
+            u = 1.0 - (1.0 - task.stage_uncertainty()) * (1.0 - blend * (self.n_recent_fail / k))
+            stage_name = task.STAGES[task.stage] if tracing else ""
+            kind, arg, failed = task.step(guidance, u, outcomes)
+            duration = sample_duration(kind, durations)
             if duration > 0:
                 yield env.timeout(duration)
             guidance.after_step()
@@ -332,35 +375,34 @@ class RobotAgent:
                 rec.steps_before_shock += 1
             else:
                 rec.steps_after_shock += 1
-            dt = env.now - t0
-            late = deadline is not None and env.now > deadline
+            now = env.now
+            dt = now - t0
+            late = deadline is not None and now > deadline
             success = task.done and task.success and not late
-            reward = -rw.lam * dt / rw.t_ref_s
+            reward = neg_lam * dt / t_ref
             if success:
-                reward += rw.success
+                reward += r_success
             if failed:
-                reward -= rw.mu
+                reward -= r_mu
                 rec.failures += 1
-            if rw.lam_tokens:
-                reward -= rw.lam_tokens * step_tokens / self.budget.total
+            if lam_tok:
+                reward -= lam_tok * step_tokens / budget.total
             rec.return_ += reward
             self.repeated = kind == self.last_kind and arg == self.last_arg
             self.last_kind, self.last_arg, self.last_failed = kind, arg, failed
             self.last_thought = think
-            self.recent_fail.append(1 if failed else 0)
-            self.history.append(
-                (1.0, float(role_set != 1), float(role_set != 0), float(level == 2), float(failed))
-                if think else (0.0, 0.0, 0.0, 0.0, float(failed))
-            )
-            if self.steps is not None:
+            self.n_recent_fail += failed - recent_fail[0]  # the entry about to drop out
+            recent_fail.append(1 if failed else 0)
+            history.append(_PAIRS[a][failed])
+            if tracing:
                 self.steps.append(StepRecord(
-                    robot=self.robot_id, step=self.step_index, t_start=t0, t_end=env.now,
+                    robot=self.robot_id, step=self.step_index, t_start=t0, t_end=now,
                     action=ACTION_NAMES[a], executed=f"{ACTION_KINDS[kind]}({arg})",
                     failed=failed, stage=stage_name, u=u, tokens=step_tokens, reward=reward,
-                    budget_left=self.budget.remaining, calls=calls, exec_start=t_exec))
+                    budget_left=budget.remaining, calls=calls, exec_start=t_exec))
             self.last_info = {"dt": dt, "tokens": float(step_tokens), "llm_time_s": llm_time,
                               "reward": reward, "failed": float(failed), "think": float(think)}
-            if task.done or late or self.step_index >= cfg.horizon:
+            if task.done or late or self.step_index >= horizon:
                 rec.terminated = task.done and not late
                 rec.truncated = not rec.terminated
                 rec.deadline_hit = late
@@ -368,7 +410,7 @@ class RobotAgent:
                 break
         rec.time_s = env.now
         rec.progress = task.progress
-        rec.budget_left = self.budget.remaining + self.budget.reserved
+        rec.budget_left = budget.remaining + budget.reserved
         rec.shock_time_s = self.shock_time
         self.finished.succeed()
 
@@ -402,9 +444,11 @@ class World:
         key = tuple(seed.spawn_key)
         self.endpoint_streams = EpisodeStreams.from_key(seed.entropy, key + (2**31 - 1,))
         self.endpoint = cfg.make_endpoint(self.env, self.endpoint_streams)
+        limits = think_limits(cfg, self.endpoint)
         self.agents = [
             RobotAgent(self.env, cfg, EpisodeStreams.from_key(seed.entropy, key + (i,)),
-                       self.endpoint, deciders[i], robot_id=i, record_steps=record_steps)
+                       self.endpoint, deciders[i], robot_id=i, record_steps=record_steps,
+                       limits=limits)
             for i in range(cfg.robots)
         ]
         self.done = simpy.AllOf(self.env, [ag.finished for ag in self.agents])

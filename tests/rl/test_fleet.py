@@ -190,10 +190,10 @@ def test_same_seed_gives_identical_training():
         runs.append((params(tr.train()), diags))
     (p1, d1), (p2, d2), (p3, _) = runs
     assert all(torch.equal(a, b) for a, b in zip(p1, p2, strict=True))
-    assert [{k: v for k, v in d.items() if k != "sps"} for d in d1] == \
-        [{k: v for k, v in d.items() if k != "sps"} for d in d2] or all(
-            np.allclose([d[k] for d in d1], [d[k] for d in d2], equal_nan=True)
-            for k in d1[0] if k != "sps")
+    for x, y in zip(d1, d2, strict=True):
+        for k in x:
+            if k != "sps":
+                assert x[k] == y[k] or (np.isnan(x[k]) and np.isnan(y[k])), k
     assert not all(torch.equal(a, b) for a, b in zip(p1, p3, strict=True))
     assert set(d1[0]) == set(DIAGNOSTICS) and d1[-1]["lagrange_lambda"] >= 0
 
@@ -242,16 +242,18 @@ def test_short_fleet_training_beats_never():
 
 def test_train_policy_and_run_on_a_fleet_scenario(tmp_path, monkeypatch):
     from rarrl_des.experiment import run_scenario
-    from rarrl_des.rl.train import TrainSpec, load_policy, train_policy
+    from rarrl_des.policies.learned import checkpoint_for
+    from rarrl_des.rl.train import load_policy
 
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
     scn = fleet_scenario(robots=2, policies=[{"kind": "never"}, {"kind": "ppo", "train_steps": 512}],
                          evaluation={"seeds": 1, "episodes": 2, "validation_seeds": 1,
                                      "validation_episodes": 2})
-    path = train_policy(scn, TrainSpec("ppo", "full", 512, 0), tmp_path / "ckpt",
-                        num_envs=2, n_steps=128, minibatch_size=128)
-    policy, meta = load_policy(path, scn)
-    assert meta.training_steps >= 512 and policy.config.obs_dim == len(world_config(scn).feature_names())
     res = run_scenario(scn)  # trains the ppo entry in the fleet (cached), then evaluates
     assert set(res.summary["policy"]) == {"never", "ppo"}
     assert (res.episodes.groupby("policy")["robot"].nunique() == 2).all()
+    path = checkpoint_for(scn.policies[1], scn)
+    assert path.exists() and (path.parent / "train_log.csv").exists()
+    policy, meta = load_policy(path, scn)
+    assert meta.training_steps >= 512
+    assert meta.obs_features == world_config(scn).feature_names()
