@@ -192,8 +192,27 @@ def _episode_failure(scn: Scenario, job: Job, episode: int, params: str, exc: Ex
             f"episode {episode}: {type(exc).__name__}" + (f": {text}" if text else ""))
 
 
+def _exit_with_parent() -> None:
+    """End this worker as soon as its parent process is gone (killed with -9, say): a pool
+    worker waiting for jobs would otherwise wait forever (it holds its queue's write end)."""
+    import multiprocessing
+
+    parent = multiprocessing.parent_process()
+    if parent is None:  # pragma: no cover
+        return
+
+    def watch() -> None:
+        from multiprocessing.connection import wait
+
+        wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    _exit_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
