@@ -280,7 +280,7 @@ def figure(tab: pd.DataFrame, path: Path) -> Path:
     pols = list(dict.fromkeys(tab["policy"]))
     metrics = (("tsr", "TSR (%)", 100.0), ("llm_wait_s", "queue wait per episode (s)", 1.0),
                ("throughput_per_h", "throughput (tasks / h)", 1.0))
-    fig, axes = C.new_figure(4.2 * len(metrics), 4.2, ncols=len(metrics))
+    fig, axes = C.new_figure(4.0 * len(metrics) + 1.8, 4.2, ncols=len(metrics))
     width = 0.8 / max(1, len(pols))
     import matplotlib as mpl
 
@@ -294,13 +294,14 @@ def figure(tab: pd.DataFrame, path: Path) -> Path:
                 vals.append(float(r[m].iloc[0]) * scale if len(r) else np.nan)
                 e = r[f"{m}_std"].iloc[0] if len(r) and f"{m}_std" in r else np.nan
                 errs.append(float(e) * scale if np.isfinite(e) else 0.0)
-            ax.bar(x + (k - (len(pols) - 1) / 2) * width, vals, width, yerr=errs, capsize=2,
+            ax.bar(x + (k - (len(pols) - 1) / 2) * width, vals, width,
+                   yerr=errs if any(errs) else None, capsize=2,
                    label=C.paper_name(pol), color=colors[k % len(colors)])
         ax.set_xticks(x)
         ax.set_xticklabels([f"{sg}\n{cd}" for sg, cd in groups], fontsize=7)
         ax.set_ylabel(label)
         ax.grid(axis="y", alpha=0.3)
-    axes[0][0].legend(fontsize=7, loc="lower left")
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     fig.suptitle("Latency-aware vs paper observation under contention (error bars: std over train seeds)",
                  fontsize=9)
     return C.save_figure(fig, path)

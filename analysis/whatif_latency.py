@@ -21,8 +21,8 @@ Outputs, in ``--out`` (default ``runs/whatif_latency``)::
     whatif_latency.csv            every cell x policy: swept values + the run summary
     tolerance.csv / .md           per fleet size, concurrency and policy: TSR at the lowest
                                   latency, the largest mean latency at which thinking still pays
-                                  (TSR >= No Reasoning's) and at which TSR is within 5 points of
-                                  the policy's best
+                                  (TSR >= No Reasoning's) and up to which TSR stays within 5
+                                  points of the policy's TSR at the lowest latency
     heatmaps/tsr__r<n>__<policy>.png, time__r<n>__<policy>.png, gain__r<n>__<policy>.png
     report.md                     the question, the command, the seeds, tables and figures
 
@@ -64,7 +64,7 @@ BASELINES_QUICK = [
     {"kind": "always"},
     {"kind": "heuristic", "threshold": [0.2, 0.4, 0.6, 0.8]},
 ]
-#: "within 5 points of its best": the tolerance used by the tolerance table.
+#: "within 5 points of its TSR at the lowest latency": the tolerance of the tolerance table.
 TOLERANCE_PP = 0.05
 
 
@@ -181,7 +181,10 @@ def tolerance_table(frame: pd.DataFrame) -> pd.DataFrame:
             tsr = s["tsr"]
             best = float(tsr.max())
             pays = [m for m in tsr.index if m in never.index and tsr[m] >= never[m]]
-            within = [m for m in tsr.index if tsr[m] >= best - TOLERANCE_PP]
+            first = float(tsr.iloc[0])
+            within = [m for m in tsr.index if tsr[m] >= first - TOLERANCE_PP]
+            if pol != "never" and tsr.index[0] in never.index and first < never[tsr.index[0]]:
+                within = []  # worse than No Reasoning already at the lowest latency
             # "largest latency such that every latency up to it qualifies"
             def upto(ok: list[float]) -> float:
                 last = math.nan
@@ -197,7 +200,7 @@ def tolerance_table(frame: pd.DataFrame) -> pd.DataFrame:
                 "tsr_at_min_latency": float(tsr.iloc[0]), "tsr_at_max_latency": float(tsr.iloc[-1]),
                 "best_tsr": best,
                 "max_latency_thinking_pays_s": upto(pays) if pol != "never" else math.nan,
-                "max_latency_within_5pp_s": upto(within),
+                "max_latency_within_5pp_s": upto(within),  # of its TSR at the lowest latency
                 "time_at_min_latency_s": float(s["time_s"].iloc[0]),
                 "time_at_max_latency_s": float(s["time_s"].iloc[-1]),
             })
@@ -266,7 +269,7 @@ def run(opts: C.StudyOpts) -> Path:
                 plot_heatmap(sub, "mean_latency_s", "concurrency", "tsr_gain", out / fn,
                              "mean LLM latency (s)", "endpoint concurrency (slots)",
                              f"TSR gain over No Reasoning (pp): {name}, {n} robots",
-                             fmt="{:+.0f}", scale=100.0, center=0.0,
+                             fmt="{:+.0f}", scale=100.0, center=0.0, cmap="RdBu",
                              cbar_label="TSR minus No Reasoning's (pp)")
                 figures.append((fn, f"Where thinking pays: TSR of {name} minus No Reasoning's, {n} robots"))
 
@@ -277,7 +280,7 @@ def run(opts: C.StudyOpts) -> Path:
         f"TSR at {min(means):g} s (%)": [C.num(x, scale=100) for x in tol["tsr_at_min_latency"]],
         f"TSR at {max(means):g} s (%)": [C.num(x, scale=100) for x in tol["tsr_at_max_latency"]],
         "thinking pays up to (s)": [C.num(x, decimals=2) for x in tol["max_latency_thinking_pays_s"]],
-        "within 5 pp of best up to (s)": [C.num(x, decimals=2) for x in tol["max_latency_within_5pp_s"]],
+        "TSR within 5 pp up to (s)": [C.num(x, decimals=2) for x in tol["max_latency_within_5pp_s"]],
         f"time at {min(means):g} → {max(means):g} s (s)": [
             f"{C.num(a)} → {C.num(b)}" for a, b in zip(tol["time_at_min_latency_s"], tol["time_at_max_latency_s"], strict=True)],
     })
@@ -292,9 +295,9 @@ def run(opts: C.StudyOpts) -> Path:
                 f"1.34/0.82) x {', '.join(map(str, conc))} slots x {', '.join(map(str, robots))} "
                 f"robots; {n_seeds} test seeds x {n_eps} episodes per cell (x robots). "
                 "'thinking pays up to': the largest grid latency up to which the method's TSR is "
-                "at least No Reasoning's at every grid point; 'within 5 pp of best': up to which "
-                "its TSR stays within 5 points of its best cell (— : not even at the lowest "
-                "latency). RARRL: one checkpoint per fleet size, trained at the scenario's own "
+                "at least No Reasoning's at every grid point; 'TSR within 5 pp': up to which "
+                "its TSR stays within 5 points of its TSR at the lowest latency (— : below No "
+                "Reasoning already there). RARRL: one checkpoint per fleet size, trained at the scenario's own "
                 "latency and concurrency, deployed unchanged in every cell."))]
     notes = [f"base scenario: `{C._rel(_scenario_path(opts))}`; per fleet size, a sweep file "
              f"`sweeps/robots_<n>.yaml` and its folder `sweeps/robots_<n>/` (sweep.csv, sweep.md)"]

@@ -69,15 +69,28 @@ def bare_params(cfg) -> dict:
     )
 
 
-def bare_episode(P: dict, seed: int, episode: int, think: bool) -> tuple[int, float, int, float]:
+def bare_episode(P: dict, seed: int, episode: int, think: bool,
+                 one_generator: bool = False) -> tuple[int, float, int, float]:
     """One episode of the delivery task, never (``think=False``) or always thinking
-    (planner then verifier at 512 tokens); returns ``(steps, end time, tokens, return)``."""
+    (planner then verifier at 512 tokens); returns ``(steps, end time, tokens, return)``.
+
+    ``one_generator``: draw every block from one ``default_rng`` per episode instead of the
+    framework's per-purpose streams (the same distributions and counts, other values): what a
+    bare-SimPy script that does not need common random numbers per purpose would do.
+    """
     entropy = [0, seed, episode]  # the "test" split
     env = simpy.Environment()
     slot = simpy.Resource(env, capacity=1)
-    lay = _block(entropy, (0, _LAYOUT), "u")
-    out = _block(entropy, (0, _OUTCOMES), "u")
-    dur = _block(entropy, (0, _DURATIONS), "z")
+    if one_generator:
+        g = np.random.default_rng(entropy)
+
+        def block(_entropy, _key, kind):
+            return (g.random(256) if kind == "u" else g.standard_normal(256)).tolist()
+    else:
+        block = _block
+    lay = block(entropy, (0, _LAYOUT), "u")
+    out = block(entropy, (0, _OUTCOMES), "u")
+    dur = block(entropy, (0, _DURATIONS), "z")
     lo, hi = P["diff"]
     difficulty = lo + (hi - lo) * lay[0]
     blo, bhi = P["budget"]
@@ -105,8 +118,8 @@ def bare_episode(P: dict, seed: int, episode: int, think: bool) -> tuple[int, fl
             step_tokens = 0
             if think and worst <= remaining:
                 if lat is None:
-                    lat = _block(entropy, (_ENDPOINT, _LATENCY), "z")
-                    tok = _block(entropy, (_ENDPOINT, _TOKENS), "z")
+                    lat = block(entropy, (_ENDPOINT, _LATENCY), "z")
+                    tok = block(entropy, (_ENDPOINT, _TOKENS), "z")
                 remaining -= worst
                 for role, eta in (("planner", P["eta"][0]), ("verifier", P["eta"][1])):
                     with slot.request() as req:
@@ -252,21 +265,27 @@ def run(episodes: int = 2000, repeats: int = 5) -> dict:
             lambda e: framework_episode(cfg, 0, e, t), episodes))(think)
         variants[f"bare/{name}"] = (lambda t: lambda: _rate(
             lambda e: bare_episode(P, 0, e, t), episodes))(think)
+        variants[f"bare1/{name}"] = (lambda t: lambda: _rate(
+            lambda e: bare_episode(P, 0, e, t, one_generator=True), episodes))(think)
     for fn in variants.values():  # warm-up
         fn()
     runs = interleaved(variants, repeats)
     rows, data = [], {"episodes": episodes, "repeats": repeats, "checked_identical": n_checked}
     for name in ("never", "always"):
-        f, b = med(runs[f"framework/{name}"]), med(runs[f"bare/{name}"])
+        f, b, b1 = (med(runs[f"{v}/{name}"]) for v in ("framework", "bare", "bare1"))
         ratio = f / b
-        data[name] = {"framework": f, "bare": b, "ratio": ratio,
-                      "framework_runs": runs[f"framework/{name}"], "bare_runs": runs[f"bare/{name}"]}
+        data[name] = {"framework": f, "bare": b, "bare_one_generator": b1, "ratio": ratio,
+                      "ratio_one_generator": f / b1,
+                      **{f"{v}_runs": runs[f"{v}/{name}"] for v in ("framework", "bare", "bare1")}}
         rows.append([name, f"{f:,.0f}", spread(runs[f"framework/{name}"]), f"{b:,.0f}",
-                     spread(runs[f"bare/{name}"]), f"{ratio:.0%}", verdict(ratio >= 0.5)])
+                     spread(runs[f"bare/{name}"]), f"{ratio:.0%}", verdict(ratio >= 0.5),
+                     f"{b1:,.0f}", f"{f / b1:.0%}"])
     md = (f"Decision steps per CPU second, delivery scenario, {episodes} episodes x {repeats} "
-          f"interleaved repeats (median, min-max); {n_checked} episodes checked identical.\n\n"
+          f"interleaved repeats (median, min-max); {n_checked} episodes checked identical "
+          "(framework vs bare).\n\n"
           + table(["strategy", "framework", "(range)", "bare SimPy", "(range)",
-                   "framework / bare", "target >= 50%"], rows))
+                   "framework / bare", "target >= 50%", "bare, one Generator",
+                   "framework / that"], rows))
     return {"title": "1. Simulation step vs bare SimPy", "markdown": md, "data": data}
 
 

@@ -244,6 +244,83 @@ def train(
     console.print(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
 
 
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (base scenario + grid, list or zip).")],
+    out: Annotated[Optional[Path], typer.Option(help="Sweep folder (default: runs/sweeps/<name>); re-running into it resumes.")] = None,
+    backend: Annotated[str, typer.Option(help="serial, process or ray.")] = "serial",
+    workers: Annotated[Optional[int], typer.Option(min=1, help="Parallel cells (process, ray; default 2).")] = None,
+    address: Annotated[Optional[str], typer.Option(help="Join the ray cluster at ADDR (with --backend ray).")] = None,
+    episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed in every cell.")] = None,
+    seeds: Annotated[Optional[int], typer.Option(min=1, help="Test seeds in every cell.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace a sweep folder that holds another sweep.")] = False,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw TSR, time, tokens and queue wait against the swept keys.")] = True,
+) -> None:
+    """Run a parameter sweep: one row per cell x policy x condition, plots; resumable."""
+    from .sweep import sweep_command
+
+    with progress_bars() as bars:
+        sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
+                      episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars,
+                      plots=plots, echo=lambda m: console.print(m, highlight=False, soft_wrap=True))
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option(help="Output folder for every study.")] = Path("runs/reproduce"),
+    quick: Annotated[bool, typer.Option(help="Fewer seeds, episodes and training steps (same code paths).")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+    study: Annotated[Optional[list[str]], typer.Option(help="Run only these studies (repeatable).")] = None,
+) -> None:
+    """Regenerate every table and figure of the RARRL paper on this model (docs/results.md)."""
+    from .reproduce import reproduce as run_reproduce
+
+    with progress_bars() as bars:
+        readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,
+                               log=lambda m: console.print(m, highlight=False, soft_wrap=True))
+    console.print(f"done: {readme}")
+
+
+@app.command()
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory written by `rarrl-des run`.")],
+    reference: Annotated[Optional[str], typer.Option(help="Policy for the paired t-tests (default: the scenario's).")] = None,
+) -> None:
+    """Recompute summary.csv, the summary figures and report.md from a run's episodes."""
+    import pandas as pd
+
+    from .metrics import summarize
+    from .report import figures
+    from .report.markdown import write_report
+    from .report.tables import console_table, write_csv
+    from .scenario import load_scenario
+
+    episodes_path = run_dir / "episodes.parquet"
+    if not episodes_path.is_file():
+        raise UserError(f"{run_dir}: not a run directory (no episodes.parquet)")
+    scn = load_scenario(run_dir / "scenario.resolved.yaml")
+    episodes = pd.read_parquet(episodes_path)
+    labels = list(dict.fromkeys(episodes["policy"]))
+    ref = reference or scn.reference_policy
+    if ref not in labels:
+        raise UserError(f"--reference {ref!r}: not a policy of this run ({labels})")
+    params = {(p, c): v for (p, c), v in
+              episodes.groupby(["policy", "condition"], sort=False)["params"].first().items()}
+    summary = summarize(episodes, ref, params)
+    write_csv(summary, run_dir / "summary.csv")
+    figures.plot_tsr_vs_tokens(summary, run_dir / "tsr_vs_tokens.png")
+    figures.plot_metric_bars(summary, "tsr", run_dir / "tsr_by_condition.png", "TSR (%)")
+    figs = [f for f in ("tsr_vs_tokens.png", "tsr_by_condition.png", "timeline.png")
+            if (run_dir / f).exists()]
+    seeds = sorted(episodes.loc[episodes["split"] == "test", "seed"].unique())
+    per_seed = int(episodes.groupby(["policy", "condition", "seed"]).size().max() /
+                   max(1, int(episodes["robot"].max()) + 1))
+    seeds_info = f"test seeds {seeds[0]}..{seeds[-1]} x {per_seed} episodes" if seeds else ""
+    write_report(run_dir, scn.name, scn.description, summary, figs, [], _command_line(), seeds_info)
+    out_console.print(console_table(summary))
+    console.print(f"rewrote summary.csv, figures and report.md in {run_dir} (reference: {ref})")
+
+
 def main() -> None:
     """Console entry point: one-line errors with exit code 2, tracebacks only with --debug.
 

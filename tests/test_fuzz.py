@@ -101,11 +101,13 @@ def mutants(draw) -> tuple[dict, list[str]]:
     """A shipped scenario with 1-3 mutations; returns it and what was done (for the report)."""
     d = copy.deepcopy(draw(st.sampled_from(BASES)))
     done = []
-    for _ in range(draw(st.integers(1, 3))):
+    for _ in range(draw(st.sampled_from([1, 1, 2, 3]))):
         paths = _paths(d)
-        op = draw(st.sampled_from(["number"] * 4 + ["delete"] * 2 + ["value"] * 2
+        # "nudge" keeps a number plausible (most such mutants run), "number" pushes it out of
+        # range or to NaN/inf (most are rejected).
+        op = draw(st.sampled_from(["nudge"] * 4 + ["number"] * 3 + ["delete"] * 2 + ["value"] * 2
                                   + ["unknown", "typo"]))
-        if op == "number":
+        if op in ("number", "nudge"):
             paths = [q for q in paths if _is_number(_parent(d, q)[q[-1]])]
         elif op == "typo":
             paths = [q for q in paths if isinstance(q[-1], str) and len(q[-1]) > 1]
@@ -126,6 +128,9 @@ def mutants(draw) -> tuple[dict, list[str]]:
         cur = parent[key]
         if op == "delete":
             del parent[key]
+        elif op == "nudge":
+            new = cur * draw(st.sampled_from([0.5, 0.9, 1.1, 2.0]))
+            parent[key] = (max(1, round(new)) if isinstance(cur, int) else new)
         elif op == "number":
             parent[key] = draw(st.sampled_from([-cur, 0, cur * 10, cur * 1e6, cur + 1, cur - 1,
                                                 cur * 0.5, cur * 2, -1, 1.5, math.nan, math.inf]))
@@ -135,7 +140,7 @@ def mutants(draw) -> tuple[dict, list[str]]:
         else:
             parent[key] = draw(VALUES)
         done.append(f"{op} {'.'.join(map(str, path))}"
-                    + (f" = {parent[key]!r}" if op in ("number", "value") else ""))
+                    + (f" = {parent[key]!r}" if op in ("number", "nudge", "value") else ""))
     return d, done
 
 

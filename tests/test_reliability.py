@@ -619,14 +619,14 @@ def test_zero_durations_tiny_latency_and_a_huge_horizon_still_end(tmp_path):
 # --- Ctrl-C, SIGTERM and kill -9 -------------------------------------------------------------
 
 
-def _interrupt_run(tmp_path: Path, workers: int, sig: int = signal.SIGINT):
+def _interrupt_run(tmp_path: Path, workers: int, sig: int = signal.SIGINT, delay: float = 1.5):
     out = tmp_path / "run"
     proc = spawn_cli("run", DELIVERY, "--set", TWO, "--seeds", "1", "--episodes", "20000",
                      "--workers", workers, "--out", out)
     try:
         # Mid-run: the temporary folder exists and the workers (if any) are busy.
         wait_for(lambda: list(tmp_path.glob(".run.tmp-*")), 60, proc, "the run to start")
-        time.sleep(1.5)
+        time.sleep(delay)
         kids = children(proc.pid)
         t0 = time.monotonic()
         os.killpg(proc.pid, sig)  # as a terminal's Ctrl-C: the whole process group
@@ -639,18 +639,46 @@ def _interrupt_run(tmp_path: Path, workers: int, sig: int = signal.SIGINT):
     return proc.returncode, err, stopped, kids, out
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_ctrl_c_during_run_stops_promptly_and_writes_nothing(tmp_path, workers):
-    rc, err, stopped, kids, out = _interrupt_run(tmp_path, workers)
+@pytest.mark.parametrize("workers,delay", [(1, 1.5), (2, 1.5), (2, 0.1)],
+                         ids=["serial", "pool", "pool-while-starting"])
+def test_ctrl_c_during_run_stops_promptly_and_writes_nothing(tmp_path, workers, delay):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it), also while the
+    worker processes are still starting: exit 130, one message, no traceback from any
+    process, no run directory, no worker left behind."""
+    rc, err, stopped, kids, out = _interrupt_run(tmp_path, workers, delay=delay)
     assert rc == 130, err
     assert stopped < 5, stopped
     assert "Traceback" not in err
     assert "interrupted: nothing was written" in err and f"{out} was not created" in err
     nothing_written(out)
-    if workers > 1:
+    if workers > 1 and delay > 1:
         assert kids, "the run should have had worker processes"
-        time.sleep(0.5)
-        assert not [k for k in kids if alive(k)], "worker processes left running"
+    time.sleep(0.5)
+    assert not [k for k in kids if alive(k)], "worker processes left running"
+
+
+def test_kill_9_of_the_parent_ends_its_workers(tmp_path):
+    """Pool workers hold their queue's write end and would wait for jobs forever once the
+    parent is gone: they watch it and exit."""
+    out = tmp_path / "run"
+    proc = spawn_cli("run", DELIVERY, "--set", TWO, "--seeds", "1", "--episodes", "20000",
+                     "--workers", "2", "--out", out)
+    kids: set[int] = set()
+    try:
+        wait_for(lambda: list(tmp_path.glob(".run.tmp-*/.episode-parts/part-*")), 120, proc,
+                 "the first episode part")
+        kids = children(proc.pid)
+        assert kids
+        os.kill(proc.pid, signal.SIGKILL)  # the parent only
+        proc.wait(timeout=30)
+        wait_for(lambda: not [k for k in kids if alive(k)], 15, None, "the workers to exit")
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for k in kids:
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+    assert not out.exists()
 
 
 def test_sigterm_during_run_cleans_up_too(tmp_path):
