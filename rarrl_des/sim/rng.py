@@ -200,6 +200,10 @@ _checked = False
 
 def _words(x: Any) -> list[int] | None:
     """numpy's ``_coerce_to_uint32_array`` for ints and sequences of ints (None: other input)."""
+    if type(x) is int and 0 <= x <= _M32:
+        return [x]
+    if type(x) in (list, tuple) and all(type(v) is int and 0 <= v <= _M32 for v in x):
+        return list(x)  # the common case: a few small ints, one word each
     if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
         x = int(x)
         if x < 0:

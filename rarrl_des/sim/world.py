@@ -126,7 +126,8 @@ class WorldConfig:
         return names.index("h0_think"), self.observation.history_k, PAIR_DIM
 
 
-def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[list[float], list[bool], tuple[float, ...]]:
+def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[tuple[float, ...], tuple[bool, ...],
+                                                            tuple[float, ...]]:
     """``(worst_case, allowed, limits)`` of the 7 actions for a robot on ``endpoint``.
 
     ``worst_case[a]``: most tokens THINK ``a`` can spend (retries included: see
@@ -135,6 +136,12 @@ def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[list[float], list[boo
     ``limits[a] <= remaining`` is the feasibility of ``a``. The same for every robot of a
     world: ``World`` computes it once.
     """
+    key = id(cfg)
+    hit = _LIMITS.get(key)
+    # The endpoints of a config share its token model and faults (``make_endpoint``).
+    if hit is not None and hit[0] is cfg and hit[1] is endpoint.tokens and hit[2] is getattr(
+            endpoint, "faults", None) and type(endpoint) is hit[3]:
+        return hit[4]
     worst_case = [0.0] * N_ACTIONS
     for a in range(1, N_ACTIONS):
         _, r, lv = decode_action(a)
@@ -143,7 +150,16 @@ def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[list[float], list[boo
     allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
     allowed[ACT] = True
     limits = tuple(w if ok else math.inf for w, ok in zip(worst_case, allowed))
-    return worst_case, allowed, limits
+    out = (tuple(worst_case), tuple(allowed), limits)
+    if len(_LIMITS) >= 64:
+        _LIMITS.clear()
+    # The entry holds cfg itself, so its id cannot be reused while the entry exists.
+    _LIMITS[key] = (cfg, getattr(endpoint, "tokens", None), getattr(endpoint, "faults", None),
+                    type(endpoint), out)
+    return out
+
+
+_LIMITS: dict[int, tuple] = {}
 
 
 class DecisionContext:
@@ -175,7 +191,7 @@ class RobotAgent:
         decider: Any,
         robot_id: int = 0,
         record_steps: bool = False,
-        limits: tuple[list[float], list[bool], tuple[float, ...]] | None = None,
+        limits: tuple[tuple[float, ...], tuple[bool, ...], tuple[float, ...]] | None = None,
     ) -> None:
         self.env = env
         self.cfg = cfg
