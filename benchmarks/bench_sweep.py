@@ -6,7 +6,7 @@ inflation x endpoint concurrency. Every backend runs the same cells into a fresh
 plots, so that only the running is timed); the results must be identical. The ray time
 includes starting the local ray instance.
 
-    python benchmarks/bench_sweep.py                # 16 cells, 50 episodes x 3 seeds each, 2 workers
+    python benchmarks/bench_sweep.py                # 16 cells, 200 episodes x 3 seeds each, 2 workers
     python benchmarks/bench_sweep.py --workers 4 --backends serial process
 """
 
@@ -54,7 +54,8 @@ def cpu_seconds() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=50, help="episodes per seed in each cell")
+    ap.add_argument("--episodes", type=int, default=200,
+                    help="episodes per seed (test and validation) in each cell")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--backends", nargs="+", default=["serial", "process", "ray"])
     args = ap.parse_args()

@@ -162,6 +162,14 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     cfg = world_config(cond_scn, variant=variant)
     params = dict(job.params)
     described = describe_params(params)
+    if _batched_eval(pcfg):
+        return _run_job_batched(scn, job, pcfg, params, cfg, described)
+    return _run_job_serial(scn, job, pcfg, params, cfg, described)
+
+
+def _run_job_serial(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], cfg: Any,
+                    described: str) -> list[dict[str, Any]]:
+    """``run_job``'s episodes one at a time."""
     rows = []
     for e in range(job.first_episode, job.first_episode + job.episodes):
         try:
@@ -174,6 +182,49 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
             raise
         except Exception as exc:
             raise EpisodeError(_episode_failure(scn, job, e, described, exc)) from exc
+        for rec in recs:
+            row = rec.as_dict()
+            row.update(policy=job.policy, condition=job.condition, split=job.split,
+                       seed=job.seed, episode=e, params=described)
+            rows.append(row)
+    return rows
+
+
+#: Episodes a learned policy runs side by side (``policies.learned.run_batched``: one policy
+#: forward per round for all of them). Results do not depend on it.
+EVAL_BATCH = 64
+
+
+def _batched_eval(pcfg: Any) -> bool:
+    """Whether a job of this policy runs batched: deterministic learned policies."""
+    return pcfg.kind in ("ppo", "constrained_ppo") and bool(getattr(pcfg, "deterministic", False))
+
+
+def _run_job_batched(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], cfg: Any,
+                     described: str) -> list[dict[str, Any]]:
+    """``run_job`` for a deterministic learned policy: the same rows, ``EVAL_BATCH`` episodes
+    side by side (``run_batched``); a policy without a numpy actor (GRU) runs one by one."""
+    from .policies.learned import run_batched
+
+    episodes = range(job.first_episode, job.first_episode + job.episodes)
+    first = job.first_episode
+    try:
+        policy = make_decider(pcfg, params, scn).policy
+    except UserError:
+        raise
+    except Exception as exc:
+        raise EpisodeError(_episode_failure(scn, job, first, described, exc)) from exc
+    if policy.fast_actor() is None:
+        return _run_job_serial(scn, job, pcfg, params, cfg, described)
+
+    def on_error(i: int, exc: Exception) -> None:
+        if isinstance(exc, UserError):
+            raise exc
+        raise EpisodeError(_episode_failure(scn, job, first + i, described, exc)) from exc
+
+    seeds = [episode_seed_sequence(job.split, job.seed, e) for e in episodes]
+    rows = []
+    for e, recs in zip(episodes, run_batched(cfg, seeds, policy, EVAL_BATCH, on_error)):
         for rec in recs:
             row = rec.as_dict()
             row.update(policy=job.policy, condition=job.condition, split=job.split,
@@ -297,8 +348,11 @@ def _episode_schema(row: dict[str, Any]):
     happens to hold whole numbers in one job stays float), other columns inferred."""
     import pyarrow as pa
 
-    declared = {f.name: getattr(pa, _ARROW_TYPES[f.type])() for f in fields(EpisodeRecord)
-                if isinstance(f.type, str) and f.type in _ARROW_TYPES}
+    declared = {}
+    for f in fields(EpisodeRecord):
+        name = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        if name in _ARROW_TYPES:
+            declared[f.name] = getattr(pa, _ARROW_TYPES[name])()
     declared.update(policy=pa.string(), condition=pa.string(), split=pa.string(),
                     seed=pa.int64(), episode=pa.int64(), params=pa.string())
     inferred = pa.Table.from_pylist([row]).schema

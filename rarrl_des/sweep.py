@@ -652,7 +652,7 @@ def run_sweep(
         else:
             failures[cid] = r
             if log:
-                log(f"cell {cell.index} ({cell.label}) failed [{cell.seeds_text()}]: {r['error']}")
+                log(f"cell {cell.index} ({cell.label}) failed on {cell.seeds_text()}: {r['error']}")
         if advance:
             advance(len(by_id[cid]))
 

@@ -281,7 +281,8 @@ def _interrupt_and_resume(study, tmp_path, backend: str, sig: int) -> None:
     kept = sorted((out / "cells").glob("*.parquet"))
     assert 1 <= len(kept) < 6, "the sweep was not interrupted mid-way: make the cells slower"
     assert not (out / "sweep.csv").exists()
-    assert not list((out / "cells").glob(".*")), "a temporary file was left behind"
+    if sig == signal.SIGINT:  # (a kill -9 mid-write may leave a temporary file: see below)
+        assert not list((out / "cells").glob(".*")), "a temporary file was left behind"
     stamps = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in kept}
     for p in kept:  # every stored cell is whole
         assert len(pd.read_parquet(p)) == 2
@@ -291,6 +292,7 @@ def _interrupt_and_resume(study, tmp_path, backend: str, sig: int) -> None:
     assert stamps == {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in kept}  # not redone
     pd.testing.assert_frame_equal(resumed, ref)
     assert (out / "sweep.csv").read_bytes() == (d / "reference" / "sweep.csv").read_bytes()
+    assert not list((out / "cells").glob(".*"))  # the resumed run cleared any leftovers
 
 
 def test_kill_9_loses_no_finished_cell_and_the_resumed_sweep_is_identical(study, tmp_path):

@@ -288,6 +288,10 @@ def load_checkpoint(
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
         found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
+        reason = re.search(r"WeightsUnpickler error:\s*(.+?)\s*(?:\n\n|$)", str(e), re.S)
+        if not found and reason:  # not a pickle of objects at all: a corrupt file
+            raise misfit(f"not a readable weights-only state_dict (corrupt file: "
+                         f"{' '.join(reason.group(1).split())})") from e
         what = f"it references {found.group(1)}" if found else _one_line(e)
         raise misfit(
             f"not a readable weights-only state_dict: refused to unpickle objects other than "

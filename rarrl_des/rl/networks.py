@@ -274,6 +274,20 @@ class OrchestrationPolicy(nn.Module):
             return int(joint.argmax(dim=-1).item())
         return int(self.sample(joint).item())
 
+    def fast_actor(self) -> NumpyActor | None:
+        """A numpy copy of the actor for deterministic decisions (None for a GRU encoder).
+
+        Made once and reused while the parameters are unchanged (an in-place update, e.g. an
+        optimiser step, bumps the tensors' versions and a new copy is made).
+        """
+        if self.actor_encoder.kind == "gru" and self.actor_encoder.history is not None:
+            return None
+        versions = tuple(p._version for p in self.parameters())
+        cached = self.__dict__.get("_fast_actor")
+        if cached is None or cached[0] != versions:
+            cached = self.__dict__["_fast_actor"] = (versions, NumpyActor(self))
+        return cached[1]
+
     @torch.inference_mode()
     def action_probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Probabilities over the 7 actions for a batch (or one) of numpy observations."""
@@ -286,3 +300,130 @@ class OrchestrationPolicy(nn.Module):
         )
         p = self.joint_logits(o, m).exp().numpy()
         return p[0] if np.ndim(obs) == 1 else p
+
+
+class NumpyActor:
+    """The deterministic (argmax) decision of an ``OrchestrationPolicy``, in numpy.
+
+    One decision in torch runs some 25 small operators at batch size 1, each paying torch's
+    dispatch overhead; this runs 4 matrix-vector products. The history encoder is folded into
+    the first layer (``pool``: the mean over the k pairs is linear, so each pair's columns get
+    ``W / k``), and argmax of the masked joint needs neither the ``log_softmax`` of the think
+    head (common to all 7 actions) nor the renormalisation over the feasible actions.
+
+    The float32 arithmetic differs from torch's in the last bits, so where the best two
+    feasible actions are closer than ``tolerance`` (in log-probability) the decision is left
+    to the torch policy itself (``OrchestrationPolicy.predict``). The answers are therefore
+    those of ``predict`` unless the two computations differ by more than ``tolerance / 2``,
+    orders of magnitude above float32 rounding in a 3 x 256 network (the benchmarks check it
+    on every decision of thousands of episodes).
+    """
+
+    def __init__(self, policy: OrchestrationPolicy, tolerance: float = 1e-3) -> None:
+        enc = policy.actor_encoder
+        linears = [m for m in policy.actor if isinstance(m, nn.Linear)]
+        ws = [m.weight.detach().cpu().numpy().astype(np.float32) for m in linears]
+        bs = [m.bias.detach().cpu().numpy().astype(np.float32) for m in linears]
+        head_w = policy.policy_head.weight.detach().cpu().numpy().astype(np.float32)
+        head_b = policy.policy_head.bias.detach().cpu().numpy().astype(np.float32)
+        obs_dim = policy.config.obs_dim
+        h = enc.history
+        if ws:
+            first, first_in = ws[0], ws[0].shape[1]
+        else:  # no hidden layers: the head reads the encoder output
+            first, first_in = head_w, head_w.shape[1]
+        if h is not None and enc.kind == "pool":
+            lo, hi, pd = h.offset, h.offset + h.size, h.pair_dim
+            full = np.zeros((first.shape[0], obs_dim), dtype=np.float32)
+            for j in range(h.k):
+                full[:, lo + j * pd : lo + (j + 1) * pd] = first[:, :pd] / h.k
+            full[:, :lo] = first[:, pd : pd + lo]
+            full[:, hi:] = first[:, pd + lo :]
+            first = full
+        elif first_in != obs_dim:  # pragma: no cover - flat / no history: the obs itself
+            raise ValueError(f"actor input {first_in} != observation {obs_dim}")
+        if ws:
+            ws[0] = first
+        else:
+            head_w = first
+        # Row-major (out, in) for ``W @ x``; transposed copies for batches ``X @ W.T``.
+        self.weights = [np.ascontiguousarray(w) for w in ws]
+        self.biases = bs
+        self.head_w, self.head_b = np.ascontiguousarray(head_w), head_b
+        self.tolerance = float(tolerance)
+        self.policy = policy
+        self.fallbacks = 0  # decisions left to torch (near-ties)
+        self.decisions = 0
+
+    def head(self, obs: np.ndarray) -> np.ndarray:
+        """The 7 head outputs [think(2) | roles(3) | level(2)] of one observation (float32)."""
+        x = np.asarray(obs, dtype=np.float32)
+        for w, b in zip(self.weights, self.biases):
+            x = w @ x
+            x += b
+            np.maximum(x, 0.0, out=x)
+        return self.head_w @ x + self.head_b
+
+    def decide_batch(self, obs: np.ndarray, masks: np.ndarray) -> list[int]:
+        """``decide`` for a batch: obs [B, obs_dim] float32, masks [B, 7] bool.
+
+        The matrix products run in torch (one thread, as set by the caller; numpy's BLAS
+        may start threads of its own for a matrix this size), on the same folded weights.
+        """
+        n = len(obs)
+        self.decisions += n
+        tw = self.__dict__.get("_torch_weights")
+        if tw is None:
+            tw = self._torch_weights = (
+                [torch.from_numpy(w) for w in self.weights], [torch.from_numpy(b) for b in self.biases],
+                torch.from_numpy(self.head_w), torch.from_numpy(self.head_b))
+        ws, bs, hw, hb = tw
+        with torch.inference_mode():
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+            for w, b in zip(ws, bs):
+                x = torch.addmm(b, x, w.T).relu_()
+            out = torch.addmm(hb, x, hw.T).numpy().astype(np.float64)
+        r, lv = out[:, 2:5], out[:, 5:7]
+        mr, ml = r.max(axis=1, keepdims=True), lv.max(axis=1, keepdims=True)
+        lse_r = mr + np.log(np.exp(r - mr).sum(axis=1, keepdims=True))
+        lse_l = ml + np.log(np.exp(lv - ml).sum(axis=1, keepdims=True))
+        base = out[:, 1:2] - lse_r - lse_l
+        scores = np.empty((n, N_ACTIONS))
+        scores[:, 0] = out[:, 0]
+        scores[:, 1:] = (base[:, :, None] + r[:, :, None] + lv[:, None, :]).reshape(n, N_ROLES * N_LEVELS)
+        scores[~np.asarray(masks, dtype=bool)] = -math.inf
+        rows = np.arange(n)
+        arg = scores.argmax(axis=1)
+        best = scores[rows, arg]
+        scores[rows, arg] = -math.inf
+        near = best - scores.max(axis=1) < self.tolerance
+        actions = arg.tolist()
+        for i in np.flatnonzero(near).tolist():
+            self.fallbacks += 1
+            actions[i] = self.policy.predict(obs[i], masks[i], deterministic=True)
+        return actions
+
+    def decide(self, obs: np.ndarray, feasible: Sequence[bool]) -> int:
+        """argmax of the masked joint for one observation; ``feasible``: 7 bools."""
+        self.decisions += 1
+        t0, t1, r0, r1, r2, l0, l1 = self.head(obs).tolist()
+        m = max(r0, r1, r2)
+        lse_r = m + math.log(math.exp(r0 - m) + math.exp(r1 - m) + math.exp(r2 - m))
+        m = max(l0, l1)
+        lse_l = m + math.log(math.exp(l0 - m) + math.exp(l1 - m))
+        base = t1 - lse_r - lse_l
+        scores = (t0, base + r0 + l0, base + r0 + l1, base + r1 + l0, base + r1 + l1,
+                  base + r2 + l0, base + r2 + l1)
+        best = second = -math.inf
+        arg = 0
+        for a in range(N_ACTIONS):
+            if feasible[a]:
+                v = scores[a]
+                if v > best:
+                    best, second, arg = v, best, a
+                elif v > second:
+                    second = v
+        if best - second < self.tolerance:
+            self.fallbacks += 1
+            return self.policy.predict(obs, np.asarray(feasible, dtype=bool), deterministic=True)
+        return arg

@@ -25,6 +25,7 @@ import numpy as np
 import simpy
 
 from .budget import Budget
+from .endpoint import LLMEndpoint
 from .records import EpisodeRecord, StepRecord
 from .reasoning import (
     ACT,
@@ -136,12 +137,14 @@ def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[tuple[float, ...], tu
     ``limits[a] <= remaining`` is the feasibility of ``a``. The same for every robot of a
     world: ``World`` computes it once.
     """
+    # Cached per config: the endpoints ``cfg.make_endpoint`` builds share its token model
+    # and faults, all that ``LLMEndpoint.worst_case_tokens`` reads.
+    cacheable = type(endpoint) is LLMEndpoint
     key = id(cfg)
-    hit = _LIMITS.get(key)
-    # The endpoints of a config share its token model and faults (``make_endpoint``).
-    if hit is not None and hit[0] is cfg and hit[1] is endpoint.tokens and hit[2] is getattr(
-            endpoint, "faults", None) and type(endpoint) is hit[3]:
-        return hit[4]
+    hit = _LIMITS.get(key) if cacheable else None
+    if (hit is not None and hit[0] is cfg and hit[1] is endpoint.tokens
+            and hit[2] is endpoint.faults):
+        return hit[3]
     worst_case = [0.0] * N_ACTIONS
     for a in range(1, N_ACTIONS):
         _, r, lv = decode_action(a)
@@ -151,11 +154,11 @@ def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[tuple[float, ...], tu
     allowed[ACT] = True
     limits = tuple(w if ok else math.inf for w, ok in zip(worst_case, allowed))
     out = (tuple(worst_case), tuple(allowed), limits)
-    if len(_LIMITS) >= 64:
-        _LIMITS.clear()
-    # The entry holds cfg itself, so its id cannot be reused while the entry exists.
-    _LIMITS[key] = (cfg, getattr(endpoint, "tokens", None), getattr(endpoint, "faults", None),
-                    type(endpoint), out)
+    if cacheable:
+        if len(_LIMITS) >= 64:
+            _LIMITS.clear()
+        # The entry holds cfg itself, so its id cannot be reused while the entry exists.
+        _LIMITS[key] = (cfg, endpoint.tokens, endpoint.faults, out)
     return out
 
 
