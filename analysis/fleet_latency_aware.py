@@ -18,13 +18,19 @@ by return), on the same test episodes (common random numbers):
   policy cannot see it) and with the reference fixed at the training world's mean
   (``ref fixed``: what a deployed policy would see).
 
+A policy only learns to use a feature that varies in training. So both variants are also
+trained (``--mix``, default on: latency x1 and x``--inflation``) on a *mixture* of worlds that
+differ in latency inflation (``FleetPPOTrainer`` with a list of ``WorldConfig``s; the latency
+features referenced to the nominal mean so that inflation is visible) and evaluated likewise:
+rows ``RARRL (mix)`` and ``RARRL+lat (mix, ref fixed)``.
+
 Outputs in ``--out`` (default ``runs/fleet_latency_aware``): ``latency_aware.csv``/``.md``
 (TSR, time, tokens, queue wait, queue wait p95, throughput, return; RARRL rows: mean ± std
 over train seeds), ``latency_aware_paired.csv``/``.md`` (RARRL+lat minus RARRL on the same
 episodes), ``episodes.parquet`` (every robot-episode), ``latency_aware.png``, ``report.md``.
 
     python analysis/fleet_latency_aware.py [SCENARIO] [--quick] [--settings 8:2 16:1] \
-        [--train-seeds 0 1] [--train-steps N] [--inflation 2]
+        [--train-seeds 0 1] [--train-steps N] [--inflation 2] [--mix 1 2]
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ HEURISTIC = [0.2, 0.4, 0.6, 0.8]
 INFLATION = 2.0
 PAPER = "RARRL"
 AWARE = "RARRL+lat"
+MIX = "mix"  # suffix of the policies trained on a mixture of latency levels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +89,15 @@ def _train_seeds(opts: C.StudyOpts) -> list[int]:
     if seeds:
         return [int(s) for s in seeds]
     return [opts.train_seed] if opts.quick else [opts.train_seed + s for s in TRAIN_SEEDS]
+
+
+def _mix(opts: C.StudyOpts) -> list[float]:
+    """Latency inflations of the mixture training (empty: none)."""
+    x = opts.extra.get("mix")
+    if x is None:
+        infl = float(opts.extra.get("inflation") or INFLATION)
+        return [1.0, infl] if infl != 1.0 else []
+    return [float(v) for v in x]
 
 
 def _steps(opts: C.StudyOpts) -> int | None:
@@ -154,6 +170,51 @@ def _with_ref(cfg, ref_s: float):
     return dataclasses.replace(cfg, observation=dataclasses.replace(cfg.observation, latency_ref_s=ref_s))
 
 
+def train_mixture(scn, levels: list[float], log=None) -> Path:
+    """Fleet PPO on a mixture of worlds that differ only in latency inflation (world ``i`` of
+    the trainer at ``levels[i % len(levels)]``), the latency features referenced to the
+    nominal world's mean (so that the inflation is visible). Cached like ``train_policy``'s
+    checkpoints; returns the checkpoint path."""
+    import hashlib
+    import json
+
+    import pandas as pd
+
+    from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
+    from rarrl_des.rl.fleet import FleetPPOTrainer
+    from rarrl_des.rl.train import cache_root, ppo_config, spec_for
+    from rarrl_des.scenario import world_config
+
+    nominal = scn.condition_scenarios()[0][1]
+    spec = spec_for(scn.policies[0], scn)
+    base = world_config(nominal)
+    ref = base.observation.latency_ref_s
+    cfgs = [_with_ref(base if x == 1.0 else world_config(
+        C.apply_overrides(nominal, [f"llm.latency.inflation={x}"])), ref) for x in levels]
+    key = hashlib.sha256(json.dumps({"spec": spec.key(nominal.world_hash()), "levels": levels,
+                                     "ref": ref, "format": 1}, sort_keys=True).encode()).hexdigest()[:16]
+    path = cache_root() / "checkpoints" / f"{scn.task.kind}-fleetmix-{spec.variant}-{key}" / "policy.pt"
+    if path.exists():
+        return path
+    if log:
+        log(f"  training {scn.policies[0].label} on latency x{', x'.join(f'{x:g}' for x in levels)} "
+            f"({spec.steps:,} steps, seed {spec.seed})")
+    cfg = ppo_config(spec)
+    rows: list[dict] = []
+    trainer = FleetPPOTrainer(cfgs, cfg, callback=rows.append)
+    try:
+        policy = trainer.train()
+    finally:
+        trainer.close()
+    meta = CheckpointMeta.for_policy(policy, obs_features=trainer.feature_names,
+                                     policy_kind=spec.kind, scenario_hash=nominal.world_hash(),
+                                     training_steps=trainer.global_step, seed=spec.seed,
+                                     ppo_config=cfg.to_dict())
+    save_checkpoint(path, policy, meta)
+    pd.DataFrame(rows).to_csv(path.parent / "train_log.csv", index=False)
+    return path
+
+
 def evaluate_setting(opts: C.StudyOpts, st: Setting, scns: dict, checkpoints: dict) -> list[dict]:
     from rarrl_des.policies.baselines import AlwaysDecider, HeuristicDecider, NeverDecider
     from rarrl_des.policies.learned import LearnedDecider
@@ -199,17 +260,25 @@ def evaluate_setting(opts: C.StudyOpts, st: Setting, scns: dict, checkpoints: di
         for seed in seeds_list:
             pol_p = load_policy(checkpoints[(st, False, seed)], scns[(st, False, seed)])[0]
             pol_a = load_policy(checkpoints[(st, True, seed)], scns[(st, True, seed)])[0]
-            out += play(wp, lambda: LearnedDecider(pol_p, PAPER), "test", test, n_eps,
+            out += play(wp, lambda p=pol_p: LearnedDecider(p, PAPER), "test", test, n_eps,
                         policy=PAPER, train_seed=seed, params="", **common)
             if infl == 1.0:
-                out += play(wa, lambda: LearnedDecider(pol_a, AWARE), "test", test, n_eps,
+                out += play(wa, lambda p=pol_a: LearnedDecider(p, AWARE), "test", test, n_eps,
                             policy=AWARE, train_seed=seed, params="", **common)
             else:
-                out += play(wa, lambda: LearnedDecider(pol_a, AWARE), "test", test, n_eps,
+                out += play(wa, lambda p=pol_a: LearnedDecider(p, AWARE), "test", test, n_eps,
                             policy=f"{AWARE} (ref as shipped)", train_seed=seed, params="", **common)
-                out += play(_with_ref(wa, ref_nominal), lambda: LearnedDecider(pol_a, AWARE), "test",
+                out += play(_with_ref(wa, ref_nominal), lambda p=pol_a: LearnedDecider(p, AWARE), "test",
                             test, n_eps, policy=f"{AWARE} (ref fixed)", train_seed=seed, params="",
                             **common)
+            if (st, False, seed, MIX) in checkpoints:  # trained on the latency mixture
+                mp = load_policy(checkpoints[(st, False, seed, MIX)], scns[(st, False, seed)])[0]
+                ma = load_policy(checkpoints[(st, True, seed, MIX)], scns[(st, True, seed)])[0]
+                out += play(wp, lambda p=mp: LearnedDecider(p, PAPER), "test", test, n_eps,
+                            policy=f"{PAPER} ({MIX})", train_seed=seed, params="", **common)
+                out += play(_with_ref(wa, ref_nominal), lambda p=ma: LearnedDecider(p, AWARE), "test",
+                            test, n_eps, policy=f"{AWARE} ({MIX}, ref fixed)", train_seed=seed,
+                            params="", **common)
     return out
 
 
@@ -246,17 +315,19 @@ def summary_table(ep: pd.DataFrame) -> pd.DataFrame:
 
 
 def paired_table(ep: pd.DataFrame) -> pd.DataFrame:
-    """RARRL+lat minus RARRL on the same test episodes and train seeds."""
+    """RARRL+lat minus RARRL (each trained the same way) on the same test episodes and train
+    seeds."""
     from rarrl_des.metrics import paired_pvalue
 
     rows = []
     key = ["train_seed", "seed", "episode", "robot"]
     for (setting, cond), g in ep.groupby(["setting", "condition"], sort=False):
-        a = g[g["policy"] == PAPER].set_index(key)
         for pol in [p for p in dict.fromkeys(g["policy"]) if p.startswith(AWARE)]:
+            ref = f"{PAPER} ({MIX})" if f"({MIX}" in pol else PAPER
+            a = g[g["policy"] == ref].set_index(key)
             b = g[g["policy"] == pol].set_index(key)
             common = a.index.intersection(b.index)
-            row = {"setting": setting, "condition": cond, "policy": pol, "reference": PAPER,
+            row = {"setting": setting, "condition": cond, "policy": pol, "reference": ref,
                    "n": len(common)}
             for col, src in (("tsr", "success"), ("return", "return_"), ("time_s", "time_s"),
                              ("tokens", "tokens"), ("llm_wait_s", "llm_wait_s"), ("ri", "ri")):
@@ -316,6 +387,10 @@ def run(opts: C.StudyOpts) -> Path:
     scns = training_scenarios(opts)
     C.pretrain(scns.values(), workers=opts.workers, log=opts.say)
     checkpoints = {k: ensure_trained(s)[s.policies[0].label] for k, s in scns.items()}
+    levels = _mix(opts)
+    if levels:
+        for k, s in scns.items():
+            checkpoints[(*k, MIX)] = train_mixture(s, levels, log=opts.say)
     rows: list[dict] = []
     for st in _settings(opts):
         opts.say(f"  evaluating {st.label}")
@@ -364,7 +439,7 @@ def run(opts: C.StudyOpts) -> Path:
     } for _, r in pair.iterrows()])
     sections.append(C.write_table(
         pair, out, "latency_aware_paired", shown=pshown,
-        title="RARRL+lat minus RARRL, paired on the same test episodes and train seeds",
+        title="RARRL+lat minus RARRL (trained alike), paired on the same test episodes and train seeds",
         legend="± SE over robot-episodes; `*` p < 0.05, `**` p < 0.01 (paired t-test)."))
     figure(tab, out / "latency_aware.png")
     notes = [
@@ -395,6 +470,8 @@ def _extra_args(opts: C.StudyOpts) -> list[str]:
         args += ["--train-seeds", *map(str, x["train_seeds"])]
     if x.get("inflation") is not None:
         args += ["--inflation", f"{x['inflation']:g}"]
+    if x.get("mix") is not None:
+        args += ["--mix", *(f"{v:g}" for v in x["mix"])]
     return args
 
 
@@ -407,9 +484,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="train seeds of both RARRL variants (default: 0 1; quick: 0)")
     ap.add_argument("--inflation", type=float, default=None,
                     help=f"latency inflation of the shifted test condition (default {INFLATION:g}; 1: none)")
+    ap.add_argument("--mix", type=float, nargs="*", default=None,
+                    help="latency inflations of the mixture training (default: 1 and --inflation; "
+                         "give no value to skip it)")
     args = ap.parse_args(argv)
     opts = C.opts_from_args(args, settings=args.settings, train_seeds=args.train_seeds,
-                            inflation=args.inflation)
+                            inflation=args.inflation, mix=args.mix)
     print(run(opts))
     return 0
 

@@ -186,9 +186,9 @@ def tolerance_table(frame: pd.DataFrame) -> pd.DataFrame:
             if pol != "never" and tsr.index[0] in never.index and first < never[tsr.index[0]]:
                 within = []  # worse than No Reasoning already at the lowest latency
             # "largest latency such that every latency up to it qualifies"
-            def upto(ok: list[float]) -> float:
+            def upto(ok: list[float], index=tsr.index) -> float:
                 last = math.nan
-                for m in tsr.index:
+                for m in index:
                     if m in ok:
                         last = m
                     else:

@@ -134,7 +134,7 @@ class FleetBatch:
     actions: np.ndarray
     logp: np.ndarray
     values: np.ndarray
-    robot: np.ndarray  # global robot index: world * robots + robot
+    robot: np.ndarray  # global robot index: robots of the worlds before + robot (w * R + r)
     rewards: np.ndarray
     costs: np.ndarray
     dts: np.ndarray
@@ -192,7 +192,9 @@ class _FleetWorld:
     def __init__(self, trainer: FleetPPOTrainer, index: int) -> None:
         self.trainer = trainer
         self.index = index
-        self.R = trainer.world_cfg.robots
+        self.cfg = trainer.world_cfgs[index % len(trainer.world_cfgs)]
+        self.R = self.cfg.robots
+        self.offset = sum(trainer.world_cfgs[i % len(trainer.world_cfgs)].robots for i in range(index))
         self.driver: _WorldDriver | None = None
         self.slots = [_Slot() for _ in range(self.R)]
         self.waiting: list[int] = []  # robots with a pending decision, in request order
@@ -206,7 +208,7 @@ class _FleetWorld:
         tr = self.trainer
         s = int(tr.seed_rng.integers(0, 2**32))
         self.episode_seed = episode_seed_for(tr.split_id, s)
-        self.driver = _WorldDriver(tr.world_cfg, self.episode_seed, record_steps=tr.record_steps)
+        self.driver = _WorldDriver(self.cfg, self.episode_seed, record_steps=tr.record_steps)
         self.slots = [_Slot() for _ in range(self.R)]
         self.waiting = []
         tr.worlds_started += 1
@@ -318,7 +320,9 @@ class FleetPPOTrainer:
     """PPO / constrained PPO with one shared policy over every robot of ``num_envs`` fleets.
 
     ``world`` is the fleet's ``WorldConfig`` (``world.robots`` robots sharing one endpoint;
-    one robot works too). ``config`` is a ``PPOConfig``: ``num_envs`` worlds, ``n_steps``
+    one robot works too), or a list of them with the same observation features (a training
+    mixture, e.g. several latency levels or fleet sizes: world ``i`` is ``world[i % len]``).
+    ``config`` is a ``PPOConfig``: ``num_envs`` worlds, ``n_steps``
     completed decisions per world per rollout, everything else as in ``PPOTrainer``.
     ``callback(diag)`` gets the diagnostics of ``PPOTrainer`` after every update (episode
     statistics are per robot episode); returning False stops training. ``batch_decisions=False``
@@ -342,12 +346,19 @@ class FleetPPOTrainer:
         self.callback = callback
         if split not in SPLITS:
             raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
-        self.world_cfg = world
+        cfgs = list(world) if isinstance(world, (list, tuple)) else [world]
+        if not cfgs:
+            raise ValueError("need at least one WorldConfig")
+        names = cfgs[0].feature_names()
+        if any(c.feature_names() != names for c in cfgs[1:]):
+            raise ValueError("every WorldConfig of a mixture must have the same observation features")
+        self.world_cfgs = cfgs
+        self.world_cfg = cfgs[0]
         self.split_id = SPLITS[split]
         self.batch_decisions = batch_decisions
         self.record_steps = record_steps
-        self.robots = int(world.robots)
-        self.feature_names: list[str] = world.feature_names()
+        self.robots = int(self.world_cfg.robots)
+        self.feature_names: list[str] = names
         self.obs_dim = len(self.feature_names)
 
         # Seeding, in PPOTrainer's order.
@@ -356,7 +367,7 @@ class FleetPPOTrainer:
         self.seed_rng = np.random.default_rng(cfg.seed)
 
         if history is None:
-            history = world.history_slice()
+            history = self.world_cfg.history_slice()
         if policy is None:
             policy = OrchestrationPolicy(
                 self.obs_dim, history=history, encoder=cfg.history_encoder,
@@ -406,9 +417,8 @@ class FleetPPOTrainer:
         lps = logp.tolist()
         vals = value.tolist()
         buf = self._buf
-        R = self.robots
         for k, (w, r, slot) in enumerate(items):
-            t = _Tr(slot.obs, slot.mask, w.index * R + r)
+            t = _Tr(slot.obs, slot.mask, w.offset + r)
             t.action, t.logp, t.value = acts[k], lps[k], vals[k]
             buf.append(t)
             slot.open = t
@@ -440,7 +450,6 @@ class FleetPPOTrainer:
 
     def collect_rollout(self) -> list[EpisodeStats]:
         """Collect ``n_steps`` completed transitions per world; return the finished episodes."""
-        cfg = self.config
         worlds = self.worlds
         self._finished = []
         # Open decisions carried from the previous rollout: re-evaluated by the current policy.
@@ -476,9 +485,8 @@ class FleetPPOTrainer:
                 self._final_values()
                 active = [w for w in active if not w.cut]
             # Bootstrap: V(next observation) of every robot that is pending or in a step.
-            R = self.robots
-            last_values = np.zeros(len(worlds) * R, dtype=np.float32)
-            nxt = [(w.index * R + r, s.obs) for w in worlds for r, s in enumerate(w.slots)
+            last_values = np.zeros(sum(w.R for w in worlds), dtype=np.float32)
+            nxt = [(w.offset + r, s.obs) for w in worlds for r, s in enumerate(w.slots)
                    if s.obs is not None and not s.finished]
             if nxt:
                 obs = torch.from_numpy(np.stack([o for _, o in nxt]))

@@ -44,6 +44,9 @@ from .tasks import TASKS, Task
 
 PAIR_DIM = 5  # history pair: think, planner called, verifier called, level 2, action failed
 
+#: One-hot of the last action kind, by kind index (-1: no action yet, all zeros).
+_KIND_ONE_HOT = {k: tuple(float(i == k) for i in range(len(ACTION_KINDS)))
+                 for k in range(-1, len(ACTION_KINDS))}
 #: ``decode_action`` of every action index, and the history pair of every (action, failed).
 _DECODED = tuple(decode_action(a) for a in range(N_ACTIONS))
 _PAIRS = tuple(
@@ -250,21 +253,21 @@ class RobotAgent:
 
     def observation(self) -> np.ndarray:
         cfg = self.cfg
+        ospec = cfg.observation
         f = self.task.features()
-        kinds = [0.0] * len(ACTION_KINDS)
-        if self.last_kind >= 0:
-            kinds[self.last_kind] = 1.0
-        f += kinds
+        f += _KIND_ONE_HOT[self.last_kind]
         g = self.guidance
-        f += [float(self.last_failed), float(self.last_thought), float(g.active),
-              g.plan_steps_left / max(1, cfg.reasoning.plan_horizon)]
-        if cfg.observation.include_budget:
-            f += [self.budget.fraction_left, self._time_used()]
-        if cfg.observation.include_history:
+        f += (float(self.last_failed), float(self.last_thought),
+              float(g.plan_steps_left > 0 or g.verify_strength > 0.0),  # g.active
+              g.plan_steps_left / max(1, cfg.reasoning.plan_horizon))
+        if ospec.include_budget:
+            b = self.budget
+            f += ((b.remaining + b.reserved) / b.total, self._time_used())  # b.fraction_left
+        if ospec.include_history:
             f.append(self.n_recent_fail / len(self.recent_fail))
             for pair in self.history:
                 f += pair
-        if cfg.observation.include_latency:
+        if ospec.include_latency:
             if self.recent_latency:
                 n = len(self.recent_latency)
                 lat = sum(x[0] for x in self.recent_latency) / n

@@ -143,6 +143,19 @@ def test_each_robots_rewards_go_to_its_own_decisions(recorded_drivers):
     assert tr.global_step == sum(len(b) for b in batches)
 
 
+def test_a_mixture_of_worlds_keeps_every_robot_apart():
+    two, three = world_config(fleet_scenario(robots=2)), world_config(fleet_scenario(robots=3))
+    tr = FleetPPOTrainer([two, three], config(num_envs=3, n_steps=32, minibatch_size=32))
+    assert [w.R for w in tr.worlds] == [2, 3, 2] and [w.offset for w in tr.worlds] == [0, 2, 5]
+    tr.collect_rollout()
+    tr.compute_advantages()
+    b = tr.batch
+    assert len(b.last_values) == 7 and set(np.unique(b.robot)) == set(range(7))
+    with pytest.raises(ValueError, match="same observation features"):
+        FleetPPOTrainer([two, world_config(fleet_scenario(observation={"include_latency": True}))],
+                        config())
+
+
 # -- batched decisions --------------------------------------------------------------------------
 
 
