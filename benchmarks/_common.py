@@ -50,6 +50,12 @@ def med(xs: list[float]) -> float:
     return statistics.median(xs)
 
 
+def ratio(num: list[float], den: list[float]) -> float:
+    """Median over rounds of ``num[i] / den[i]``: each round's two figures were measured
+    back to back, under the same load, so their ratio moves less than either figure."""
+    return statistics.median(a / b for a, b in zip(num, den))
+
+
 def spread(xs: list[float]) -> str:
     """``min-max`` of the repeats, for the tables."""
     return f"{min(xs):,.0f}-{max(xs):,.0f}"

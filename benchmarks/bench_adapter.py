@@ -26,9 +26,10 @@ import json
 import random
 
 try:
-    from _common import DELIVERY, cpu_time, interleaved, machine, med, spread, table, verdict
+    from _common import DELIVERY, cpu_time, interleaved, machine, med, ratio, spread, table, verdict
 except ImportError:  # imported as benchmarks.bench_adapter
-    from benchmarks._common import DELIVERY, cpu_time, interleaved, machine, med, spread, table, verdict
+    from benchmarks._common import (DELIVERY, cpu_time, interleaved, machine, med, ratio, spread,
+                                    table, verdict)
 
 from rarrl_des.policies.baselines import NeverDecider
 from rarrl_des.rl.env import make_env
@@ -105,8 +106,8 @@ def run(episodes: int = 400, repeats: int = 7, task: str = "delivery") -> dict:
     }
     runs = interleaved(variants, repeats)
     m = {k: med(v) for k, v in runs.items()}
-    over_act = m["raw_never"] / m["adapter_act"] - 1
-    over_rand = m["raw_random"] / m["adapter_random"] - 1
+    over_act = ratio(runs["raw_never"], runs["adapter_act"]) - 1
+    over_rand = ratio(runs["raw_random"], runs["adapter_random"]) - 1
     rows = [
         ["always ACT", f"{m['raw_never']:,.0f}", spread(runs["raw_never"]),
          f"{m['adapter_act']:,.0f}", spread(runs["adapter_act"]), f"{over_act:.0%}",
@@ -116,8 +117,8 @@ def run(episodes: int = 400, repeats: int = 7, task: str = "delivery") -> dict:
          verdict(over_rand <= 0.3)],
     ]
     md = (f"Decision steps per CPU second, {task} task, {episodes} episodes x {repeats} "
-          "interleaved repeats (median, min-max); both sides checked to produce the same "
-          "episodes.\n\n"
+          "interleaved repeats (median, min-max; overhead: median of the per-round ratios); "
+          "both sides checked to produce the same episodes.\n\n"
           + table(["actions", "World.run()", "(range)", "env.step", "(range)",
                    "adapter overhead", "target <= 30%"], rows))
     data = {"task": task, "episodes": episodes, "repeats": repeats,

@@ -28,9 +28,10 @@ import numpy as np
 import simpy
 
 try:
-    from _common import DELIVERY, cpu_time, interleaved, machine, med, spread, table, verdict
+    from _common import DELIVERY, cpu_time, interleaved, machine, med, ratio, spread, table, verdict
 except ImportError:  # imported as benchmarks.bench_bare_simpy
-    from benchmarks._common import DELIVERY, cpu_time, interleaved, machine, med, spread, table, verdict
+    from benchmarks._common import (DELIVERY, cpu_time, interleaved, machine, med, ratio, spread,
+                                    table, verdict)
 
 from rarrl_des.policies.baselines import AlwaysDecider, NeverDecider
 from rarrl_des.scenario import load_scenario, world_config
@@ -273,16 +274,17 @@ def run(episodes: int = 2000, repeats: int = 5) -> dict:
     rows, data = [], {"episodes": episodes, "repeats": repeats, "checked_identical": n_checked}
     for name in ("never", "always"):
         f, b, b1 = (med(runs[f"{v}/{name}"]) for v in ("framework", "bare", "bare1"))
-        ratio = f / b
-        data[name] = {"framework": f, "bare": b, "bare_one_generator": b1, "ratio": ratio,
-                      "ratio_one_generator": f / b1,
+        r = ratio(runs[f"framework/{name}"], runs[f"bare/{name}"])
+        r1 = ratio(runs[f"framework/{name}"], runs[f"bare1/{name}"])
+        data[name] = {"framework": f, "bare": b, "bare_one_generator": b1, "ratio": r,
+                      "ratio_one_generator": r1,
                       **{f"{v}_runs": runs[f"{v}/{name}"] for v in ("framework", "bare", "bare1")}}
         rows.append([name, f"{f:,.0f}", spread(runs[f"framework/{name}"]), f"{b:,.0f}",
-                     spread(runs[f"bare/{name}"]), f"{ratio:.0%}", verdict(ratio >= 0.5),
-                     f"{b1:,.0f}", f"{f / b1:.0%}"])
+                     spread(runs[f"bare/{name}"]), f"{r:.0%}", verdict(r >= 0.5),
+                     f"{b1:,.0f}", f"{r1:.0%}"])
     md = (f"Decision steps per CPU second, delivery scenario, {episodes} episodes x {repeats} "
-          f"interleaved repeats (median, min-max); {n_checked} episodes checked identical "
-          "(framework vs bare).\n\n"
+          f"interleaved repeats (median, min-max; ratios: median of the per-round ratios); "
+          f"{n_checked} episodes checked identical (framework vs bare).\n\n"
           + table(["strategy", "framework", "(range)", "bare SimPy", "(range)",
                    "framework / bare", "target >= 50%", "bare, one Generator",
                    "framework / that"], rows))

@@ -262,7 +262,7 @@ def sweep(
     with progress_bars() as bars:
         sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
                       episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars,
-                      plots=plots, echo=lambda m: console.print(m, highlight=False, soft_wrap=True))
+                      plots=plots, echo=lambda m: console.print(m, markup=False, highlight=False, soft_wrap=True))
 
 
 @app.command()
@@ -277,7 +277,7 @@ def reproduce(
 
     with progress_bars() as bars:
         readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,
-                               log=lambda m: console.print(m, highlight=False, soft_wrap=True))
+                               log=lambda m: console.print(m, markup=False, highlight=False, soft_wrap=True))
     console.print(f"done: {readme}")
 
 

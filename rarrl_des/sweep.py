@@ -48,7 +48,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import pandas as pd
 import yaml
@@ -804,18 +804,6 @@ def _write_report(out: Path, sweep: Sweep, cells: list[Cell], frame: pd.DataFram
 # --- command line -----------------------------------------------------------------------
 
 
-def typer_arg(help_: str) -> Any:
-    import typer
-
-    return typer.Argument(help=help_, show_default=False)
-
-
-def typer_opt(name: str, help_: str, **kw: Any) -> Any:
-    import typer
-
-    return typer.Option(name, help=help_, **kw)
-
-
 def sweep_command(
     sweep_file: str | Path,
     out: str | Path | None = None,
@@ -848,23 +836,3 @@ def sweep_command(
             f"{fails[0]['error']}); see {out_dir}/failures.csv; finished cells are kept, "
             "re-run the same command to retry the failed ones")
     return frame
-
-
-def sweep(
-    sweep_file: Annotated[Path, typer_arg("Sweep YAML file (base scenario + grid, list or zip).")],
-    out: Annotated[Path | None, typer_opt("--out", "Sweep folder (default: runs/sweeps/<name>); re-running into it resumes.")] = None,
-    backend: Annotated[str, typer_opt("--backend", "serial, process or ray.")] = "serial",
-    workers: Annotated[int | None, typer_opt("--workers", "Parallel cells (process, ray; default 2).", min=1)] = None,
-    address: Annotated[str | None, typer_opt("--address", "Join the ray cluster at ADDR (with --backend ray).")] = None,
-    episodes: Annotated[int | None, typer_opt("--episodes", "Episodes per seed in every cell (default: the scenario's).", min=1)] = None,
-    seeds: Annotated[int | None, typer_opt("--seeds", "Test seeds in every cell (default: the scenario's).", min=1)] = None,
-    overwrite: Annotated[bool, typer_opt("--overwrite/--no-overwrite", "Replace a sweep folder that holds another sweep (or start over).")] = False,
-    plots: Annotated[bool, typer_opt("--plots/--no-plots", "Draw TSR, time, tokens and queue wait against the swept keys.")] = True,
-) -> None:
-    """Run a parameter sweep: one row per cell x policy x condition, plots, resumable."""
-    from .cli import console, progress_bars  # the CLI's progress display (imported at call time)
-
-    with progress_bars() as bars:
-        sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
-                      episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars, plots=plots,
-                      echo=lambda m: console.print(m, highlight=False, soft_wrap=True))

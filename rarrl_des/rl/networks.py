@@ -282,11 +282,10 @@ class OrchestrationPolicy(nn.Module):
         """
         if self.actor_encoder.kind == "gru" and self.actor_encoder.history is not None:
             return None
-        versions = tuple(p._version for p in self.parameters())
         cached = self.__dict__.get("_fast_actor")
-        if cached is None or cached[0] != versions:
-            cached = self.__dict__["_fast_actor"] = (versions, NumpyActor(self))
-        return cached[1]
+        if cached is None or not cached.current():
+            cached = self.__dict__["_fast_actor"] = NumpyActor(self)
+        return cached
 
     @torch.inference_mode()
     def action_probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -300,6 +299,20 @@ class OrchestrationPolicy(nn.Module):
         )
         p = self.joint_logits(o, m).exp().numpy()
         return p[0] if np.ndim(obs) == 1 else p
+
+
+def _joint_map() -> np.ndarray:
+    """[7, 7]: head outputs [t0, t1, r0, r1, r2, l0, l1] -> [t0, t1 + r_r + l_l (r, l)]."""
+    m = np.zeros((N_THINK + N_ROLES + N_LEVELS, N_ACTIONS))
+    m[0, 0] = 1.0
+    for r in range(N_ROLES):
+        for lv in range(N_LEVELS):
+            a = 1 + N_LEVELS * r + lv
+            m[1, a] = m[N_THINK + r, a] = m[N_THINK + N_ROLES + lv, a] = 1.0
+    return m
+
+
+_JOINT_MAP = _joint_map()
 
 
 class NumpyActor:
@@ -354,6 +367,15 @@ class NumpyActor:
         self.policy = policy
         self.fallbacks = 0  # decisions left to torch (near-ties)
         self.decisions = 0
+        # What the copy was made from: each parameter's slot, tensor and version (an in-place
+        # update bumps the version, a replaced Parameter changes the slot's tensor).
+        self._sources = [(m._parameters, name, p, p._version)
+                         for m in policy.modules() for name, p in m._parameters.items()
+                         if p is not None]
+
+    def current(self) -> bool:
+        """Whether the policy's parameters are still those this copy was made from."""
+        return all(slots.get(name) is p and p._version == v for slots, name, p, v in self._sources)
 
     def head(self, obs: np.ndarray) -> np.ndarray:
         """The 7 head outputs [think(2) | roles(3) | level(2)] of one observation (float32)."""
@@ -383,14 +405,12 @@ class NumpyActor:
             for w, b in zip(ws, bs):
                 x = torch.addmm(b, x, w.T).relu_()
             out = torch.addmm(hb, x, hw.T).numpy().astype(np.float64)
-        r, lv = out[:, 2:5], out[:, 5:7]
-        mr, ml = r.max(axis=1, keepdims=True), lv.max(axis=1, keepdims=True)
-        lse_r = mr + np.log(np.exp(r - mr).sum(axis=1, keepdims=True))
-        lse_l = ml + np.log(np.exp(lv - ml).sum(axis=1, keepdims=True))
-        base = out[:, 1:2] - lse_r - lse_l
-        scores = np.empty((n, N_ACTIONS))
-        scores[:, 0] = out[:, 0]
-        scores[:, 1:] = (base[:, :, None] + r[:, :, None] + lv[:, None, :]).reshape(n, N_ROLES * N_LEVELS)
+        # scores = [t0, t1 + r + l - lse(roles) - lse(levels)]: the joint up to a per-row
+        # constant (the think head's log-sum-exp), as one linear map of the head outputs.
+        lse = np.logaddexp(np.logaddexp(out[:, 2], out[:, 3]), out[:, 4])
+        lse += np.logaddexp(out[:, 5], out[:, 6])
+        scores = out @ _JOINT_MAP
+        scores[:, 1:] -= lse[:, None]
         scores[~np.asarray(masks, dtype=bool)] = -math.inf
         rows = np.arange(n)
         arg = scores.argmax(axis=1)

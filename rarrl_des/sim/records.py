@@ -45,7 +45,11 @@ class EpisodeRecord:
     wait_p95_s: float = math.nan
 
     def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {name: getattr(self, name) for name in _EPISODE_FIELDS}
+
+
+#: Field names of ``EpisodeRecord``, in order (``as_dict`` runs once per robot and episode).
+_EPISODE_FIELDS = tuple(f.name for f in fields(EpisodeRecord))
 
 
 @dataclass(slots=True)
