@@ -48,7 +48,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import pandas as pd
 import yaml
@@ -60,7 +60,7 @@ from .scenario import Scenario, _set_path, _split_path, _validate, load_scenario
 
 __all__ = [
     "BACKENDS", "Cell", "Sweep", "SweepCellsFailed", "SweepError", "SweepSpec",
-    "load_sweep", "run_sweep", "sweep", "sweep_command",
+    "load_sweep", "run_sweep", "sweep_command",
 ]
 
 BACKENDS = ("serial", "process", "ray")

@@ -461,13 +461,12 @@ def test_one_axis_gives_line_plots_and_three_axes_a_note(tmp_path):
     assert "3 swept axes" in (tmp_path / "three" / "sweep.md").read_text()
 
 
-def test_typer_command(tmp_path):
-    import typer
+def test_cli_sweep_command(tmp_path):
+    """`rarrl-des sweep` (registered in cli.py) has its options; a missing file is exit 2."""
     from typer.testing import CliRunner
 
-    app = typer.Typer()
-    app.command()(S.sweep)
-    app.command("noop")(lambda: None)  # keep 'sweep' a subcommand, as in rarrl-des
+    from rarrl_des.cli import app
+
     r = CliRunner().invoke(app, ["sweep", "--help"], env={"COLUMNS": "200"})
     assert r.exit_code == 0
     for opt in ("--out", "--backend", "--workers", "--address", "--episodes", "--seeds", "--overwrite"):
