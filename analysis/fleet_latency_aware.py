@@ -349,32 +349,40 @@ def figure(tab: pd.DataFrame, path: Path) -> Path:
     """Grouped bars per setting x condition: TSR, queue wait per episode, throughput."""
     groups = list(dict.fromkeys(zip(tab["setting"], tab["condition"], strict=True)))
     pols = list(dict.fromkeys(tab["policy"]))
-    metrics = (("tsr", "TSR (%)", 100.0), ("llm_wait_s", "queue wait per episode (s)", 1.0),
+    order = ["never", "always", "heuristic", PAPER, AWARE, f"{AWARE} (ref as shipped)",
+             f"{AWARE} (ref fixed)", f"{PAPER} ({MIX})", f"{AWARE} ({MIX}, ref fixed)"]
+    pols = [p for p in order if p in pols] + [p for p in pols if p not in order]
+    metrics = (("tsr", "TSR (%)", 100.0), ("llm_wait_s", "queue wait per robot-episode (s)", 1.0),
                ("throughput_per_h", "throughput (tasks / h)", 1.0))
-    fig, axes = C.new_figure(4.0 * len(metrics) + 1.8, 4.2, ncols=len(metrics))
-    width = 0.8 / max(1, len(pols))
+    fig, axes = C.new_figure(4.6 * len(metrics) + 2.0, 4.4, ncols=len(metrics))
     import matplotlib as mpl
 
-    colors = mpl.colormaps["tab10"].colors
-    x = np.arange(len(groups))
+    colors = {p: mpl.colormaps["tab10"].colors[k % 10] for k, p in enumerate(pols)}
+    width = 0.85 / max(1, max(len(set(tab[(tab["setting"] == sg) & (tab["condition"] == cd)]["policy"]))
+                              for sg, cd in groups))
+    seen: set[str] = set()
     for ax, (m, label, scale) in zip(axes[0], metrics, strict=True):
-        for k, pol in enumerate(pols):
-            vals, errs = [], []
-            for sg, cd in groups:
-                r = tab[(tab["setting"] == sg) & (tab["condition"] == cd) & (tab["policy"] == pol)]
-                vals.append(float(r[m].iloc[0]) * scale if len(r) else np.nan)
-                e = r[f"{m}_std"].iloc[0] if len(r) and f"{m}_std" in r else np.nan
-                errs.append(float(e) * scale if np.isfinite(e) else 0.0)
-            ax.bar(x + (k - (len(pols) - 1) / 2) * width, vals, width,
-                   yerr=errs if any(errs) else None, capsize=2,
-                   label=C.paper_name(pol), color=colors[k % len(colors)])
-        ax.set_xticks(x)
-        ax.set_xticklabels([f"{sg}\n{cd}" for sg, cd in groups], fontsize=7)
+        for gi, (sg, cd) in enumerate(groups):
+            g = tab[(tab["setting"] == sg) & (tab["condition"] == cd)]
+            present = [p for p in pols if p in set(g["policy"])]
+            for k, pol in enumerate(present):
+                r = g[g["policy"] == pol].iloc[0]
+                v = float(r[m]) * scale if np.isfinite(r[m]) else 0.0
+                e = r.get(f"{m}_std", np.nan)
+                e = float(e) * scale if np.isfinite(e) else None
+                ax.bar(gi + (k - (len(present) - 1) / 2) * width, v, width, yerr=e, capsize=2,
+                       color=colors[pol], label=None if pol in seen else C.paper_name(pol))
+                seen.add(pol)
+        ax.set_xticks(range(len(groups)))
+        ax.set_xticklabels([f"{sg.replace(' robots / ', ' r / ').replace(' slots', ' s').replace(' slot', ' s')}"
+                            f"\n{cd}" for sg, cd in groups], fontsize=8)
         ax.set_ylabel(label)
         ax.grid(axis="y", alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
-    fig.suptitle("Latency-aware vs paper observation under contention (error bars: std over train seeds)",
-                 fontsize=9)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    axes[0][-1].legend(handles, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                       frameon=False)
+    fig.suptitle("Latency-aware (RARRL+lat) vs paper observation (RARRL) under endpoint contention "
+                 "(r: robots, s: slots; error bars: std over train seeds)", fontsize=9)
     return C.save_figure(fig, path)
 
 

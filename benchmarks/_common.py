@@ -53,7 +53,7 @@ def med(xs: list[float]) -> float:
 def ratio(num: list[float], den: list[float]) -> float:
     """Median over rounds of ``num[i] / den[i]``: each round's two figures were measured
     back to back, under the same load, so their ratio moves less than either figure."""
-    return statistics.median(a / b for a, b in zip(num, den))
+    return statistics.median(a / b for a, b in zip(num, den, strict=True))
 
 
 def spread(xs: list[float]) -> str:

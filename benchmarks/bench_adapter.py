@@ -28,8 +28,17 @@ import random
 try:
     from _common import DELIVERY, cpu_time, interleaved, machine, med, ratio, spread, table, verdict
 except ImportError:  # imported as benchmarks.bench_adapter
-    from benchmarks._common import (DELIVERY, cpu_time, interleaved, machine, med, ratio, spread,
-                                    table, verdict)
+    from benchmarks._common import (
+        DELIVERY,
+        cpu_time,
+        interleaved,
+        machine,
+        med,
+        ratio,
+        spread,
+        table,
+        verdict,
+    )
 
 from rarrl_des.policies.baselines import NeverDecider
 from rarrl_des.rl.env import make_env

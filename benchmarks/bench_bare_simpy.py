@@ -30,8 +30,17 @@ import simpy
 try:
     from _common import DELIVERY, cpu_time, interleaved, machine, med, ratio, spread, table, verdict
 except ImportError:  # imported as benchmarks.bench_bare_simpy
-    from benchmarks._common import (DELIVERY, cpu_time, interleaved, machine, med, ratio, spread,
-                                    table, verdict)
+    from benchmarks._common import (
+        DELIVERY,
+        cpu_time,
+        interleaved,
+        machine,
+        med,
+        ratio,
+        spread,
+        table,
+        verdict,
+    )
 
 from rarrl_des.policies.baselines import AlwaysDecider, NeverDecider
 from rarrl_des.scenario import load_scenario, world_config

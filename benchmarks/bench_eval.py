@@ -34,17 +34,44 @@ from pathlib import Path
 import numpy as np
 
 try:
-    from _common import (DELIVERY, cpu_time, interleaved, limit_threads, machine, med, ratio,
-                         table, verdict)
+    from _common import (
+        DELIVERY,
+        cpu_time,
+        interleaved,
+        limit_threads,
+        machine,
+        med,
+        ratio,
+        table,
+        verdict,
+    )
 except ImportError:  # imported as benchmarks.bench_eval
-    from benchmarks._common import (DELIVERY, cpu_time, interleaved, limit_threads, machine, med,
-                                    ratio, table, verdict)
+    from benchmarks._common import (
+        DELIVERY,
+        cpu_time,
+        interleaved,
+        limit_threads,
+        machine,
+        med,
+        ratio,
+        table,
+        verdict,
+    )
 
 limit_threads()
 
 from rarrl_des.experiment import Job, run_job  # noqa: E402
 from rarrl_des.policies.baselines import NeverDecider  # noqa: E402
-from rarrl_des.policies.learned import LearnedDecider, run_batched  # noqa: E402
+from rarrl_des.policies.learned import LearnedDecider  # noqa: E402
+
+try:  # absent before the numpy and batched paths (to measure the code before them)
+    from rarrl_des.experiment import _freeze_heap_once
+    from rarrl_des.policies.learned import run_batched
+except ImportError:  # pragma: no cover
+    run_batched = None
+
+    def _freeze_heap_once() -> None:
+        pass
 from rarrl_des.scenario import load_scenario, world_config  # noqa: E402
 from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
 from rarrl_des.sim.world import World  # noqa: E402
@@ -113,6 +140,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
     path = policy_checkpoint(checkpoint, train_steps)
     policy = load_checkpoint(path)[0]
     policy.eval()
+    _freeze_heap_once()  # what run_job does in every process, for the inline variants too
     scn = load_scenario(DELIVERY, [f"policies=[{{kind: never}}, {{kind: ppo, checkpoint: {path}}}]",
                                    "evaluation.reference=never"])
     cfg = world_config(scn)
@@ -146,10 +174,11 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
         World(cfg, s, [d]).run()
         actions.append(d.actions)
     ref = [[r.as_dict() for r in World(cfg, s, [ReplayDecider(a)]).run()]
-           for s, a in zip(seeds[:n_check], actions)]
+           for s, a in zip(seeds[:n_check], actions[:n_check], strict=True)]
     fast = [[r.as_dict() for r in World(cfg, s, [LearnedDecider(policy, "ppo")]).run()]
             for s in seeds[:n_check]]
-    bat = [[r.as_dict() for r in recs] for recs in run_batched(cfg, seeds[:n_check], policy, batch)]
+    bat = ref if run_batched is None else [
+        [r.as_dict() for r in recs] for recs in run_batched(cfg, seeds[:n_check], policy, batch)]
     if not (fast == ref and bat == ref):
         raise AssertionError("the numpy / batched paths changed the learned policy's episodes")
     steps_ppo = np.mean([rs[0]["steps"] for rs in ref])
@@ -158,7 +187,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
 
     def replay():
         t0 = cpu_time()
-        for ss, acts in zip(seeds, actions):
+        for ss, acts in zip(seeds, actions, strict=True):
             World(cfg, ss, [ReplayDecider(acts)]).run()
         return episodes / (cpu_time() - t0)
 
@@ -167,7 +196,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
         "ppo's actions replayed (no inference)": replay,
         "ppo, torch per decision": inline(lambda: TorchDecider(policy)),
         "ppo, numpy per decision": inline(lambda: LearnedDecider(policy, "ppo")),
-        f"ppo, batched ({batch} episodes)": batched,
+        **({} if run_batched is None else {f"ppo, batched ({batch} episodes)": batched}),
         "run_job: never": job("never"),
         "run_job: ppo": job("ppo"),
     }
@@ -189,7 +218,9 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
           + table(["variant", "episodes/s", "(range)", "vs never", "target >= 50%"], rows))
     data = {"episodes": episodes, "repeats": repeats, "checkpoint": str(path), "median": m,
             "runs": runs, "decisions_per_episode": {"ppo": steps_ppo, "never": steps_never},
-            "fallbacks": policy.fast_actor().fallbacks, "fast_decisions": policy.fast_actor().decisions}
+            **({"fallbacks": policy.fast_actor().fallbacks,
+                "fast_decisions": policy.fast_actor().decisions}
+               if hasattr(policy, "fast_actor") else {})}
     return {"title": "4. Evaluation: learned policy vs never", "markdown": md, "data": data}
 
 

@@ -15,6 +15,7 @@ or Ctrl-C removes the temporary folder (``rundir.py``).
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import shutil
@@ -156,6 +157,7 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     scenario, policy, condition, split, seed and episode (``rarrl-des trace`` replays it);
     user errors (a bad checkpoint, say) pass through unchanged.
     """
+    _freeze_heap_once()
     cond_scn = _condition_map(scn)[job.condition]
     pcfg = next(p for p in scn.policies if p.label == job.policy)
     variant = getattr(pcfg, "variant", "full")
@@ -165,6 +167,25 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     if _batched_eval(pcfg):
         return _run_job_batched(scn, job, pcfg, params, cfg, described)
     return _run_job_serial(scn, job, pcfg, params, cfg, described)
+
+
+_HEAP_FROZEN = False
+
+
+def _freeze_heap_once() -> None:
+    """Move what this process holds before its first job (imported modules: pandas, pyarrow,
+    torch, ...) out of the cyclic garbage collector's view, once (``gc.freeze``).
+
+    A long episode (a fleet of hundreds of robots) keeps enough objects alive to trigger
+    full collections, and each full collection would walk that whole import heap again
+    (~0.1 s with torch loaded): a 256-robot fleet spent a third of its time there. What is
+    frozen stays alive, as it would anyway (garbage found now is collected first).
+    """
+    global _HEAP_FROZEN
+    if not _HEAP_FROZEN:
+        _HEAP_FROZEN = True
+        gc.collect()
+        gc.freeze()
 
 
 def _run_job_serial(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], cfg: Any,
@@ -224,7 +245,8 @@ def _run_job_batched(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any],
 
     seeds = [episode_seed_sequence(job.split, job.seed, e) for e in episodes]
     rows = []
-    for e, recs in zip(episodes, run_batched(cfg, seeds, policy, EVAL_BATCH, on_error)):
+    for e, recs in zip(episodes, run_batched(cfg, seeds, policy, EVAL_BATCH, on_error),
+                       strict=True):
         for rec in recs:
             row = rec.as_dict()
             row.update(policy=job.policy, condition=job.condition, split=job.split,

@@ -152,7 +152,7 @@ def run_batched(
             obs = np.stack([c.obs() for c in ctxs])
             masks = np.array([c.feasible for c in ctxs], dtype=bool)
             actions = fast.decide_batch(obs, masks)
-            for (i, d), a in zip(waiting, actions):
+            for (i, d), a in zip(waiting, actions, strict=True):
                 try:
                     d.answer(a)
                 except Exception as exc:

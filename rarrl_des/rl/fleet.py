@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium.utils import seeding
+from simpy.core import EmptySchedule
 
 from ..sim.reasoning import N_ACTIONS
 from ..sim.rng import SPLITS
@@ -241,7 +242,10 @@ class _FleetWorld:
                     if fresh_past_quota:
                         self.cut = True
                     return  # the next event needs a decision: pause at this instant
-                env.step()  # the world always has a next event until every robot is done
+                try:
+                    env.step()  # the world has a next event until every robot is done
+                except EmptySchedule:  # pragma: no cover - a robot always has a next event
+                    raise RuntimeError("simulation ran out of events before the episode ended") from None
                 if drv.requests:
                     self._requests()
                 if self._scan_finished():

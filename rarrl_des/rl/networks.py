@@ -380,7 +380,7 @@ class NumpyActor:
     def head(self, obs: np.ndarray) -> np.ndarray:
         """The 7 head outputs [think(2) | roles(3) | level(2)] of one observation (float32)."""
         x = np.asarray(obs, dtype=np.float32)
-        for w, b in zip(self.weights, self.biases):
+        for w, b in zip(self.weights, self.biases, strict=True):
             x = w @ x
             x += b
             np.maximum(x, 0.0, out=x)
@@ -402,7 +402,7 @@ class NumpyActor:
         ws, bs, hw, hb = tw
         with torch.inference_mode():
             x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-            for w, b in zip(ws, bs):
+            for w, b in zip(ws, bs, strict=True):
                 x = torch.addmm(b, x, w.T).relu_()
             out = torch.addmm(hb, x, hw.T).numpy().astype(np.float64)
         # scores = [t0, t1 + r + l - lse(roles) - lse(levels)]: the joint up to a per-row

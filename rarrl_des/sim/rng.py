@@ -325,7 +325,7 @@ class EpisodeStreams:
     def __init__(self, *streams: BlockStream) -> None:
         if len(streams) != len(PURPOSES):
             raise TypeError(f"EpisodeStreams needs {len(PURPOSES)} streams, got {len(streams)}")
-        for name, stream in zip(PURPOSES, streams):
+        for name, stream in zip(PURPOSES, streams, strict=True):
             object.__setattr__(self, name, stream)
         object.__setattr__(self, "_source", None)
 

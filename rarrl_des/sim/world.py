@@ -26,7 +26,6 @@ import simpy
 
 from .budget import Budget
 from .endpoint import LLMEndpoint
-from .records import EpisodeRecord, StepRecord
 from .reasoning import (
     ACT,
     ACTION_NAMES,
@@ -38,6 +37,7 @@ from .reasoning import (
     ReasoningParams,
     decode_action,
 )
+from .records import EpisodeRecord, StepRecord
 from .rng import EpisodeStreams
 from .robot import ACTION_KINDS, ActionDurations
 from .tasks import TASKS, Task
@@ -155,7 +155,7 @@ def think_limits(cfg: WorldConfig, endpoint: Any) -> tuple[tuple[float, ...], tu
         worst_case[a] = float(sum(endpoint.worst_case_tokens(role, mt) for role in ROLE_SETS[r]))
     allowed = [a in cfg.allowed_actions for a in range(N_ACTIONS)]
     allowed[ACT] = True
-    limits = tuple(w if ok else math.inf for w, ok in zip(worst_case, allowed))
+    limits = tuple(w if ok else math.inf for w, ok in zip(worst_case, allowed, strict=True))
     out = (tuple(worst_case), tuple(allowed), limits)
     if cacheable:
         if len(_LIMITS) >= 64:

@@ -1,0 +1,156 @@
+"""Training: our PPO (``rl.ppo.PPOTrainer``) vs Stable-Baselines3 PPO, the same env and network.
+
+    python benchmarks/bench_training.py [--steps 16384] [--repeats 2] [--eval-episodes 300]
+
+Both train on the adapter (``make_env(scenarios/runtime_delivery.yaml)``, train split, env
+``i`` seeded ``1000 + i``) with the same settings: 8 envs in-process (SB3: ``DummyVecEnv``),
+256 steps per env per rollout, 4 epochs, minibatch 512, lr 3e-4 constant (SB3's default;
+``--anneal``: ours anneals it to 0, as the project's own training does), gamma 0.99, GAE 0.95, clip 0.2, entropy 0.01,
+value 0.5, grad-norm 0.5, actor and critic 3 x 256 ReLU (SB3:
+``net_arch=dict(pi=[256]*3, vf=[256]*3), activation_fn=ReLU``), torch on one thread.
+Differences that stay: ours masks infeasible THINKs (SB3's plain PPO does not: the world
+executes them as ACT), uses the factored 7-action head and clips the value loss.
+
+Steps per second = environment steps / CPU seconds of ``train()`` / ``learn()``, the two
+trainers run in turn ``--repeats`` times (median; ratio: median of the per-round ratios).
+The final policies of the last round are evaluated deterministically on the same
+``--eval-episodes`` test episodes (``episode_seed_sequence("test", 0, e)``): mean return and
+task success. Target: ours >= 1.5x SB3's steps per second at equal or better return.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+try:
+    from _common import DELIVERY, cpu_time, limit_threads, machine, med, ratio, table, verdict
+except ImportError:  # imported as benchmarks.bench_training
+    from benchmarks._common import (
+        DELIVERY,
+        cpu_time,
+        limit_threads,
+        machine,
+        med,
+        ratio,
+        table,
+        verdict,
+    )
+
+limit_threads()
+
+import torch  # noqa: E402
+
+from rarrl_des.rl.env import make_env  # noqa: E402
+from rarrl_des.rl.ppo import PPOConfig, PPOTrainer  # noqa: E402
+from rarrl_des.rl.train import DEFAULT_PPO  # noqa: E402
+from rarrl_des.scenario import load_scenario  # noqa: E402
+from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
+
+HP = dict(DEFAULT_PPO, lr=3e-4, gamma=0.99, gae_lambda=0.95, clip=0.2, vf_coef=0.5,
+          max_grad_norm=0.5)
+
+
+def _make(scn):
+    return lambda i: make_env(scn, split="train", seed=1000 + i)
+
+
+def train_ours(scn, steps: int, seed: int = 0, anneal: bool = False):
+    cfg = PPOConfig(total_steps=steps, seed=seed, torch_threads=1, anneal_lr=anneal, **HP)
+    trainer = PPOTrainer(_make(scn), cfg)
+    t0 = cpu_time()
+    policy = trainer.train()
+    sps = trainer.global_step / (cpu_time() - t0)
+    trainer.close()
+    return sps, policy
+
+
+def train_sb3(scn, steps: int, seed: int = 0):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    make = _make(scn)
+    venv = DummyVecEnv([lambda i=i: make(i) for i in range(HP["num_envs"])])
+    model = PPO(
+        "MlpPolicy", venv, n_steps=HP["n_steps"], batch_size=HP["minibatch_size"],
+        n_epochs=HP["n_epochs"], learning_rate=HP["lr"], gamma=HP["gamma"],
+        gae_lambda=HP["gae_lambda"], clip_range=HP["clip"], ent_coef=HP["ent_coef"],
+        vf_coef=HP["vf_coef"], max_grad_norm=HP["max_grad_norm"], seed=seed, device="cpu",
+        policy_kwargs=dict(net_arch=dict(pi=[256] * 3, vf=[256] * 3),
+                           activation_fn=torch.nn.ReLU),
+        verbose=0,
+    )
+    t0 = cpu_time()
+    model.learn(steps)
+    sps = model.num_timesteps / (cpu_time() - t0)
+    venv.close()
+    return sps, model
+
+
+def evaluate(scn, act, episodes: int) -> tuple[float, float, float]:
+    """(mean return, its standard error, success rate) of ``act(obs, mask)`` on test episodes."""
+    env = make_env(scn, split="test")
+    rets, succ = [], []
+    for e in range(episodes):
+        obs, info = env.reset(options={"episode_seed": episode_seed_sequence("test", 0, e)})
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(act(obs, info["action_mask"]))
+            done = term or trunc
+        rets.append(info["episode"]["return"])
+        succ.append(info["episode"]["success"])
+    return float(np.mean(rets)), float(np.std(rets) / np.sqrt(len(rets))), float(np.mean(succ))
+
+
+def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
+        anneal: bool = False) -> dict:
+    scn = load_scenario(DELIVERY)
+    ours, sb3 = [], []
+    for _ in range(repeats):
+        s, policy = train_ours(scn, steps, anneal=anneal)
+        ours.append(s)
+        s, model = train_sb3(scn, steps)
+        sb3.append(s)
+    policy.eval()
+    r_ours = evaluate(scn, lambda o, m: policy.predict(o, m, deterministic=True), eval_episodes)
+    r_sb3 = evaluate(scn, lambda o, m: int(model.predict(o, deterministic=True)[0]), eval_episodes)
+    speed = ratio(ours, sb3)
+    better = r_ours[0] >= r_sb3[0] - 2 * max(r_ours[1], r_sb3[1])
+    rows = [
+        ["ours (PPOTrainer)", f"{med(ours):,.0f}", f"{min(ours):,.0f}-{max(ours):,.0f}",
+         f"{r_ours[0]:.3f} ± {r_ours[1]:.3f}", f"{r_ours[2]:.1%}"],
+        ["Stable-Baselines3 PPO", f"{med(sb3):,.0f}", f"{min(sb3):,.0f}-{max(sb3):,.0f}",
+         f"{r_sb3[0]:.3f} ± {r_sb3[1]:.3f}", f"{r_sb3[2]:.1%}"],
+    ]
+    md = (f"{steps:,} environment steps per run, {repeats} rounds (median), lr "
+          f"{'annealed (ours)' if anneal else 'constant (both)'}; final policies "
+          f"evaluated deterministically on the same {eval_episodes} test episodes (mean "
+          "return ± standard error, task success).\n\n"
+          + table(["trainer", "env steps / CPU s", "(range)", "test return", "test TSR"], rows)
+          + f"\n\nours / SB3 = {speed:.2f}x: target >= 1.5x {verdict(speed >= 1.5)}; return "
+            f"equal or better (within 2 SE): {verdict(better)}.")
+    data = {"steps": steps, "repeats": repeats, "ours_sps": ours, "sb3_sps": sb3,
+            "speedup": speed, "ours_eval": r_ours, "sb3_eval": r_sb3,
+            "torch_threads": torch.get_num_threads(), "anneal": anneal}
+    return {"title": "3. Training: ours vs Stable-Baselines3", "markdown": md, "data": data}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=16384)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--eval-episodes", type=int, default=300)
+    ap.add_argument("--anneal", action="store_true", help="anneal our lr (the project default)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    res = run(args.steps, args.repeats, args.eval_episodes, args.anneal)
+    print(machine())
+    print(res["markdown"])
+    if args.json:
+        print(json.dumps(res["data"], indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""The fast paths give the same numbers as the straightforward ones.
+
+Random streams: ``pcg64_state`` (integer arithmetic) equals numpy's ``PCG64(SeedSequence)``;
+lazy streams draw what a numpy Generator draws. Learned decisions: ``NumpyActor`` and the
+batched evaluation (``run_batched``) give the records of one torch forward per decision.
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from rarrl_des.policies.learned import LearnedDecider, run_batched
+from rarrl_des.rl.networks import OrchestrationPolicy
+from rarrl_des.scenario import scenario_from_dict, world_config
+from rarrl_des.sim import rng as R
+from rarrl_des.sim.rng import BlockStream, EpisodeStreams, episode_seed_sequence
+from rarrl_des.sim.world import World
+
+
+def test_pcg64_state_matches_numpy():
+    r = random.Random(0)
+    for _ in range(500):
+        entropy = [r.randrange(3), r.randrange(10 ** r.randrange(1, 12)),
+                   r.randrange(10 ** r.randrange(1, 25))][: r.randrange(1, 4)]
+        if r.random() < 0.2:
+            entropy = r.randrange(2 ** r.randrange(1, 130))
+        key = tuple(r.randrange(2 ** r.randrange(1, 40)) for _ in range(r.randrange(0, 5)))
+        expected = np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=key)).state
+        assert R.pcg64_state(entropy, key) == expected
+
+
+@pytest.mark.parametrize("lazy", ["words", "seedsequence"])
+def test_lazy_streams_draw_what_numpy_draws(lazy):
+    r = random.Random(1)
+    for _ in range(40):
+        entropy, key = [0, r.randrange(5), r.randrange(1000)], (r.randrange(3), r.randrange(8))
+        ss = np.random.SeedSequence(entropy, spawn_key=key)
+        s = BlockStream.lazy((entropy, key) if lazy == "words" else ss)
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=key)))
+        blocks: dict[int, list[float]] = {0: [], 1: [], 2: []}
+        draw = (g.random, g.standard_normal, g.standard_exponential)
+        for _ in range(1500):  # the kinds interleaved: blocks of 256 in order of first need
+            kind = r.randrange(3)
+            if not blocks[kind]:
+                blocks[kind] = draw[kind](256).tolist()
+            v = (s.random, s.normal, s.exponential)[kind]()
+            assert v == blocks[kind].pop(0) and type(v) is float
+
+
+def test_episode_streams_from_key_equal_from_seed():
+    for key in [(), (0,), (3, 7), (2**31 - 1,)]:
+        a = EpisodeStreams.from_key([0, 1, 2], key)
+        b = EpisodeStreams.from_seed(np.random.SeedSequence([0, 1, 2], spawn_key=key))
+        for name in R.PURPOSES:
+            assert [getattr(a, name).normal() for _ in range(300)] == \
+                [getattr(b, name).normal() for _ in range(300)]
+    with pytest.raises(AttributeError):
+        EpisodeStreams.from_key([0], ()).unknown  # noqa: B018
+
+
+class _TorchDecider:
+    """The reference: one torch forward per decision."""
+
+    name = "torch"
+
+    def __init__(self, policy):
+        self.policy, self.mask = policy, np.ones(7, dtype=bool)
+
+    def reset(self, episode=None):
+        pass
+
+    def decide(self, ctx):
+        self.mask[:] = ctx.feasible
+        return self.policy.predict(ctx.obs(), self.mask, deterministic=True)
+
+
+@pytest.mark.parametrize("robots", [1, 3])
+@pytest.mark.parametrize("encoder", ["pool", "flat"])
+def test_numpy_and_batched_decisions_are_the_torch_ones(robots, encoder):
+    d = {"task": {"kind": "delivery"}, "policies": [{"kind": "never"}],
+         "fleet": {"robots": robots}, "llm": {"concurrency": 2},
+         "budget": {"tokens": 3000, "shocks": [{"window_s": [1.0, 8.0]}]}}
+    cfg = world_config(scenario_from_dict(d))
+    torch.manual_seed(robots)
+    policy = OrchestrationPolicy(len(cfg.feature_names()), history=cfg.history_slice(),
+                                 encoder=encoder)
+    seeds = [episode_seed_sequence("test", 0, e) for e in range(30)]
+    ref = [[r.as_dict() for r in World(cfg, s, [_TorchDecider(policy) for _ in range(robots)]).run()]
+           for s in seeds]
+    fast = [[r.as_dict() for r in World(cfg, s, [LearnedDecider(policy, "x")
+                                                 for _ in range(robots)]).run()] for s in seeds]
+    batched = [[r.as_dict() for r in recs] for recs in run_batched(cfg, seeds, policy, batch=7)]
+    assert fast == ref
+    assert batched == ref
+
+
+def test_numpy_actor_follows_parameter_updates_and_defers_near_ties():
+    policy = OrchestrationPolicy(44, history=(19, 5, 5))
+    a = policy.fast_actor()
+    assert policy.fast_actor() is a
+    with torch.no_grad():
+        policy.actor[0].weight.mul_(2.0)
+    assert policy.fast_actor() is not a
+    a = policy.fast_actor()
+    a.tolerance = float("inf")  # every decision is a "near-tie": torch decides
+    obs = np.random.default_rng(0).random(44).astype(np.float32)
+    feasible = [True] * 7
+    assert a.decide(obs, feasible) == policy.predict(obs, np.ones(7, bool))
+    assert a.fallbacks == 1
