@@ -338,6 +338,8 @@ class ObservationCfg(Strict):
     include_budget: bool = True
     include_history: bool = True
     include_latency: bool = False
+    #: Fixed reference that normalises the latency features (a slower provider shows up).
+    latency_ref_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.82
 
 
 # --- policies, conditions, evaluation ---------------------------------------------------
@@ -830,7 +832,7 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None):
             include_budget=obs.include_budget and variant != "no_budget",
             include_history=obs.include_history and variant != "no_history",
             include_latency=obs.include_latency if include_latency is None else include_latency,
-            latency_ref_s=latency.mean_s,
+            latency_ref_s=obs.latency_ref_s,
         ),
         robots=scn.fleet.robots,
         priority_by_robot=scn.fleet.priority_by_robot,
