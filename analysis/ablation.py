@@ -50,8 +50,9 @@ def _train_seeds(opts: C.StudyOpts) -> list[int]:
 def prepared(opts: C.StudyOpts):
     base = C.load(C.scenario_paths(opts, DEFAULTS)[0])
     seeds = _train_seeds(opts)
-    pols = [{"kind": "ppo", "variant": v, "name": f"{v}_s{s}", "train_seed": s}
-            for v in VARIANTS for s in seeds]
+    pols = [{"kind": "ppo", "variant": v, "name": f"{v}_s{s}{suffix}", "train_seed": s,
+             "deterministic": not suffix}
+            for suffix in ("", C.SAMPLED) for v in VARIANTS for s in seeds]
 
     def fn(d: dict) -> None:
         d["name"] = f"{d['name']}_ablation"
@@ -73,10 +74,12 @@ def run(opts: C.StudyOpts) -> Path:
     rel = f"runs/{scn.name}"
     res = C.run(scn, out / rel, opts)
     s = res.summary.copy()
-    s["variant"] = s["policy"].str.rsplit("_s", n=1).str[0]
-    s["train_seed"] = s["policy"].str.rsplit("_s", n=1).str[1].astype(int)
+    s["mode"] = np.where(s["policy"].str.endswith(C.SAMPLED), "sampled", "greedy")
+    base = s["policy"].map(C.base_label)
+    s["variant"] = base.str.rsplit("_s", n=1).str[0]
+    s["train_seed"] = base.str.rsplit("_s", n=1).str[1].astype(int)
     rows = []
-    for cond, gc in s.groupby("condition", sort=False):
+    for (mode, cond), gc in s.groupby(["mode", "condition"], sort=False):
         full = gc[gc["variant"] == "full"].set_index("train_seed")
         for v in VARIANTS:
             g = gc[gc["variant"] == v].set_index("train_seed")
@@ -91,7 +94,7 @@ def run(opts: C.StudyOpts) -> Path:
                 return (float(x.mean()) if len(x) else np.nan,
                         float(x.std(ddof=1)) if len(x) > 1 else np.nan)
 
-            row = dict(condition=cond, variant=v, n_train_seeds=len(g))
+            row = dict(mode=mode, condition=cond, variant=v, n_train_seeds=len(g))
             for name, x in (("tsr", g["tsr"]), ("ri", g["ri"]), ("rf", g["rf"]), ("tokens", g["tokens"]),
                             ("cost", cost), ("time_cost", tcost), ("time_s", g["time_s"])):
                 row[name], row[f"{name}_sd"] = ms(x)
@@ -99,8 +102,10 @@ def run(opts: C.StudyOpts) -> Path:
             row["tsr_se_episodes"] = float(np.sqrt((g["tsr_se"] ** 2).mean()) / np.sqrt(len(g)))
             # paired test against full on the same episodes, all training seeds pooled
             eps = res.episodes[res.episodes["condition"] == cond].copy()
-            eps["variant"] = eps["policy"].str.rsplit("_s", n=1).str[0]
-            eps["ts"] = eps["policy"].str.rsplit("_s", n=1).str[1]
+            eps = eps[eps["policy"].str.endswith(C.SAMPLED) == (mode == "sampled")]
+            ebase = eps["policy"].map(C.base_label)
+            eps["variant"] = ebase.str.rsplit("_s", n=1).str[0]
+            eps["ts"] = ebase.str.rsplit("_s", n=1).str[1]
             eps["robot"] = eps["robot"].astype(str) + "_" + eps["ts"]
             d = C.paired_diff(eps, "success", {"variant": "full"}, {"variant": v}) if v != "full" else {
                 "diff": 0.0, "diff_se": np.nan, "p": np.nan}
@@ -109,7 +114,7 @@ def run(opts: C.StudyOpts) -> Path:
     df = pd.DataFrame(rows)
     sections = []
     n_ts = len(_train_seeds(opts))
-    for cond, g in df.groupby("condition", sort=False):
+    for (mode, cond), g in df.groupby(["mode", "condition"], sort=False):
         shown = []
         for _, r in g.iterrows():
             p = PAPER.get(r["variant"])
@@ -127,34 +132,35 @@ def run(opts: C.StudyOpts) -> Path:
                 "paper TSR / RI / Cost": "—" if p is None else f"{p[0]:.1f} / {p[1]:.1f} / {p[2]:.2f}",
             })
         sections.append(C.write_table(
-            g.reset_index(drop=True), out, f"ablation_{cond}", shown=pd.DataFrame(shown),
-            title=f"Ablations ({scn.name}, condition `{cond}`)",
+            g.reset_index(drop=True), out, f"ablation_{cond}" + ("_sampled" if mode == "sampled" else ""),
+            shown=pd.DataFrame(shown),
+            title=f"Ablations ({scn.name}, condition `{cond}`, {mode} evaluation)",
             legend=(f"Mean over {n_ts} training seed(s), ± std over training seeds; each evaluated on "
                     f"{scn.evaluation.seeds} test seeds x {scn.evaluation.episodes} episodes. "
                     "Δ TSR vs full: paired difference on the same test episodes, training seeds pooled "
                     "(± SE; `*` p < 0.05, `**` p < 0.01). Cost: tokens per episode / the full "
                     "variant's (same training seed). `paper`: the paper's Table \"Ablation study\".")))
-    C.write_table(df, out, "ablation")
+    C.write_csv(df, out / "ablation.csv")
 
     # Figure: TSR and normalized cost per variant and condition.
-    fig, axes = C.new_figure(11.0, 4.4, ncols=2)
-    conds = list(dict.fromkeys(df["condition"]))
-    w = 0.8 / max(1, len(conds))
+    fig, axes = C.new_figure(11.0, 4.6, ncols=2)
+    combos = list(dict.fromkeys(zip(df["mode"], df["condition"], strict=True)))
+    w = 0.8 / max(1, len(combos))
     x = np.arange(len(VARIANTS))
-    for k, cond in enumerate(conds):
-        g = df[df["condition"] == cond].set_index("variant").reindex(VARIANTS)
+    for k, (mode, cond) in enumerate(combos):
+        g = df[(df["condition"] == cond) & (df["mode"] == mode)].set_index("variant").reindex(VARIANTS)
         for ax, m, lab, scale in ((axes[0][0], "tsr", "TSR (%)", 100.0),
                                   (axes[0][1], "cost", "tokens per episode / full", 1.0)):
             ax.bar(x - 0.4 + w * (k + 0.5), scale * g[m], width=w * 0.92,
-                   yerr=scale * g[f"{m}_sd"].fillna(0), capsize=3, label=cond,
-                   edgecolor="black", linewidth=0.5)
+                   yerr=scale * g[f"{m}_sd"].fillna(0), capsize=3, label=f"{cond}, {mode}",
+                   edgecolor="black", linewidth=0.5, hatch="//" if mode == "sampled" else None)
             ax.set_ylabel(lab)
     for ax in axes[0]:
         ax.set_xticks(x)
         ax.set_xticklabels([SHORT[v] for v in VARIANTS], fontsize=8)
         ax.set_xlabel("variant")
         ax.grid(axis="y", alpha=0.3)
-        ax.legend(title="condition", fontsize=8, title_fontsize=9)
+        ax.legend(title="condition, evaluation", fontsize=7, title_fontsize=8)
     axes[0][0].set_title("TSR (error bars: std over training seeds)", fontsize=10)
     axes[0][1].set_title("normalized token cost (error bars: std over training seeds)", fontsize=10)
     fn = "ablation.png"

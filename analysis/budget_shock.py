@@ -32,7 +32,7 @@ from rarrl_des.errors import UserError  # noqa: E402
 
 DEFAULTS = [C.SCENARIOS / "budget_shock.yaml"]
 SHAM = "sham_shock"
-ROWS = ["heuristic", "ppo"]  # the paper's rows first
+ROWS = ["heuristic", "ppo", "ppo_sampled"]  # the paper's rows first
 
 #: The paper's Table "Robustness to budget shock" (TSR %, RI before and after).
 PAPER = {"Heuristic": (78.5, 14.2, 61.8, 15.1), "RARRL": (87.6, 11.3, 74.9, 7.6)}
@@ -71,7 +71,7 @@ def prepared(opts: C.StudyOpts) -> list:
     paths = C.scenario_paths(opts, DEFAULTS)
     out = []
     for path in paths:
-        scn = C.ensure_policies(C.load(path), [{"kind": "heuristic"}, {"kind": "ppo"}])
+        scn = C.with_sampled(C.ensure_policies(C.load(path), [{"kind": "heuristic"}, {"kind": "ppo"}]))
         out.append(C.prepare(with_sham(scn), opts))
     return out
 
@@ -127,7 +127,7 @@ def run(opts: C.StudyOpts) -> Path:
         shown = []
         for _, r in df.iterrows():
             name = C.paper_name(r["policy"])
-            p = PAPER.get(name)
+            p = PAPER.get(C.paper_key(r["policy"]))
             mark = "" if not np.isfinite(r["tsr_change_p"]) else (
                 "**" if r["tsr_change_p"] < 0.01 else "*" if r["tsr_change_p"] < 0.05 else "")
             shown.append({

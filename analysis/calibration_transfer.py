@@ -111,7 +111,8 @@ def run(opts: C.StudyOpts) -> Path:
         ckpt[tr.policies[0].label] = str(checkpoint_for(tr.policies[0], tr).resolve())
 
     base_policies = [p.model_dump(mode="json") for p in w["A"].policies if p.kind not in C.LEARNED]
-    learned = [{"kind": "ppo", "name": lab, "checkpoint": ckpt[lab]} for lab in RARRL]
+    learned = [{"kind": "ppo", "name": lab + suffix, "checkpoint": ckpt[lab], "deterministic": not suffix}
+               for suffix in ("", C.SAMPLED) for lab in RARRL]
     runs, res = [], {}
     tuned: dict[str, dict] = {}
     ev = w["A"].evaluation.model_dump(mode="json")
@@ -185,21 +186,23 @@ def run(opts: C.StudyOpts) -> Path:
         "mean_token_error_A_pct": float(100 * thinking["tok_err_A"].mean()),
         "mean_token_error_C_pct": float(100 * thinking["tok_err_C"].mean()),
     }
-    for lab in RARRL:
+    for lab in RARRL + [x + C.SAMPLED for x in RARRL]:
         r = df[df["policy"] == lab].iloc[0]
         summ[f"{lab}_tsr_R"] = float(r["tsr_R"])
     own = {"rarrl_abstract": "A", "rarrl_calibrated": "C"}
     srows = []
-    for lab, k in own.items():
+    for lab, k in [(lab + sfx, k) for sfx in ("", C.SAMPLED) for lab, k in own.items()]:
         r = df[df["policy"] == lab].iloc[0]
+        native = C.base_label(lab).replace("abstract", "runtime").replace("calibrated", "runtime") + (
+            C.SAMPLED if lab.endswith(C.SAMPLED) else "")
         srows.append({
             "policy": lab, "trained in": WORLDS[k],
             "TSR in its training world (%)": C.pm(r[f"tsr_{k}"], r[f"tsr_{k}_std"], scale=100),
             "TSR at runtime (%)": C.pm(r["tsr_R"], r["tsr_R_std"], scale=100),
             "transfer gap (pp)": C.num(r[f"gap_{k}"], scale=100, signed=True),
             "token prediction error (%)": C.num(r[f"tok_err_{k}"], scale=100),
-            "runtime TSR vs rarrl_runtime (pp)": C.num(
-                r["tsr_R"] - df[df["policy"] == "rarrl_runtime"].iloc[0]["tsr_R"], scale=100, signed=True),
+            "runtime TSR vs rarrl_runtime, same evaluation (pp)": C.num(
+                r["tsr_R"] - df[df["policy"] == native].iloc[0]["tsr_R"], scale=100, signed=True),
         })
     sections.append(C.write_table(
         pd.DataFrame([summ]), out, "calibration_summary", shown=pd.DataFrame(srows),

@@ -72,7 +72,7 @@ def cell(base, f: float, eta: float, opts: C.StudyOpts):
         d["conditions"] = [{"name": "budgeted"}, {"name": UNLIMITED, "set": {"budget.tokens": 1.0e9}}]
         d["evaluation"]["reference"] = None
 
-    scn = C.modify(base, fn)
+    scn = C.with_sampled(C.modify(base, fn))
     return C.prepare(scn, opts)
 
 
@@ -98,38 +98,47 @@ def run(opts: C.StudyOpts) -> Path:
         runs.append((rel, scn))
         st = C.per_seed(res.episodes).set_index(["policy", "condition"])
         ep = res.episodes
-        d_rh = C.paired_diff(ep, "success", {"policy": "heuristic", "condition": "budgeted"},
-                             {"policy": "ppo", "condition": "budgeted"})
         row = dict(exec_scale=f, exec_strength=1.0 / f, eta=eta, scenario=scn.name)
+        for pol, key in (("ppo", "rarrl"), ("ppo_sampled", "rarrl_sampled")):
+            d_rh = C.paired_diff(ep, "success", {"policy": "heuristic", "condition": "budgeted"},
+                                 {"policy": pol, "condition": "budgeted"})
+            row[f"{key}_minus_heuristic"] = d_rh["diff"]
+            row[f"{key}_minus_heuristic_se"] = d_rh["diff_se"]
+            row[f"{key}_minus_heuristic_p"] = d_rh["p"]
         for pol, cond, key in (("never", "budgeted", "never"), ("always", "budgeted", "always"),
                                ("heuristic", "budgeted", "heuristic"), ("ppo", "budgeted", "rarrl"),
+                               ("ppo_sampled", "budgeted", "rarrl_sampled"),
                                ("always", UNLIMITED, "ceiling")):
             r = st.loc[(pol, cond)]
             row[f"tsr_{key}"], row[f"tsr_{key}_std"] = r["tsr"], r["tsr_std"]
             row[f"tokens_{key}"] = r["tokens"]
             row[f"ri_{key}"] = r["ri"]
-        row["rarrl_minus_heuristic"] = d_rh["diff"]
-        row["rarrl_minus_heuristic_se"] = d_rh["diff_se"]
-        row["rarrl_minus_heuristic_p"] = d_rh["p"]
         row["gap_rarrl"] = row["tsr_ceiling"] - row["tsr_rarrl"]
+        row["gap_rarrl_sampled"] = row["tsr_ceiling"] - row["tsr_rarrl_sampled"]
         row["gap_heuristic"] = row["tsr_ceiling"] - row["tsr_heuristic"]
         row["heuristic_params"] = res.tuned.get("heuristic", {})
         rows.append(row)
     df = pd.DataFrame(rows)
     shown = []
+    def mk(p: float) -> str:
+        return "" if not np.isfinite(p) else ("**" if p < 0.01 else "*" if p < 0.05 else "")
+
     for _, r in df.iterrows():
-        p = r["rarrl_minus_heuristic_p"]
-        mark = "" if not np.isfinite(p) else ("**" if p < 0.01 else "*" if p < 0.05 else "")
         shown.append({
             "execution": exec_label(r["exec_scale"]), "eta": f"{r['eta']:g}",
             "No Reasoning": C.pm(r["tsr_never"], r["tsr_never_std"], scale=100),
             "Heuristic": C.pm(r["tsr_heuristic"], r["tsr_heuristic_std"], scale=100),
             "RARRL": C.pm(r["tsr_rarrl"], r["tsr_rarrl_std"], scale=100),
+            "RARRL (sampled)": C.pm(r["tsr_rarrl_sampled"], r["tsr_rarrl_sampled_std"], scale=100),
             "Full Reasoning": C.pm(r["tsr_always"], r["tsr_always_std"], scale=100),
             "ceiling": C.pm(r["tsr_ceiling"], r["tsr_ceiling_std"], scale=100),
             "RARRL − Heuristic (pp)": C.pm(r["rarrl_minus_heuristic"], r["rarrl_minus_heuristic_se"],
-                                           scale=100, mark=mark),
+                                           scale=100, mark=mk(r["rarrl_minus_heuristic_p"])),
+            "RARRL (sampled) − Heuristic (pp)": C.pm(
+                r["rarrl_sampled_minus_heuristic"], r["rarrl_sampled_minus_heuristic_se"], scale=100,
+                mark=mk(r["rarrl_sampled_minus_heuristic_p"])),
             "RARRL tokens": C.num(r["tokens_rarrl"], decimals=0),
+            "RARRL (sampled) tokens": C.num(r["tokens_rarrl_sampled"], decimals=0),
             "Heuristic tokens": C.num(r["tokens_heuristic"], decimals=0),
         })
     n_seeds = int(cells[0][2].evaluation.seeds)
@@ -144,11 +153,12 @@ def run(opts: C.StudyOpts) -> Path:
     from rarrl_des.report.figures import policy_colors
 
     ex, etas = _grid(opts)
-    colors = policy_colors(["never", "always", "heuristic", "ppo"])
+    colors = policy_colors(["never", "always", "heuristic", "ppo", "ppo_sampled"])
     fig, axes = C.new_figure(4.2 * len(ex), 4.4, ncols=len(ex))
     lines = [("ceiling", "ceiling (Full Reasoning, unlimited budget)", "black", "--", "s"),
              ("always", "Full Reasoning (budget)", colors["always"], ":", "v"),
-             ("rarrl", "RARRL", colors["ppo"], "-", "o"),
+             ("rarrl", "RARRL (greedy)", colors["ppo"], "-", "o"),
+             ("rarrl_sampled", "RARRL (sampled)", colors["ppo_sampled"], "-", "D"),
              ("heuristic", "Heuristic", colors["heuristic"], "-", "^"),
              ("never", "No Reasoning", colors["never"], "-.", "x")]
     for k, f in enumerate(sorted(ex, reverse=True)):
@@ -171,12 +181,14 @@ def run(opts: C.StudyOpts) -> Path:
     C.save_figure(fig, out / figs[0][0], rect=(0, 0.07, 1, 1))
     from rarrl_des.report.figures import plot_heatmap
 
-    hm = df.assign(execution=df["exec_strength"].round(3), gap=df["gap_rarrl"])
-    plot_heatmap(hm, "eta", "execution", "gap", out / "ceiling_gap.png",
-                 "reasoning strength η", "execution strength 1/f", "RARRL's distance to the ceiling "
-                 "(TSR points)", fmt="{:.1f}", scale=100.0, cbar_label="ceiling − RARRL TSR (pp)",
-                 cmap="magma_r")
-    figs.append(("ceiling_gap.png", "Ceiling minus RARRL's TSR (points) per cell"))
+    for key, suffix, lab in (("gap_rarrl", "", "RARRL (greedy)"), ("gap_rarrl_sampled", "_sampled",
+                                                                   "RARRL (sampled)")):
+        hm = df.assign(execution=df["exec_strength"].round(3), gap=df[key])
+        plot_heatmap(hm, "eta", "execution", "gap", out / f"ceiling_gap{suffix}.png",
+                     "reasoning strength η", "execution strength 1/f", f"{lab}: distance to the "
+                     "ceiling (TSR points)", fmt="{:.1f}", scale=100.0,
+                     cbar_label=f"ceiling − {lab} TSR (pp)", cmap="magma_r")
+        figs.append((f"ceiling_gap{suffix}.png", f"Ceiling minus {lab}'s TSR (points) per cell"))
     extra = []
     if opts.extra.get("exec_scale"):
         extra += ["--exec-scale"] + [f"{x:g}" for x in opts.extra["exec_scale"]]

@@ -58,6 +58,13 @@ PAPER_NAMES: dict[str, str] = {
 
 LEARNED = ("ppo", "constrained_ppo")
 
+#: Label suffix of a learned policy evaluated by sampling its actions (``deterministic:
+#: false``) instead of taking the mode of its action distribution (the default, "greedy").
+SAMPLED = "_sampled"
+#: Seed of torch's generator for sampled learned policies (set before each run; with one
+#: worker process the sampled decisions are then reproducible).
+SAMPLING_SEED = 20240601
+
 #: What ``--quick`` changes: fewer seeds, episodes and training steps, same code paths.
 QUICK = dict(seeds=2, episodes=20, validation_seeds=1, validation_episodes=20, train_steps=2048)
 
@@ -219,6 +226,29 @@ def ensure_policies(scn: Scenario, wanted: Sequence[dict[str, Any]]) -> Scenario
     return modify(scn, lambda d: d["policies"].extend(missing))
 
 
+def with_sampled(scn: Scenario) -> Scenario:
+    """Add, after each learned policy, the same policy evaluated by sampling
+    (``<label>_sampled``, ``deterministic: false``; same checkpoint, no extra training).
+
+    Greedy evaluation takes the most probable of the 7 joint actions; a policy that spreads
+    its thinking probability over several THINK actions, or thinks with probability below
+    one half, never thinks greedily although it was trained (and scored in training) as the
+    stochastic policy. Both are reported.
+    """
+    def fn(d: dict) -> None:
+        out = []
+        labels = {p.get("name") or p["kind"] for p in d["policies"]}
+        for p in d["policies"]:
+            out.append(p)
+            label = p.get("name") or p["kind"]
+            if (p["kind"] in LEARNED and p.get("deterministic", True)
+                    and not label.endswith(SAMPLED) and label + SAMPLED not in labels):
+                out.append({**p, "name": label + SAMPLED, "deterministic": False})
+        d["policies"] = out
+
+    return modify(scn, fn)
+
+
 def set_policies(scn: Scenario, policies: Sequence[dict[str, Any]], reference: str | None = None) -> Scenario:
     """Replace the policy list (and the reference of the paired tests)."""
     def fn(d: dict) -> None:
@@ -333,9 +363,20 @@ def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], No
 
 
 def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Results:
-    """``run_scenario`` into ``run_dir`` (replaced if it exists)."""
+    """``run_scenario`` into ``run_dir`` (replaced if it exists).
+
+    With a sampled learned policy, torch's generator is seeded first (``SAMPLING_SEED`` plus
+    the scenario's base seed) and the run uses one process, so that its decisions are
+    reproducible: the jobs then run in a fixed order in this process.
+    """
+    workers = opts.workers
+    if any(p.kind in LEARNED and not p.deterministic for p in scn.policies):
+        import torch
+
+        torch.manual_seed(SAMPLING_SEED + scn.evaluation.base_seed)
+        workers = 1
     opts.say(f"  running {scn.name} -> {_rel(run_dir)}")
-    return run_scenario(scn, run_dir, workers=opts.workers, progress=opts.progress,
+    return run_scenario(scn, run_dir, workers=workers, progress=opts.progress,
                         overwrite=True, command=command)
 
 
@@ -359,6 +400,10 @@ def seeds_text(scn: Scenario) -> str:
     loaded = [p.label for p in learned if p.checkpoint]
     if loaded:
         parts.append(f"{', '.join(loaded)} loaded from checkpoint(s), not retrained")
+    sampled = [p.label for p in learned if not p.deterministic]
+    if sampled:
+        parts.append(f"{', '.join(sampled)}: actions sampled, torch seed {SAMPLING_SEED + ev.base_seed}, "
+                     "one process")
     return "; ".join(parts)
 
 
@@ -467,11 +512,22 @@ def num(x: float, *, scale: float = 1.0, decimals: int = 1, signed: bool = False
     return f"{x * scale:+,.{decimals}f}" if signed else f"{x * scale:,.{decimals}f}"
 
 
+def base_label(label: str) -> str:
+    """``ppo_sampled`` -> ``ppo``: the policy a sampled entry evaluates."""
+    return label[: -len(SAMPLED)] if label.endswith(SAMPLED) else label
+
+
+def paper_key(label: str) -> str:
+    """The paper's row a policy compares with (``ppo`` and ``ppo_sampled``: ``RARRL``)."""
+    return PAPER_NAMES.get(base_label(label), base_label(label))
+
+
 def paper_name(label: str, kind: str | None = None) -> str:
-    """A row label in the paper's terms: ``Heuristic``, ``RARRL``; other labels unchanged."""
-    if label in PAPER_NAMES:
-        return PAPER_NAMES[label]
-    return PAPER_NAMES.get(kind or "", label) if kind and label == kind else label
+    """A row label in the paper's terms: ``Heuristic``, ``RARRL`` (greedy evaluation, the
+    default), ``RARRL (sampled)``; other labels unchanged."""
+    base = base_label(label)
+    name = PAPER_NAMES.get(base, base)
+    return f"{name} (sampled)" if label.endswith(SAMPLED) else name
 
 
 def write_table(df: pd.DataFrame, out_dir: Path, name: str, *, shown: pd.DataFrame | None = None,

@@ -48,10 +48,10 @@ def prepared(opts: C.StudyOpts):
     conds = cv_conditions(_scales(opts))
     variance = []
     for path in opts.extra.get("variance") or VARIANCE:
-        var = C.ensure_policies(C.load(path), [{"kind": "ppo"}])
+        var = C.with_sampled(C.ensure_policies(C.load(path), [{"kind": "ppo"}]))
         var = C.modify(var, lambda d: d.__setitem__("conditions", conds))
         variance.append(C.prepare(var, opts))
-    inf = C.ensure_policies(C.load(opts.extra.get("inflation") or INFLATION), [{"kind": "ppo"}])
+    inf = C.with_sampled(C.ensure_policies(C.load(opts.extra.get("inflation") or INFLATION), [{"kind": "ppo"}]))
     inf = C.prepare(inf, opts)
     return variance, inf
 

@@ -41,13 +41,13 @@ PAPER = {
         "RARRL": dict(tsr=84.6, tsr_std=1.1, el=20.2, re=0.97, rf=6.9, tok=580),
     },
 }
-ROW_ORDER = ["never", "always", "fixed", "heuristic", "ppo"]
+ROW_ORDER = ["never", "always", "fixed", "heuristic", "ppo", "ppo_sampled"]
 
 
 def prepared(opts: C.StudyOpts) -> list:
     out = []
     for path in C.scenario_paths(opts, DEFAULTS):
-        scn = C.ensure_policies(C.load(path), [{"kind": "ppo"}])
+        scn = C.with_sampled(C.ensure_policies(C.load(path), [{"kind": "ppo"}]))
         out.append(C.prepare(scn, opts))
     return out
 
@@ -91,8 +91,7 @@ def run(opts: C.StudyOpts) -> Path:
         paper = PAPER.get(task, {})
         shown = []
         for _, r in g.iterrows():
-            name = C.paper_name(r["policy"])
-            p = paper.get(name)
+            p = paper.get(C.paper_key(r["policy"]))
             shown.append({
                 "Method": _label(r["policy"], r["params"]),
                 "TSR (%)": C.pm(r["tsr"], r["tsr_std"], scale=100),
@@ -116,21 +115,41 @@ def run(opts: C.StudyOpts) -> Path:
                     f"({int(g['n_seeds'].iloc[0])} seeds). RF is reasoning invocations per episode "
                     "(the paper's RF, our `ri`); RE = mean of success / (1 + tokens / budget); "
                     "EL counts executed actions (thinking costs time, not steps: D13). "
+                    "RARRL: greedy evaluation (the most probable action); RARRL (sampled): the same "
+                    "policy with its actions sampled. "
                     "`paper` columns: the paper's Table \"Main results\".")))
-    C.write_table(df, out, "main_results")
+    C.write_csv(df, out / "main_results.csv")
 
-    from rarrl_des.report.figures import plot_tsr_vs_tokens
+    from rarrl_des.report.figures import policy_colors
 
     summ = pd.concat(summaries, ignore_index=True)
-    summ["policy"] = summ["policy"].map(lambda p: C.paper_name(p))
-    fig = "main_results_tsr_vs_tokens.png"
-    plot_tsr_vs_tokens(summ, out / fig, title="Abstract tasks: success against token use "
-                                                "(error bars: SE over episodes)")
+    colors = policy_colors(list(dict.fromkeys(summ["policy"])))
+    tasks = list(dict.fromkeys(summ["condition"]))
+    fig, axes = C.new_figure(5.6 * len(tasks), 4.8, ncols=len(tasks))
+    for ax, task in zip(axes[0], tasks, strict=True):
+        g = summ[summ["condition"] == task]
+        for _, r in g.iterrows():
+            ax.errorbar(r["tokens"], 100 * r["tsr"], xerr=r["tokens_se"], yerr=100 * r["tsr_se"],
+                        fmt="o", color=colors[r["policy"]], markersize=8, markeredgecolor="black",
+                        markeredgewidth=0.6, capsize=3, label=C.paper_name(r["policy"]))
+            ax.annotate(C.paper_name(r["policy"]), (r["tokens"], 100 * r["tsr"]), xytext=(6, 4),
+                        textcoords="offset points", fontsize=7, color="0.25")
+        ax.set_xlabel("tokens per episode")
+        ax.set_ylabel("task success rate, TSR (%)")
+        ax.set_title(task, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.set_xlim(left=-100, right=1.25 * max(100.0, float(g["tokens"].max())))
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle("Abstract tasks: success against token use (error bars: SE over episodes)", fontsize=11)
+    fig_name = "main_results_tsr_vs_tokens.png"
+    C.save_figure(fig, out / fig_name, rect=(0, 0.07, 1, 1))
+    fig = fig_name
     cmd = C.command_line("main_results.py", opts, opts.scenarios)
     C.write_study_report(out, "Main results on the abstract tasks",
                          "Paper Table \"Main results\": how close to Full Reasoning's success does "
                          "each strategy get on the abstract tasks, and at what reasoning cost?",
-                         cmd, sections, [(fig, "TSR (%) against tokens per episode; marker shape = task")],
+                         cmd, sections, [(fig, "TSR (%) against tokens per episode, one panel per task")],
                          runs, elapsed_s=C.elapsed(t0))
     return out
 

@@ -27,7 +27,7 @@ from rarrl_des.report.tables import significance_mark  # noqa: E402
 DEFAULTS = [C.SCENARIOS / f"runtime_{t}.yaml" for t in ("navigation", "inspection", "delivery")]
 TASK_NAMES = {"navigation": "Navigation", "inspection": "Inspection", "delivery": "Delivery (Pick-Place)"}
 REFERENCE = "constrained_ppo"
-ROWS = ["always", "heuristic", "constrained_ppo", "ppo"]  # the paper's rows, in its order
+ROWS = ["always", "heuristic", "constrained_ppo", "constrained_ppo_sampled", "ppo", "ppo_sampled"]  # the paper's rows
 #: Default size: the paper's 50 episodes per task.
 SEEDS, EPISODES = 1, 50
 
@@ -57,7 +57,7 @@ PAPER = {
 def prepared(opts: C.StudyOpts) -> list:
     out = []
     for path in C.scenario_paths(opts, DEFAULTS):
-        scn = C.ensure_policies(C.load(path), [{"kind": "constrained_ppo"}, {"kind": "ppo"}])
+        scn = C.with_sampled(C.ensure_policies(C.load(path), [{"kind": "constrained_ppo"}, {"kind": "ppo"}]))
         sized = opts
         if not opts.quick:  # the paper's protocol unless asked otherwise
             sized = replace(opts, seeds=SEEDS if opts.seeds is None else opts.seeds,
@@ -92,7 +92,7 @@ def run(opts: C.StudyOpts) -> Path:
         for pol in order:
             r = s[s["policy"] == pol].iloc[0]
             name = C.paper_name(pol)
-            p = paper.get(name, ("—",) * 4)
+            p = paper.get(C.paper_key(pol), ("—",) * 4)
             shown.append({
                 "Method": name + (f" ({r['params']})" if r["params"] else "")
                 + (" (ref)" if pol == r["reference"] else ""),
@@ -110,9 +110,10 @@ def run(opts: C.StudyOpts) -> Path:
             legend=(f"Mean ± SE over {n} test episodes. `*` p < 0.05, `**` p < 0.01: paired t-test "
                     f"on common random numbers against Constrained PPO (ref). Rows below the "
                     f"paper's four are extra baselines of the scenario. `paper`: the paper's Table "
-                    f"\"ALFRED runtime\" (real GPT-4o-mini in AI2-THOR; ours: the calibrated model).")))
+                    f"\"ALFRED runtime\" (real GPT-4o-mini in AI2-THOR; ours: the calibrated model). "
+                    f"Learned policies: greedy (most probable action) and sampled.")))
     df = pd.concat(frames, ignore_index=True)
-    C.write_table(df, out, "runtime_table")
+    C.write_csv(df, out / "runtime_table.csv")
 
     # Figure: TSR and LLM time per task and policy (bars, SE, marks vs Constrained PPO).
     from rarrl_des.report.figures import plot_metric_bars

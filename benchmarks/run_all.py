@@ -4,6 +4,7 @@
     python benchmarks/run_all.py --quick              # small sizes, a smoke test (~3 min)
     python benchmarks/run_all.py --only sim eval      # some of them
     python benchmarks/run_all.py --out /tmp/bench     # report.md / report.json go there
+    python benchmarks/run_all.py --checkpoint PATH    # the learned policy of eval and fleet
 
 Benchmarks (docs/benchmarks.md explains each and the figures of record):
 
@@ -71,6 +72,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
     ap.add_argument("--only", nargs="+", choices=[*BENCHES, *SUBPROCESS], default=None)
     ap.add_argument("--out", default=str(HERE / "results"))
+    ap.add_argument("--checkpoint", default=None,
+                    help="learned policy for eval and fleet (default: the scenario's cached "
+                         "PPO checkpoint, else one trained for the benchmark)")
     args = ap.parse_args()
     names = args.only or [*BENCHES, *SUBPROCESS]
     header = machine()
@@ -81,7 +85,10 @@ def main() -> None:
         try:
             if name in BENCHES:
                 module, full, quick = BENCHES[name]
-                res = importlib.import_module(module).run(**(quick if args.quick else full))
+                kw = dict(quick if args.quick else full)
+                if name in ("eval", "fleet") and args.checkpoint:
+                    kw["checkpoint"] = args.checkpoint
+                res = importlib.import_module(module).run(**kw)
             else:
                 script, full, quick = SUBPROCESS[name]
                 res = _run_script(script, quick if args.quick else full)
@@ -97,7 +104,8 @@ def main() -> None:
           table(["machine", ""], [[k, v] for k, v in header.items()]
                 + [["load after the run", load_after]]), "",
           "Command: `python benchmarks/run_all.py" + (" --quick" if args.quick else "")
-          + (f" --only {' '.join(args.only)}" if args.only else "") + "`", "", *sections]
+          + (f" --only {' '.join(args.only)}" if args.only else "")
+          + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "") + "`", "", *sections]
     text = "\n".join(md) + "\n"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -35,7 +35,7 @@ from .policies.baselines import AlwaysDecider, FixedDecider, HeuristicDecider, N
 from .scenario import Scenario, world_config
 from .sim.reasoning import ACTION_NAMES
 from .sim.records import EpisodeRecord
-from .sim.rng import episode_seed_sequence
+from .sim.rng import episode_seed_key, episode_seed_sequence
 from .sim.world import World
 
 ProgressFn = Callable[[int], None]
@@ -197,7 +197,7 @@ def _run_job_serial(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], 
             deciders = [make_decider(pcfg, params, scn) for _ in range(cfg.robots)]
             for d in deciders:
                 d.reset(None)
-            world = World(cfg, episode_seed_sequence(job.split, job.seed, e), deciders)
+            world = World(cfg, episode_seed_key(job.split, job.seed, e), deciders)
             recs = world.run()
         except UserError:
             raise
@@ -235,7 +235,7 @@ def _run_job_batched(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any],
         raise
     except Exception as exc:
         raise EpisodeError(_episode_failure(scn, job, first, described, exc)) from exc
-    if policy.fast_actor() is None:
+    if getattr(policy, "fast_actor", None) is None or policy.fast_actor() is None:
         return _run_job_serial(scn, job, pcfg, params, cfg, described)
 
     def on_error(i: int, exc: Exception) -> None:
@@ -243,7 +243,7 @@ def _run_job_batched(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any],
             raise exc
         raise EpisodeError(_episode_failure(scn, job, first + i, described, exc)) from exc
 
-    seeds = [episode_seed_sequence(job.split, job.seed, e) for e in episodes]
+    seeds = [episode_seed_key(job.split, job.seed, e) for e in episodes]
     rows = []
     for e, recs in zip(episodes, run_batched(cfg, seeds, policy, EVAL_BATCH, on_error),
                        strict=True):

@@ -123,7 +123,7 @@ def reproduce(
     common = _study_module("common")
     t_start = time.perf_counter()
     times: dict[str, Any] = {"quick": quick, "workers": workers, "cpus": os.cpu_count(),
-                             "load_at_start": _load()}
+                             "load_at_start": _load(), "code": _code_version()}
     with _cache_env(out) as cache:
         say(f"reproduce ({'quick' if quick else 'full'}) -> {out}; trained policies in {cache}")
         # 1. training, every world at once
@@ -161,6 +161,24 @@ def reproduce(
     readme = _write_index(out, chosen, quick, times, cache)
     say(f"all done in {times['total_s']:.0f} s: {readme}")
     return readme
+
+
+def _code_version() -> dict[str, Any]:
+    """The code the numbers come from: the package's folder, and its git commit and the number
+    of changed tracked files when it is a git checkout (read-only git commands)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    info: dict[str, Any] = {"path": str(root)}
+    try:
+        info["commit"] = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                                        text=True, timeout=10, check=True).stdout.strip()
+        st = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                            capture_output=True, text=True, timeout=10, check=True).stdout
+        info["modified_tracked_files"] = len([ln for ln in st.splitlines() if ln.strip()])
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
 
 
 def _load() -> list[float] | None:
@@ -218,7 +236,9 @@ def _write_index(out: Path, chosen: Sequence[str], quick: bool, times: dict, cac
              f"Total wall-clock time {times['total_s']:.0f} s (training {times['training_s']:.0f} s, "
              f"studies {times['studies_s']:.0f} s, {times['workers']} worker processes; "
              f"{times['cpu_s'] or float('nan'):.0f} CPU seconds in all). Trained "
-             f"policies: `{cache}`.", "", "| study | report | time (s) |", "|---|---|---:|"]
+             f"policies: `{cache}`. Code: `{times['code'].get('path')}`, commit "
+             f"`{times['code'].get('commit', 'unknown')}` with "
+             f"{times['code'].get('modified_tracked_files', '?')} modified tracked file(s).", "", "| study | report | time (s) |", "|---|---|---:|"]
     for s in chosen:
         parts.append(f"| {TITLES[s]} | [{s}/report.md]({s}/report.md) | {times['study_s'][s]:.0f} |")
     parts.append("")

@@ -96,6 +96,17 @@ def test_ensure_and_set_policies_keep_the_source():
     assert only.reference_policy == "never"
 
 
+def test_with_sampled_adds_one_sampled_copy_per_learned_policy():
+    scn = C.with_sampled(C.load(SCN / "runtime_delivery.yaml"))
+    labels = [p.label for p in scn.policies]
+    assert labels[-4:] == ["constrained_ppo", "constrained_ppo_sampled", "ppo", "ppo_sampled"]
+    sampled = {p.label: p for p in scn.policies}["ppo_sampled"]
+    assert sampled.kind == "ppo" and not sampled.deterministic
+    assert C.with_sampled(scn).policies == scn.policies
+    assert C.paper_name("ppo_sampled") == "RARRL (sampled)" and C.paper_key("ppo_sampled") == "RARRL"
+    assert len(C.training_groups([scn])) == 1  # no extra training
+
+
 def test_training_groups_pair_constrained_with_rarrl_and_deduplicate():
     scn = C.load(SCN / "runtime_delivery.yaml")  # constrained_ppo and ppo
     groups = C.training_groups([scn, scn])
@@ -183,7 +194,7 @@ def test_ceiling_cells(tmp_path):
     assert scn.task.difficulty.low == pytest.approx(2 * base.task.difficulty.low)
     assert scn.task.difficulty.high == pytest.approx(2 * base.task.difficulty.high)
     assert scn.reasoning.eta_planner == scn.reasoning.eta_verifier == 0.5
-    assert sorted(p.kind for p in scn.policies) == ["always", "heuristic", "never", "ppo"]
+    assert sorted(p.label for p in scn.policies) == ["always", "heuristic", "never", "ppo", "ppo_sampled"]
     assert dict(scn.condition_scenarios())[ceiling.UNLIMITED].budget.tokens >= 1e9
 
 
@@ -191,9 +202,10 @@ def test_ablation_variants(tmp_path):
     from analysis import ablation
 
     (scn,) = ablation.plan(C.StudyOpts(out=tmp_path, extra={"train_seeds": 2}))
-    assert len(scn.policies) == 2 * len(ablation.VARIANTS)
-    assert {(p.variant, p.train_seed) for p in scn.policies} == {
-        (v, s) for v in ablation.VARIANTS for s in (0, 1)}
+    assert len(scn.policies) == 2 * 2 * len(ablation.VARIANTS)  # seeds x (greedy, sampled)
+    assert {(p.variant, p.train_seed, p.deterministic) for p in scn.policies} == {
+        (v, s, d) for v in ablation.VARIANTS for s in (0, 1) for d in (True, False)}
+    assert len(C.training_groups([scn])) == 2 * len(ablation.VARIANTS)  # sampled: same checkpoints
     assert scn.reference_policy == "full_s0"
 
 

@@ -114,7 +114,7 @@ def run_batched(
         raise ValueError("run_batched needs a policy with a numpy actor (not a GRU encoder)")
     out: list[list[Any]] = [[] for _ in seeds]
     next_i = 0
-    live: list[tuple[int, Any, list]] = []  # (episode index, world, its pending queue)
+    live: list[tuple] = []  # (episode index, world, its pending queue, env.step, world.done)
     while live or next_i < len(seeds):
         while len(live) < batch and next_i < len(seeds):
             i = next_i
@@ -127,15 +127,15 @@ def run_batched(
                     d.env = world.env
             except Exception as exc:
                 _fail(on_error, i, exc)
-            live.append((i, world, pending))
+            live.append((i, world, pending, world.env.step, world.done))
         waiting: list[tuple[int, _PendingDecider]] = []
         still = []
-        for i, world, pending in live:
+        for item in live:
+            i, world, pending, step, done = item
             try:
-                step = world.env.step
-                done = world.done
-                # What World.run's env.run(until=done) processes, stopping at requests.
-                while not pending and not done.processed:
+                # What World.run's env.run(until=done) processes (until ``done`` has been
+                # processed: its callbacks are gone), stopping at requests.
+                while not pending and done.callbacks is not None:
                     step()
                 if len(pending) > 1:  # pragma: no cover - one event wakes one robot
                     raise RuntimeError("two robots asked for a decision in one event")
@@ -143,7 +143,7 @@ def run_batched(
                 _fail(on_error, i, exc)
             if pending:
                 waiting.append((i, pending.pop()))
-                still.append((i, world, pending))
+                still.append(item)
             else:
                 out[i] = world.finish_records()
         live = still

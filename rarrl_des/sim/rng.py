@@ -9,7 +9,7 @@ simulation step around it.
 from __future__ import annotations
 
 import threading
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -370,3 +370,16 @@ SPLITS = {"test": 0, "validation": 1, "train": 2}
 def episode_seed_sequence(split: str, seed: int, episode: int) -> np.random.SeedSequence:
     """The seed sequence of one episode, shared by every policy and condition (CRN)."""
     return np.random.SeedSequence([SPLITS[split], int(seed), int(episode)])
+
+
+class SeedKey(NamedTuple):
+    """What ``World`` reads of a ``SeedSequence``: its entropy and spawn key (building the
+    sequence itself, which mixes the entropy, is then left out)."""
+
+    entropy: Any
+    spawn_key: tuple[int, ...] = ()
+
+
+def episode_seed_key(split: str, seed: int, episode: int) -> SeedKey:
+    """``episode_seed_sequence`` as a ``SeedKey``: the same episode for ``World``."""
+    return SeedKey([SPLITS[split], int(seed), int(episode)])

@@ -38,7 +38,7 @@ from .reasoning import (
     decode_action,
 )
 from .records import EpisodeRecord, StepRecord
-from .rng import EpisodeStreams
+from .rng import EpisodeStreams, SeedKey
 from .robot import ACTION_KINDS, ActionDurations
 from .tasks import TASKS, Task
 
@@ -452,7 +452,7 @@ class World:
     def __init__(
         self,
         cfg: WorldConfig,
-        seed: np.random.SeedSequence,
+        seed: np.random.SeedSequence | SeedKey,
         deciders: list[Any],
         record_steps: bool = False,
     ) -> None:
