@@ -373,6 +373,15 @@ def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Res
     if any(p.kind in LEARNED and not p.deterministic for p in scn.policies):
         import torch
 
+        from rarrl_des.policies.learned import ensure_trained, make_learned_decider
+
+        # Train and load every learned policy first: building a network draws from torch's
+        # generator (and training reseeds it), and a policy already loaded in this process
+        # (by an earlier run) would not, so the sampled decisions would depend on history.
+        ensure_trained(scn)
+        for p in scn.policies:
+            if p.kind in LEARNED:
+                make_learned_decider(p, scn)
         torch.manual_seed(SAMPLING_SEED + scn.evaluation.base_seed)
         workers = 1
     opts.say(f"  running {scn.name} -> {_rel(run_dir)}")

@@ -120,7 +120,7 @@ def run(episodes: int = 400, repeats: int = 7, task: str = "delivery") -> dict:
     rows = [
         ["always ACT", f"{m['raw_never']:,.0f}", spread(runs["raw_never"]),
          f"{m['adapter_act']:,.0f}", spread(runs["adapter_act"]), f"{over_act:.0%}",
-         verdict(over_act <= 0.3)],
+         "(the target is for random actions)"],
         ["random valid", f"{m['raw_random']:,.0f}", spread(runs["raw_random"]),
          f"{m['adapter_random']:,.0f}", spread(runs["adapter_random"]), f"{over_rand:.0%}",
          verdict(over_rand <= 0.3)],
