@@ -65,7 +65,7 @@ from rarrl_des.policies.baselines import NeverDecider  # noqa: E402
 from rarrl_des.policies.learned import LearnedDecider  # noqa: E402
 
 try:  # absent before the numpy and batched paths (to measure the code before them)
-    from rarrl_des.experiment import _freeze_heap_once
+    from rarrl_des.experiment import freeze_import_heap as _freeze_heap_once
     from rarrl_des.policies.learned import run_batched
 except ImportError:  # pragma: no cover
     run_batched = None
@@ -140,7 +140,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
     path = policy_checkpoint(checkpoint, train_steps)
     policy = load_checkpoint(path)[0]
     policy.eval()
-    _freeze_heap_once()  # what run_job does in every process, for the inline variants too
+    _freeze_heap_once()  # what the CLI and worker processes do, for the inline variants too
     scn = load_scenario(DELIVERY, [f"policies=[{{kind: never}}, {{kind: ppo, checkpoint: {path}}}]",
                                    "evaluation.reference=never"])
     cfg = world_config(scn)

@@ -44,7 +44,7 @@ from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
 from rarrl_des.sim.world import World  # noqa: E402
 
 try:
-    from rarrl_des.experiment import _freeze_heap_once
+    from rarrl_des.experiment import freeze_import_heap as _freeze_heap_once
 except ImportError:  # pragma: no cover - the code before it (to measure it)
     def _freeze_heap_once() -> None:
         pass
@@ -92,7 +92,7 @@ def run(robots: tuple[int, ...] = (1, 16, 64, 256), repeats: int = 3, checkpoint
 
     policy = load_checkpoint(policy_checkpoint(checkpoint, 16384))[0]
     policy.eval()
-    _freeze_heap_once()  # what experiment.run_job does in every process
+    _freeze_heap_once()  # what the CLI and worker processes do
     strategies = {"never": NeverDecider, "always": AlwaysDecider,
                   "ppo": lambda: LearnedDecider(policy, "ppo")}
     results: dict[str, dict[int, dict]] = {k: {} for k in strategies}

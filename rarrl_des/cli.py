@@ -88,9 +88,11 @@ def run(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory."""
-    from .experiment import run_scenario
+    from .experiment import freeze_import_heap, run_scenario
     from .report.tables import console_table
     from .scenario import load_scenario
+
+    freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
     scn = load_scenario(scenario, set_ or ())
     if out is None:

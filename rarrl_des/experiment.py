@@ -157,7 +157,6 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     scenario, policy, condition, split, seed and episode (``rarrl-des trace`` replays it);
     user errors (a bad checkpoint, say) pass through unchanged.
     """
-    _freeze_heap_once()
     cond_scn = _condition_map(scn)[job.condition]
     pcfg = next(p for p in scn.policies if p.label == job.policy)
     variant = getattr(pcfg, "variant", "full")
@@ -172,7 +171,7 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
 _HEAP_FROZEN = False
 
 
-def _freeze_heap_once() -> None:
+def freeze_import_heap() -> None:
     """Move what this process holds before its first job (imported modules: pandas, pyarrow,
     torch, ...) out of the cyclic garbage collector's view, once (``gc.freeze``).
 
@@ -180,6 +179,8 @@ def _freeze_heap_once() -> None:
     full collections, and each full collection would walk that whole import heap again
     (~0.1 s with torch loaded): a 256-robot fleet spent a third of its time there. What is
     frozen stays alive, as it would anyway (garbage found now is collected first).
+
+    Process-wide, so only the CLI and the worker processes call it, never the library.
     """
     global _HEAP_FROZEN
     if not _HEAP_FROZEN:
@@ -293,6 +294,7 @@ def _init_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
+    freeze_import_heap()
 
 
 Sink = Callable[[int, list[dict]], None]

@@ -621,7 +621,8 @@ def test_zero_durations_tiny_latency_and_a_huge_horizon_still_end(tmp_path):
 
 def _interrupt_run(tmp_path: Path, workers: int, sig: int = signal.SIGINT, delay: float = 1.5):
     out = tmp_path / "run"
-    proc = spawn_cli("run", DELIVERY, "--set", TWO, "--seeds", "1", "--episodes", "20000",
+    # Far more episodes than can finish before the signal (the run is interrupted anyway).
+    proc = spawn_cli("run", DELIVERY, "--set", TWO, "--seeds", "1", "--episodes", "400000",
                      "--workers", workers, "--out", out)
     try:
         # Mid-run: the temporary folder exists and the workers (if any) are busy.
