@@ -83,6 +83,7 @@ def plan(opts: C.StudyOpts) -> list:
 def shock_table(res, scn) -> pd.DataFrame:
     nominal, shocked = shock_conditions(scn)
     s = res.summary.set_index(["policy", "condition"])
+    down = res.episodes.groupby(["policy", "condition"])["downgraded"].mean()
     rows = []
     for pol in dict.fromkeys(res.summary["policy"]):
         for cond in shocked:
@@ -105,6 +106,8 @@ def shock_table(res, scn) -> pd.DataFrame:
                 sham_ri_after=sh.get("ri_after_shock", np.nan),
                 shock_ri_after=b.get("ri_after_shock", np.nan),
                 shocked_episodes=b.get("shocked_episodes", np.nan),
+                downgraded_no_shock=float(down.get((pol, nominal), np.nan)),
+                downgraded_shock=float(down.get((pol, cond), np.nan)),
                 n_episodes=int(b["n_episodes"]),
             ))
     df = pd.DataFrame(rows)
@@ -141,6 +144,8 @@ def run(opts: C.StudyOpts) -> Path:
                     f"{num(r['sham_rate_before'], scale=100)} / {num(r['sham_rate_after'], scale=100)}",
                 "think rate before / after shock time, shock (%)":
                     f"{num(r['shock_rate_before'], scale=100)} / {num(r['shock_rate_after'], scale=100)}",
+                "THINKs refused (budget) / ep, no shock → shock":
+                    f"{num(r['downgraded_no_shock'], decimals=2)} → {num(r['downgraded_shock'], decimals=2)}",
                 "paper TSR / RI before": "—" if p is None else f"{p[0]:.1f} / {p[1]:.1f}",
                 "paper TSR / RI after": "—" if p is None else f"{p[2]:.1f} / {p[3]:.1f}",
             })
@@ -151,7 +156,9 @@ def run(opts: C.StudyOpts) -> Path:
             legend=("TSR ± std over test seeds. RI: THINKs per episode. ΔTSR: shock minus no shock "
                     "on the same episodes (paired, ± SE; `*` p < 0.05, `**` p < 0.01). Think rate: "
                     "THINKs per decision step started before / after the shock time; *sham* is the "
-                    "same shock time with nothing cut (the counterfactual on the same episodes). "
+                    "same shock time with nothing cut (the counterfactual on the same episodes). THINKs "
+                    "refused: THINK decisions the budget could not cover, executed as ACT (learned "
+                    "policies are masked and never choose them). "
                     "`paper`: the paper's table, whose \"before\" and \"after\" we read as without "
                     "and with the shock (success is a property of the whole episode).")))
         # Figure: think rate before/after the shock time, sham vs shock, per policy.
