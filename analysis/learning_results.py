@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             row["rate_after_shock"] = g["rate_after_shock"].mean()
         rows.append(row)
     agg = pd.DataFrame(rows)
-    lines = [f"| condition | policy | TSR (%) | tokens | LLM time (s) | time (s) | RI |"
+    lines = ["| condition | policy | TSR (%) | tokens | LLM time (s) | time (s) | RI |"
              + (" think rate before / after shock (%) |" if "rate_before_shock" in agg else ""),
              "|---|---|---|---|---|---|---|" + ("---|" if "rate_before_shock" in agg else "")]
     for _, r in agg.iterrows():

@@ -7,7 +7,6 @@ Mistakes in the input end with one line naming the file and field, and exit code
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import time
 from collections.abc import Iterator
@@ -16,8 +15,14 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
-from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from .errors import UserError
 
@@ -124,7 +129,7 @@ def validate(
     from .scenario import load_scenario, world_config
 
     scn = load_scenario(scenario, set_ or ())
-    for name, cs in scn.condition_scenarios():
+    for _name, cs in scn.condition_scenarios():
         for p in cs.policies:
             world_config(cs, variant=getattr(p, "variant", "full"))
     conds = [c.name for c in scn.conditions] or ["default"]
