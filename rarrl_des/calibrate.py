@@ -9,14 +9,12 @@ ready to paste into a scenario. ``load_latency_samples`` is also the loader behi
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import math
 import os
 import re
-import uuid
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,6 +26,7 @@ import pandas as pd
 from scipy import stats
 
 from rarrl_des.errors import DataFileError, UserError
+from rarrl_des.report.tables import atomic_write
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -547,26 +546,8 @@ def plot_fit(
         f"mean {bf.mean:.3g} s, p95 {bf.p95:.3g} s"
     )
     fig.tight_layout()
-    _atomic_write(out, lambda fh: fig.savefig(fh, format="png"), binary=True)
+    atomic_write(out, lambda fh: fig.savefig(fh, format="png"), binary=True)
     return out
-
-
-def _atomic_write(path: Path, write: Any, *, binary: bool = False) -> None:
-    """Write through a temporary file in the same folder, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        if binary:
-            with open(tmp, "xb") as fh:
-                write(fh)
-        else:
-            with open(tmp, "x", encoding="utf-8", newline="") as fh:
-                write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 # --------------------------------------------------------------------------------------------
@@ -657,9 +638,9 @@ def run_calibrate(
         "quantiles": out / "calibration_quantiles.csv",
     }
     plot_fit(report, samples, files["plot"])
-    _atomic_write(files["block"], lambda fh: fh.write(block))
-    _atomic_write(files["fits"], lambda fh: report.fit_table().to_csv(fh, index=False))
-    _atomic_write(files["quantiles"], lambda fh: qt.to_csv(fh, index=False))
+    atomic_write(files["block"], lambda fh: fh.write(block))
+    atomic_write(files["fits"], lambda fh: report.fit_table().to_csv(fh, index=False))
+    atomic_write(files["quantiles"], lambda fh: qt.to_csv(fh, index=False))
     report.outputs.update(files)
     con.print(f"wrote {', '.join(str(p) for p in files.values())}", soft_wrap=True)
     return report
