@@ -3,6 +3,7 @@
 Random streams: ``pcg64_state`` (integer arithmetic) equals numpy's ``PCG64(SeedSequence)``;
 lazy streams draw what a numpy Generator draws. Learned decisions: ``NumpyActor`` and the
 batched evaluation (``run_batched``) give the records of one torch forward per decision.
+Rollouts: ``RolloutSampler`` gives the torch joint and values and samples from that joint.
 """
 
 from __future__ import annotations
@@ -12,9 +13,15 @@ import random
 import numpy as np
 import pytest
 import torch
+from scipy.stats import chisquare
 
 from rarrl_des.policies.learned import LearnedDecider, run_batched
-from rarrl_des.rl.networks import OrchestrationPolicy
+from rarrl_des.rl.networks import (
+    HistorySpec,
+    OrchestrationPolicy,
+    RolloutSampler,
+    masked_log_joint,
+)
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim import rng as R
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams, episode_seed_sequence
@@ -111,3 +118,55 @@ def test_numpy_actor_follows_parameter_updates_and_defers_near_ties():
     feasible = [True] * 7
     assert a.decide(obs, feasible) == policy.predict(obs, np.ones(7, bool))
     assert a.fallbacks == 1
+
+
+@pytest.mark.parametrize("encoder,actor,critic", [
+    ("pool", (256, 256, 256), (256, 256, 256)), ("flat", (32,), (16, 16)), ("pool", (), (8,)),
+    ("gru", (16,), (16,)), ("pool", (16,), ()),
+])
+def test_rollout_sampler_gives_the_torch_joint_and_values(encoder, actor, critic):
+    torch.manual_seed(3)
+    p = OrchestrationPolicy(30, history=HistorySpec(4, 3, 6), encoder=encoder,
+                            actor_hidden=actor, critic_hidden=critic)
+    obs = torch.randn(64, 30)
+    masks = torch.rand(64, 7) < 0.6
+    masks[:, 0] = True
+    masks[0] = True
+    sampler = RolloutSampler(p, np.random.default_rng(0))
+    with torch.no_grad():
+        joint, value = p(obs, masks)
+    actions, logp, values = sampler.act(obs.numpy(), masks.numpy())
+    np.testing.assert_allclose(values, value.numpy(), atol=1e-5)
+    np.testing.assert_allclose(sampler.value(obs.numpy()), value.numpy(), atol=1e-5)
+    np.testing.assert_allclose(logp, joint.numpy()[np.arange(64), actions], atol=1e-5)
+    assert masks.numpy()[np.arange(64), actions].all()  # never a masked action
+    head, _ = sampler.heads(obs.numpy())
+    got = masked_log_joint(head, masks.numpy())
+    assert (np.isfinite(got) == masks.numpy()).all()
+    np.testing.assert_allclose(got[masks.numpy()], joint.numpy()[masks.numpy()], atol=1e-5)
+
+
+def test_rollout_sampler_samples_the_joint_and_draws_like_one_by_one():
+    torch.manual_seed(0)
+    p = OrchestrationPolicy(10, actor_hidden=(16,), critic_hidden=(16,))
+    with torch.no_grad():  # a spread-out distribution over the 7 actions
+        p.policy_head.weight.mul_(300.0)
+    obs = np.random.default_rng(1).normal(size=(1, 10)).astype(np.float32)
+    mask = np.array([[True, True, False, True, True, True, False]])
+    n = 60_000
+    sampler = RolloutSampler(p, np.random.default_rng(2))
+    actions, _, _ = sampler.act(np.repeat(obs, n, 0), np.repeat(mask, n, 0))
+    with torch.no_grad():
+        probs = p.joint_logits(torch.from_numpy(obs), torch.from_numpy(mask)).double().exp().numpy()[0]
+    assert probs[mask[0]].min() > 0.03  # every feasible action is likely enough to be seen
+    counts = np.bincount(actions, minlength=7)
+    assert counts[~mask[0]].sum() == 0
+    feasible = mask[0]
+    assert chisquare(counts[feasible], probs[feasible] / probs[feasible].sum() * n).pvalue > 1e-3
+    # a batch draws the numbers that one-by-one calls draw, in the same order
+    one = RolloutSampler(p, np.random.default_rng(5))
+    batch = RolloutSampler(p, np.random.default_rng(5))
+    obs8 = np.random.default_rng(6).normal(size=(8, 10)).astype(np.float32)
+    masks8 = np.ones((8, 7), dtype=bool)
+    singles = [one.act(obs8[i : i + 1], masks8[i : i + 1])[0][0] for i in range(8)]
+    assert batch.act(obs8, masks8)[0].tolist() == singles

@@ -46,8 +46,9 @@ per world there is never an open decision at the cut and the trainer reproduces
 point; bit-identical on one thread in practice).
 
 Seeding: as ``PPOTrainer``: ``torch.manual_seed(seed)`` (network init), a torch generator
-(sampling, shuffles), a numpy generator drawing one seed per world reset, turned into the
-episode's ``SeedSequence`` as ``OrchestrationEnv.reset(seed=...)`` does (split ``train``).
+(shuffles), a numpy generator drawing one seed per world reset, turned into the episode's
+``SeedSequence`` as ``OrchestrationEnv.reset(seed=...)`` does (split ``train``), and a numpy
+generator for action sampling (``RolloutSampler``).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ from ..sim.reasoning import N_ACTIONS
 from ..sim.rng import SPLITS
 from ..sim.world import WorldConfig
 from .env import _WorldDriver
-from .networks import HistorySpec, OrchestrationPolicy
+from .networks import HistorySpec, OrchestrationPolicy, RolloutSampler
 from .ppo import (
     EpisodeStats,
     PPOConfig,
@@ -369,6 +370,7 @@ class FleetPPOTrainer:
         torch.manual_seed(cfg.seed)
         self.torch_gen = torch.Generator().manual_seed(cfg.seed)
         self.seed_rng = np.random.default_rng(cfg.seed)
+        self.action_rng = np.random.default_rng([cfg.seed, 1])
 
         if history is None:
             history = self.world_cfg.history_slice()
@@ -412,9 +414,9 @@ class FleetPPOTrainer:
 
     def _answer(self, items: list[tuple[_FleetWorld, int, _Slot]]) -> None:
         """One forward for the given pending decisions; record and answer them."""
-        obs = torch.from_numpy(np.stack([s.obs for _, _, s in items]))
-        masks = torch.from_numpy(np.stack([s.mask for _, _, s in items]))
-        action, logp, value = self.policy.act(obs, masks, generator=self.torch_gen)
+        obs = np.stack([s.obs for _, _, s in items])
+        masks = np.stack([s.mask for _, _, s in items])
+        action, logp, value = self._sampler.act(obs, masks)
         self.forwards += 1
         self.decisions += len(items)
         acts = action.tolist()
@@ -439,16 +441,15 @@ class FleetPPOTrainer:
 
     def _decide_now(self, w: _FleetWorld) -> None:
         """Sequential reference: answer ``w``'s pending decisions one forward each."""
-        with torch.inference_mode():
-            for r, s in w.pending():
-                self._answer([(w, r, s)])
+        for r, s in w.pending():
+            self._answer([(w, r, s)])
 
     # -- rollout ----------------------------------------------------------------------------
 
     def _final_values(self) -> None:
         if self._finals:
-            obs = torch.from_numpy(np.stack([t.final_obs for t in self._finals]))
-            for t, v in zip(self._finals, self.policy.value(obs).tolist(), strict=True):
+            obs = np.stack([t.final_obs for t in self._finals])
+            for t, v in zip(self._finals, self._sampler.value(obs).tolist(), strict=True):
                 t.final_value = v
             self._finals = []
 
@@ -459,6 +460,7 @@ class FleetPPOTrainer:
         # Open decisions carried from the previous rollout: re-evaluated by the current policy.
         carried = [s.open for w in worlds for s in w.slots if s.open is not None]
         self._buf = list(carried)
+        self._sampler = RolloutSampler(self.policy, self.action_rng)  # this update's parameters
         with torch.inference_mode():
             if carried:
                 obs = torch.from_numpy(np.stack([t.obs for t in carried]))
@@ -493,8 +495,7 @@ class FleetPPOTrainer:
             nxt = [(w.offset + r, s.obs) for w in worlds for r, s in enumerate(w.slots)
                    if s.obs is not None and not s.finished]
             if nxt:
-                obs = torch.from_numpy(np.stack([o for _, o in nxt]))
-                vals = self.policy.value(obs).numpy()
+                vals = self._sampler.value(np.stack([o for _, o in nxt]))
                 last_values[[g for g, _ in nxt]] = vals
         done = [t for t in self._buf if t.done]
         self._buf = []

@@ -301,6 +301,36 @@ class OrchestrationPolicy(nn.Module):
         return p[0] if np.ndim(obs) == 1 else p
 
 
+def folded_layers(policy: OrchestrationPolicy, side: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The linear layers of the actor or the critic, head last, as float32 numpy arrays.
+
+    Weights are (out, in) and read the raw observation: a ``pool`` history encoder is folded
+    into the first layer (the mean over the k pairs is linear, so each pair's columns get
+    ``W / k``). Raises ValueError for a GRU encoder (not linear).
+    """
+    enc = policy.actor_encoder if side == "actor" else policy.critic_encoder
+    body = policy.actor if side == "actor" else policy.critic
+    head = policy.policy_head if side == "actor" else policy.value_head
+    linears = [m for m in body if isinstance(m, nn.Linear)] + [head]
+    ws = [m.weight.detach().cpu().numpy().astype(np.float32) for m in linears]
+    bs = [m.bias.detach().cpu().numpy().astype(np.float32) for m in linears]
+    obs_dim, h = policy.config.obs_dim, enc.history
+    if h is not None and enc.kind == "pool":
+        first = ws[0]
+        lo, hi, pd = h.offset, h.offset + h.size, h.pair_dim
+        full = np.zeros((first.shape[0], obs_dim), dtype=np.float32)
+        for j in range(h.k):
+            full[:, lo + j * pd : lo + (j + 1) * pd] = first[:, :pd] / h.k
+        full[:, :lo] = first[:, pd : pd + lo]
+        full[:, hi:] = first[:, pd + lo :]
+        ws[0] = full
+    elif h is not None and enc.kind == "gru":
+        raise ValueError("a GRU history encoder cannot be folded into a linear layer")
+    elif ws[0].shape[1] != obs_dim:  # pragma: no cover - flat / no history: the obs itself
+        raise ValueError(f"{side} input {ws[0].shape[1]} != observation {obs_dim}")
+    return ws, bs
+
+
 def _joint_map() -> np.ndarray:
     """[7, 7]: head outputs [t0, t1, r0, r1, r2, l0, l1] -> [t0, t1 + r_r + l_l (r, l)]."""
     m = np.zeros((N_THINK + N_ROLES + N_LEVELS, N_ACTIONS))
@@ -333,32 +363,8 @@ class NumpyActor:
     """
 
     def __init__(self, policy: OrchestrationPolicy, tolerance: float = 1e-3) -> None:
-        enc = policy.actor_encoder
-        linears = [m for m in policy.actor if isinstance(m, nn.Linear)]
-        ws = [m.weight.detach().cpu().numpy().astype(np.float32) for m in linears]
-        bs = [m.bias.detach().cpu().numpy().astype(np.float32) for m in linears]
-        head_w = policy.policy_head.weight.detach().cpu().numpy().astype(np.float32)
-        head_b = policy.policy_head.bias.detach().cpu().numpy().astype(np.float32)
-        obs_dim = policy.config.obs_dim
-        h = enc.history
-        if ws:
-            first, first_in = ws[0], ws[0].shape[1]
-        else:  # no hidden layers: the head reads the encoder output
-            first, first_in = head_w, head_w.shape[1]
-        if h is not None and enc.kind == "pool":
-            lo, hi, pd = h.offset, h.offset + h.size, h.pair_dim
-            full = np.zeros((first.shape[0], obs_dim), dtype=np.float32)
-            for j in range(h.k):
-                full[:, lo + j * pd : lo + (j + 1) * pd] = first[:, :pd] / h.k
-            full[:, :lo] = first[:, pd : pd + lo]
-            full[:, hi:] = first[:, pd + lo :]
-            first = full
-        elif first_in != obs_dim:  # pragma: no cover - flat / no history: the obs itself
-            raise ValueError(f"actor input {first_in} != observation {obs_dim}")
-        if ws:
-            ws[0] = first
-        else:
-            head_w = first
+        ws, bs = folded_layers(policy, "actor")
+        head_w, head_b = ws.pop(), bs.pop()
         # Row-major (out, in) for ``W @ x``; transposed copies for batches ``X @ W.T``.
         self.weights = [np.ascontiguousarray(w) for w in ws]
         self.biases = bs
@@ -447,3 +453,92 @@ class NumpyActor:
             self.fallbacks += 1
             return self.policy.predict(obs, np.asarray(feasible, dtype=bool), deterministic=True)
         return arg
+
+
+def masked_log_joint(head: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """``OrchestrationPolicy.joint_logits`` from the 7 head outputs [B, 7], in float64 numpy.
+
+    The joint before masking is ``head @ _JOINT_MAP`` less the log-sum-exps of the think head
+    (common to all 7 actions, so left to the final normalisation) and of the role and level
+    heads (common to the 6 THINKs); masking and the renormalisation over the feasible actions
+    are one log-softmax of the row (ACT is always feasible: its maximum is finite).
+    """
+    head = np.asarray(head, dtype=np.float64)
+    roles, level = head[:, N_THINK : N_THINK + N_ROLES], head[:, N_THINK + N_ROLES :]
+    mr, ml = roles.max(axis=1, keepdims=True), level.max(axis=1, keepdims=True)
+    sums = np.exp(roles - mr).sum(axis=1, keepdims=True) * np.exp(level - ml).sum(axis=1, keepdims=True)
+    joint = head @ _JOINT_MAP
+    joint[:, 1:] -= mr + ml + np.log(sums)
+    joint[~np.asarray(masks, dtype=bool)] = -math.inf
+    m = joint.max(axis=1, keepdims=True)
+    joint -= m + np.log(np.exp(joint - m).sum(axis=1, keepdims=True))
+    return joint
+
+
+class RolloutSampler:
+    """Masked sampling and values for the trainers' rollouts: ``OrchestrationPolicy.act`` and
+    ``value`` for a batch of numpy observations, several times faster.
+
+    A rollout step runs the actor and the critic on ``num_envs`` rows; in torch that is some
+    45 small operators, each paying dispatch overhead that dwarfs its arithmetic. Here the
+    history encoders are folded into the first layers (``folded_layers``), the actor's and the
+    critic's first layers are one numpy matrix product, and the distribution over the 7
+    actions and the Gumbel-max sample are a few numpy operations on [B, 7]. Made from the
+    current parameters (rebuild it after an update); a GRU encoder falls back to the torch
+    forward. Log-probabilities and values equal the torch ones up to float32 rounding.
+
+    Sampling: ``argmax(log p + g)`` with Gumbel noise ``g = -log(-log(u))`` from ``rng``
+    (``u`` kept above 0, so masked actions, at ``-inf``, never win); ``rng.random((B, 7))`` is
+    ``B`` successive draws of 7, so batched and one-by-one sampling draw the same numbers.
+    """
+
+    def __init__(self, policy: OrchestrationPolicy, rng: np.random.Generator) -> None:
+        self.policy, self.rng = policy, rng
+        self._first: tuple[np.ndarray, np.ndarray] | None = None
+        try:
+            aw, ab = folded_layers(policy, "actor")
+            cw, cb = folded_layers(policy, "critic")
+        except ValueError:  # GRU: the torch forward
+            return
+        # (in, out) copies: ``x @ W`` on contiguous weights is the fast BLAS case.
+        self._n_actor = aw[0].shape[0]
+        self._first = (np.ascontiguousarray(np.concatenate((aw[0], cw[0])).T),
+                       np.concatenate((ab[0], cb[0])))
+        self._actor = [(np.ascontiguousarray(w.T), b) for w, b in zip(aw[1:], ab[1:], strict=True)]
+        self._critic = [(np.ascontiguousarray(w.T), b) for w, b in zip(cw[1:], cb[1:], strict=True)]
+
+    def heads(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(actor head outputs [B, 7] float32, values [B] float32)`` of observations [B, D]."""
+        x = np.asarray(obs, dtype=np.float32)
+        if self._first is None:
+            p = self.policy
+            with torch.inference_mode():
+                t = torch.from_numpy(np.ascontiguousarray(x))
+                return p.policy_head(p.actor(p.actor_encoder(t))).numpy(), p.value(t).numpy()
+        w0, b0 = self._first
+        h = x @ w0
+        h += b0
+        a, c = h[:, : self._n_actor], h[:, self._n_actor :]
+        for w, b in self._actor:  # each layer after the first reads a ReLU of the last
+            a = np.maximum(a, 0.0, out=a) @ w
+            a += b
+        for w, b in self._critic:
+            c = np.maximum(c, 0.0, out=c) @ w
+            c += b
+        return a, c[:, 0]
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """State values [B] (float32)."""
+        return self.heads(obs)[1]
+
+    def noise(self, shape: tuple[int, int]) -> np.ndarray:
+        """Gumbel noise for ``shape`` (B, 7)."""
+        u = np.maximum(self.rng.random(shape), np.finfo(np.float64).tiny)
+        return -np.log(-np.log(u))
+
+    def act(self, obs: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(actions [B] int64, log-probabilities [B] float64, values [B] float32)``."""
+        head, values = self.heads(obs)
+        joint = masked_log_joint(head, masks)
+        actions = (joint + self.noise(joint.shape)).argmax(axis=1)
+        return actions, joint[np.arange(len(joint)), actions], values

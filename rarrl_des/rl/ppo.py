@@ -2,7 +2,7 @@
 
 Every detail is in this file: an in-process pool of ``num_envs`` environments with manual
 resets (the final observation of a truncated episode is kept and bootstrapped with its value),
-one batched forward per step, preallocated rollout buffers, GAE with per-step or per-second
+one batched forward per step (``RolloutSampler``: numpy, the policy of the update), preallocated rollout buffers, GAE with per-step or per-second
 discounting, shuffled minibatches, clipped surrogate, clipped value loss, entropy bonus,
 advantage normalisation, grad-norm clip, optional target-KL stop, lr annealing, and the dual
 update ``lambda <- max(0, lambda + lr_lambda * (E[C] - C_max))`` of constrained PPO.
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from rarrl_des.rl.actions import ACT, N_ACTIONS
-from rarrl_des.rl.networks import ENCODERS, HistorySpec, OrchestrationPolicy
+from rarrl_des.rl.networks import ENCODERS, HistorySpec, OrchestrationPolicy, RolloutSampler
 
 #: The diagnostics of one update (the keys of ``callback(diag)``, the columns of a training log).
 #: Episode statistics are over the episodes that finished during that update's rollout (NaN
@@ -449,11 +449,13 @@ class PPOTrainer:
         cfg = self.config = config
         self.callback = callback
 
-        # Seeding, in one block: torch's global RNG (network init), a torch generator (action
-        # sampling, minibatch shuffles) and a numpy generator (the seed of every env episode).
+        # Seeding, in one block: torch's global RNG (network init), a torch generator
+        # (minibatch shuffles), a numpy generator (the seed of every env episode) and another
+        # (action sampling in the rollouts).
         torch.manual_seed(cfg.seed)
         self.torch_gen = torch.Generator().manual_seed(cfg.seed)
         self.seed_rng = np.random.default_rng(cfg.seed)
+        self.action_rng = np.random.default_rng([cfg.seed, 1])
 
         self.pool = EnvPool([make_env(i) for i in range(cfg.num_envs)], self.seed_rng)
         self.envs = self.pool.envs
@@ -475,8 +477,6 @@ class PPOTrainer:
         self.policy = policy
         self.optimizer = _adam(policy, cfg)
         self.buf = RolloutBuffer.allocate(cfg.n_steps, cfg.num_envs, self.pool.obs_dim)
-        self._obs_t = torch.from_numpy(self.pool.obs)  # shares memory with the pool's arrays
-        self._masks_t = torch.from_numpy(self.pool.masks)
         self.lagrange_lambda = float(cfg.lagrange_init)
         self.ep_cost_estimate: float | None = None
         self.global_step = 0
@@ -504,28 +504,22 @@ class PPOTrainer:
             self._started = True
         pool.finished = []
         buf.final_values.fill(0.0)
-        with torch.inference_mode():
-            for t in range(cfg.n_steps):
-                buf.obs[t] = pool.obs
-                buf.masks[t] = pool.masks
-                action, logp, value = policy.act(
-                    self._obs_t, self._masks_t, generator=self.torch_gen
-                )
-                actions = action.numpy()
-                buf.actions[t] = actions
-                buf.logp[t] = logp.numpy()
-                buf.values[t] = value.numpy()
-                pool.step(actions)
-                buf.rewards[t] = pool.rewards
-                buf.costs[t] = pool.costs
-                buf.dts[t] = pool.dts
-                buf.terminated[t] = pool.terminated
-                buf.truncated[t] = pool.truncated & ~pool.terminated
-                if pool.truncated_idx:
-                    idx = pool.truncated_idx
-                    final = torch.from_numpy(pool.final_obs[idx])
-                    buf.final_values[t, idx] = policy.value(final).numpy()
-            buf.last_values[:] = policy.value(self._obs_t).numpy()
+        sampler = RolloutSampler(policy, self.action_rng)  # the parameters of this update
+        for t in range(cfg.n_steps):
+            buf.obs[t] = pool.obs
+            buf.masks[t] = pool.masks
+            actions, buf.logp[t], buf.values[t] = sampler.act(pool.obs, pool.masks)
+            buf.actions[t] = actions
+            pool.step(actions)
+            buf.rewards[t] = pool.rewards
+            buf.costs[t] = pool.costs
+            buf.dts[t] = pool.dts
+            buf.terminated[t] = pool.terminated
+            buf.truncated[t] = pool.truncated & ~pool.terminated
+            if pool.truncated_idx:
+                idx = pool.truncated_idx
+                buf.final_values[t, idx] = sampler.value(pool.final_obs[idx])
+        buf.last_values[:] = sampler.value(pool.obs)
         self.global_step += cfg.batch_size
         self.episodes += len(pool.finished)
         return pool.finished

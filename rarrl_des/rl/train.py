@@ -29,6 +29,10 @@ from .ppo import PPOConfig, PPOTrainer
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
 DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
 
+#: Part of every cache key: bumped whenever the trainer's results change for the same seed
+#: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
+TRAINER_VERSION = 2
+
 #: Per-episode reasoning cost unit for constrained PPO: kilo-tokens (info["cost"]).
 COST_UNIT_TOKENS = 1000.0
 
@@ -52,7 +56,7 @@ class TrainSpec:
     per_second_discount: bool = False
 
     def key(self, world_hash: str) -> str:
-        d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=1)
+        d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -3,8 +3,6 @@ determinism, the one-robot reduction to PPOTrainer, learning, and the train_poli
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 import torch
@@ -14,7 +12,6 @@ from rarrl_des.policies.learned import LearnedDecider
 from rarrl_des.rl import fleet as fleet_mod
 from rarrl_des.rl.env import make_env
 from rarrl_des.rl.fleet import FleetPPOTrainer, fleet_gae
-from rarrl_des.rl.networks import OrchestrationPolicy
 from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, PPOTrainer, compute_gae
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.reasoning import ACTION_NAMES
@@ -159,10 +156,8 @@ def test_a_mixture_of_worlds_keeps_every_robot_apart():
 # -- batched decisions --------------------------------------------------------------------------
 
 
-def _rollouts(wc, cfg, batched: bool, n: int = 2, deterministic: bool = False):
+def _rollouts(wc, cfg, batched: bool, n: int = 2):
     tr = FleetPPOTrainer(wc, cfg, batch_decisions=batched)
-    if deterministic:
-        tr.policy.act = functools.partial(OrchestrationPolicy.act, tr.policy, deterministic=True)
     out = []
     for _ in range(n):
         tr.collect_rollout()
@@ -171,15 +166,17 @@ def _rollouts(wc, cfg, batched: bool, n: int = 2, deterministic: bool = False):
 
 
 @pytest.mark.parametrize("robots,deterministic", [(8, False), (16, True)])
-def test_batched_decisions_equal_sequential_ones(robots, deterministic):
+def test_batched_decisions_equal_sequential_ones(robots, deterministic, monkeypatch):
     # All robots start at the same instant (and meet again at the endpoint): the batched
     # driver answers same-instant requests in one forward, the reference one by one. One
     # world: with several, the worlds' resets (and so their episode seeds) come in another
     # order when each world runs to its cut on its own.
     wc = world_config(fleet_scenario(robots=robots, concurrency=2))
     cfg = config(num_envs=1, n_steps=6 * robots, minibatch_size=32)
-    ta, ba = _rollouts(wc, cfg, True, deterministic=deterministic)
-    tb, bb = _rollouts(wc, cfg, False, deterministic=deterministic)
+    if deterministic:  # no Gumbel noise: the mode of the masked joint
+        monkeypatch.setattr(fleet_mod.RolloutSampler, "noise", lambda self, shape: np.zeros(shape))
+    ta, ba = _rollouts(wc, cfg, True)
+    tb, bb = _rollouts(wc, cfg, False)
     assert ta.forwards < ta.decisions and tb.forwards == tb.decisions
     assert ta.decisions == tb.decisions
     for x, y in zip(ba, bb, strict=True):
