@@ -13,6 +13,8 @@ executes them as ACT), uses the factored 7-action head and clips the value loss.
 
 Steps per second = environment steps / CPU seconds of ``train()`` / ``learn()``, the two
 trainers run in turn ``--repeats`` times (median; ratio: median of the per-round ratios).
+A third variant is ours with ``update_dtype="bfloat16"`` (the update's matrix products in
+bfloat16 via ``torch.autocast``; the rollout and everything else as in float32).
 The final policies of the last round are evaluated deterministically on the same
 ``--eval-episodes`` test episodes (``episode_seed_sequence("test", 0, e)``): mean return and
 task success. Target: ours >= 1.5x SB3's steps per second at equal or better return.
@@ -57,8 +59,9 @@ def _make(scn):
     return lambda i: make_env(scn, split="train", seed=1000 + i)
 
 
-def train_ours(scn, steps: int, seed: int = 0, anneal: bool = False):
-    cfg = PPOConfig(total_steps=steps, seed=seed, torch_threads=1, anneal_lr=anneal, **HP)
+def train_ours(scn, steps: int, seed: int = 0, anneal: bool = False, update_dtype: str = "float32"):
+    cfg = PPOConfig(total_steps=steps, seed=seed, torch_threads=1, anneal_lr=anneal,
+                    update_dtype=update_dtype, **HP)
     trainer = PPOTrainer(_make(scn), cfg)
     t0 = cpu_time()
     policy = trainer.train()
@@ -107,32 +110,45 @@ def evaluate(scn, act, episodes: int) -> tuple[float, float, float]:
 def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
         anneal: bool = False) -> dict:
     scn = load_scenario(DELIVERY)
-    ours, sb3 = [], []
+    ours, bf16, sb3 = [], [], []
     for _ in range(repeats):
         s, policy = train_ours(scn, steps, anneal=anneal)
         ours.append(s)
+        s, policy_bf16 = train_ours(scn, steps, anneal=anneal, update_dtype="bfloat16")
+        bf16.append(s)
         s, model = train_sb3(scn, steps)
         sb3.append(s)
     policy.eval()
+    policy_bf16.eval()
     r_ours = evaluate(scn, lambda o, m: policy.predict(o, m, deterministic=True), eval_episodes)
+    r_bf16 = evaluate(scn, lambda o, m: policy_bf16.predict(o, m, deterministic=True),
+                      eval_episodes)
     r_sb3 = evaluate(scn, lambda o, m: int(model.predict(o, deterministic=True)[0]), eval_episodes)
-    speed = ratio(ours, sb3)
-    better = r_ours[0] >= r_sb3[0] - 2 * max(r_ours[1], r_sb3[1])
-    rows = [
-        ["ours (PPOTrainer)", f"{med(ours):,.0f}", f"{min(ours):,.0f}-{max(ours):,.0f}",
-         f"{r_ours[0]:.3f} ± {r_ours[1]:.3f}", f"{r_ours[2]:.1%}"],
-        ["Stable-Baselines3 PPO", f"{med(sb3):,.0f}", f"{min(sb3):,.0f}-{max(sb3):,.0f}",
-         f"{r_sb3[0]:.3f} ± {r_sb3[1]:.3f}", f"{r_sb3[2]:.1%}"],
-    ]
+    speed, speed_bf16 = ratio(ours, sb3), ratio(bf16, sb3)
+
+    def as_good(r):  # equal or better return: not below SB3's by more than 2 standard errors
+        return r[0] >= r_sb3[0] - 2 * max(r[1], r_sb3[1])
+
+    def row(name, sps, r, vs):
+        return [name, f"{med(sps):,.0f}", f"{min(sps):,.0f}-{max(sps):,.0f}", vs,
+                f"{r[0]:.3f} ± {r[1]:.3f}", f"{r[2]:.1%}"]
+
+    rows = [row("ours (PPOTrainer, float32)", ours, r_ours, f"{speed:.2f}x"),
+            row("ours, bfloat16 update (`update_dtype`)", bf16, r_bf16, f"{speed_bf16:.2f}x"),
+            row("Stable-Baselines3 PPO", sb3, r_sb3, "1.00x")]
     md = (f"{steps:,} environment steps per run, {repeats} rounds (median), lr "
-          f"{'annealed (ours)' if anneal else 'constant (both)'}; final policies "
+          f"{'annealed (ours)' if anneal else 'constant (all)'}; final policies "
           f"evaluated deterministically on the same {eval_episodes} test episodes (mean "
           "return ± standard error, task success).\n\n"
-          + table(["trainer", "env steps / CPU s", "(range)", "test return", "test TSR"], rows)
-          + f"\n\nours / SB3 = {speed:.2f}x: target >= 1.5x {verdict(speed >= 1.5)}; return "
-            f"equal or better (within 2 SE): {verdict(better)}.")
-    data = {"steps": steps, "repeats": repeats, "ours_sps": ours, "sb3_sps": sb3,
-            "speedup": speed, "ours_eval": r_ours, "sb3_eval": r_sb3,
+          + table(["trainer", "env steps / CPU s", "(range)", "vs SB3", "test return",
+                   "test TSR"], rows)
+          + f"\n\nfloat32: ours / SB3 = {speed:.2f}x: target >= 1.5x {verdict(speed >= 1.5)}; "
+            f"return equal or better (within 2 SE): {verdict(as_good(r_ours))}. "
+            f"bfloat16 update: {speed_bf16:.2f}x {verdict(speed_bf16 >= 1.5)}; return "
+            f"{verdict(as_good(r_bf16))}.")
+    data = {"steps": steps, "repeats": repeats, "ours_sps": ours, "ours_bf16_sps": bf16,
+            "sb3_sps": sb3, "speedup": speed, "speedup_bf16": speed_bf16, "ours_eval": r_ours,
+            "ours_bf16_eval": r_bf16, "sb3_eval": r_sb3,
             "torch_threads": torch.get_num_threads(), "anneal": anneal}
     return {"title": "3. Training: ours vs Stable-Baselines3", "markdown": md, "data": data}
 

@@ -77,7 +77,7 @@ from .ppo import (
     compute_gae,
     explained_variance,
     lagrange_update,
-    ppo_loss,
+    ppo_update,
 )
 
 __all__ = ["FleetPPOTrainer", "FleetBatch", "fleet_gae", "episode_seed_for"]
@@ -544,35 +544,9 @@ class FleetPPOTrainer:
     # -- update (PPOTrainer.update on a batch of any size) -----------------------------------
 
     def update(self) -> dict[str, float]:
-        cfg, b = self.config, self.batch.t
-        n = len(self.batch)
-        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clipfrac": 0.0}
-        n_mb = 0
-        epoch_kl: list[float] = []
-        for _ in range(cfg.n_epochs):
-            perm = torch.randperm(n, generator=self.torch_gen)
-            epoch_kl = []
-            for start in range(0, n, cfg.minibatch_size):
-                idx = perm[start : start + cfg.minibatch_size]
-                terms = ppo_loss(
-                    self.policy, b["obs"][idx], b["masks"][idx], b["actions"][idx],
-                    b["logp"][idx], b["values"][idx], b["advantages"][idx], b["returns"][idx], cfg,
-                )  # fmt: skip
-                self.optimizer.zero_grad(set_to_none=True)
-                terms.loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
-                sums["policy_loss"] += terms.pg_loss.item()
-                sums["value_loss"] += terms.v_loss.item()
-                sums["entropy"] += terms.entropy.item()
-                sums["clipfrac"] += terms.clipfrac.item()
-                epoch_kl.append(terms.approx_kl.item())
-                n_mb += 1
-            if cfg.target_kl is not None and epoch_kl and epoch_kl[-1] > cfg.target_kl:
-                break
-        stats = {k: v / max(1, n_mb) for k, v in sums.items()}
-        stats["approx_kl"] = float(np.mean(epoch_kl)) if epoch_kl else math.nan
-        return stats
+        """``ppo_update`` over the rollout's transitions."""
+        return ppo_update(self.policy, self.optimizer, self.batch.t, len(self.batch),
+                          self.config, self.torch_gen)
 
     # -- loop (as PPOTrainer) -----------------------------------------------------------------
 

@@ -15,6 +15,7 @@ Driving it::
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -51,6 +52,16 @@ DIAGNOSTICS: dict[str, str] = {
     "lagrange_lambda": "(constrained) Lagrange multiplier after this update's dual step",
     "ep_cost_mean": "(constrained) E[C] used by the dual step (the last known if none finished)",
 }
+
+
+#: ``PPOConfig.update_dtype`` -> the autocast dtype of the update's forward (None: float32).
+UPDATE_DTYPES: dict[str, torch.dtype | None] = {"float32": None, "bfloat16": torch.bfloat16}
+
+
+def update_precision(cfg: PPOConfig) -> contextlib.AbstractContextManager:
+    """The context the update's loss is computed in (``update_dtype``); backward runs outside."""
+    dtype = UPDATE_DTYPES[cfg.update_dtype]
+    return contextlib.nullcontext() if dtype is None else torch.autocast("cpu", dtype=dtype)
 
 
 @dataclass
@@ -104,6 +115,11 @@ class PPOConfig:
     """Hidden size of the GRU history encoder."""
     seed: int = 0
     """Seeds network init, action sampling, minibatch shuffles and every env episode seed."""
+    update_dtype: str = "float32"
+    """Precision of the update's matrix products: "float32", or "bfloat16" (``torch.autocast``:
+    bfloat16 matrix products with float32 parameters, optimiser and losses). bfloat16 about
+    halves the cost of the update on CPUs with native bfloat16 (AVX512-BF16, AMX) and is much
+    slower on CPUs without it; results differ from float32 runs."""
     torch_threads: int = 1
     """torch intra-op threads for the update phase of ``train()`` (restored afterwards). The
     rollout's forward passes (batches of ``num_envs`` rows) always run on one thread."""
@@ -132,6 +148,8 @@ class PPOConfig:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.lagrange_lr < 0 or self.lagrange_init < 0:
             raise ValueError("lagrange_lr and lagrange_init must be >= 0")
+        if self.update_dtype not in UPDATE_DTYPES:
+            raise ValueError(f"update_dtype must be one of {sorted(UPDATE_DTYPES)}, got {self.update_dtype!r}")
 
     @property
     def batch_size(self) -> int:
@@ -239,6 +257,48 @@ def ppo_loss(
     ent = entropy.mean()
     loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
     return LossTerms(loss, pg_loss, v_loss, ent, approx_kl, clipfrac, ratio.detach())
+
+
+def ppo_update(
+    policy: OrchestrationPolicy,
+    optimizer: torch.optim.Optimizer,
+    batch: dict[str, torch.Tensor],
+    n: int,
+    cfg: PPOConfig,
+    generator: torch.Generator,
+) -> dict[str, float]:
+    """``n_epochs`` passes of shuffled minibatches over the ``n`` transitions of ``batch``
+    (flat tensors: obs, masks, actions, logp, values, advantages, returns); loss statistics
+    (means over the minibatches; approx_kl over the last epoch run)."""
+    sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clipfrac": 0.0}
+    n_mb = 0
+    epoch_kl: list[float] = []
+    for _ in range(cfg.n_epochs):
+        perm = torch.randperm(n, generator=generator)
+        epoch_kl = []
+        for start in range(0, n, cfg.minibatch_size):
+            idx = perm[start : start + cfg.minibatch_size]
+            with update_precision(cfg):
+                terms = ppo_loss(
+                    policy, batch["obs"][idx], batch["masks"][idx], batch["actions"][idx],
+                    batch["logp"][idx], batch["values"][idx], batch["advantages"][idx],
+                    batch["returns"][idx], cfg,
+                )  # fmt: skip
+            optimizer.zero_grad(set_to_none=True)
+            terms.loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            sums["policy_loss"] += terms.pg_loss.item()
+            sums["value_loss"] += terms.v_loss.item()
+            sums["entropy"] += terms.entropy.item()
+            sums["clipfrac"] += terms.clipfrac.item()
+            epoch_kl.append(terms.approx_kl.item())
+            n_mb += 1
+        if cfg.target_kl is not None and epoch_kl and epoch_kl[-1] > cfg.target_kl:
+            break
+    stats = {k: v / max(1, n_mb) for k, v in sums.items()}
+    stats["approx_kl"] = float(np.mean(epoch_kl)) if epoch_kl else math.nan
+    return stats
 
 
 # -- environments -------------------------------------------------------------------------------
@@ -542,34 +602,8 @@ class PPOTrainer:
 
     def update(self) -> dict[str, float]:
         """``n_epochs`` passes of shuffled minibatches over the buffer; loss statistics."""
-        cfg, b = self.config, self.buf.t
-        n = cfg.batch_size
-        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clipfrac": 0.0}
-        n_mb = 0
-        for _ in range(cfg.n_epochs):
-            perm = torch.randperm(n, generator=self.torch_gen)
-            epoch_kl = []
-            for start in range(0, n, cfg.minibatch_size):
-                idx = perm[start : start + cfg.minibatch_size]
-                terms = ppo_loss(
-                    self.policy, b["obs"][idx], b["masks"][idx], b["actions"][idx],
-                    b["logp"][idx], b["values"][idx], b["advantages"][idx], b["returns"][idx], cfg,
-                )  # fmt: skip
-                self.optimizer.zero_grad(set_to_none=True)
-                terms.loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
-                sums["policy_loss"] += terms.pg_loss.item()
-                sums["value_loss"] += terms.v_loss.item()
-                sums["entropy"] += terms.entropy.item()
-                sums["clipfrac"] += terms.clipfrac.item()
-                epoch_kl.append(terms.approx_kl.item())
-                n_mb += 1
-            if cfg.target_kl is not None and epoch_kl[-1] > cfg.target_kl:
-                break
-        stats = {k: v / n_mb for k, v in sums.items()}
-        stats["approx_kl"] = float(np.mean(epoch_kl))  # over the last epoch run
-        return stats
+        return ppo_update(self.policy, self.optimizer, self.buf.t, self.config.batch_size,
+                          self.config, self.torch_gen)
 
     # -- loop -----------------------------------------------------------------------------------
 

@@ -170,6 +170,8 @@ def test_invalid_configs_and_envs_are_refused():
         PPOConfig(history_encoder="lstm")
     with pytest.raises(ValueError):
         PPOConfig(gamma=0.0)
+    with pytest.raises(ValueError, match="update_dtype"):
+        PPOConfig(update_dtype="float16")
     with pytest.raises(ValueError):
         PPOTrainer(lambda i: ConstantRewardEnv(), small_config(), policy=OrchestrationPolicy(5))
 

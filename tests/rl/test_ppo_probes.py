@@ -66,8 +66,9 @@ def test_constant_reward_value():
     assert values(t, obs(0.0))[0] == pytest.approx(1.0, abs=0.02)
 
 
-def test_observation_dependent_value():
-    t = train(ObsDependentRewardEnv)
+@pytest.mark.parametrize("update_dtype", ["float32", "bfloat16"])
+def test_observation_dependent_value(update_dtype):
+    t = train(ObsDependentRewardEnv, update_dtype=update_dtype)
     np.testing.assert_allclose(values(t, obs(1.0, -1.0)), [1.0, -1.0], atol=0.02)
 
 
@@ -91,8 +92,9 @@ def test_truncation_is_bootstrapped():
     assert values(t, obs(0.0))[0] == pytest.approx(2.0, abs=0.05)
 
 
-def test_action_dependent_reward_learns_the_best_feasible_action():
-    t = train(ActionDependentRewardEnv, total_steps=4 * 32 * 40)
+@pytest.mark.parametrize("update_dtype", ["float32", "bfloat16"])
+def test_action_dependent_reward_learns_the_best_feasible_action(update_dtype):
+    t = train(ActionDependentRewardEnv, total_steps=4 * 32 * 40, update_dtype=update_dtype)
     o = obs(0.0, 1.0)
     mask = torch.ones(2, 7, dtype=torch.bool)
     mask[1, 6] = False  # what the env masks when obs[0] == 1
