@@ -204,6 +204,7 @@ def train(
     out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/train-<name>-<policy>-s<seed>).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
+    update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the update's matrix products in bfloat16 (about 1.4x faster training on CPUs with native bfloat16, much slower without).")] = "float32",
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
@@ -220,6 +221,8 @@ def train(
         raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(variants)}")
     if history_encoder not in ("pool", "gru", "flat"):
         raise UserError(f"--history-encoder {history_encoder!r}: expected pool, gru or flat")
+    if update_dtype not in ("float32", "bfloat16"):
+        raise UserError(f"--update-dtype {update_dtype!r}: expected float32 or bfloat16")
     scn = load_scenario(scenario, set_ or ())
     if kind == "constrained_ppo" and cost_limit is None:
         raise UserError("--cost-limit is required for constrained_ppo (kilo-tokens per episode; "
@@ -232,7 +235,7 @@ def train(
     check_writable(out)  # before training, not after
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
-                     per_second_discount=scn.reward.per_second_discount)
+                     per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)
     last = [0]
     try:
         with progress_bars() as bars:

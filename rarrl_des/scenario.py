@@ -394,6 +394,7 @@ class LearnedCfg(_PolicyBase):
     train_seed: int = 0
     cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
+    update_dtype: Literal["float32", "bfloat16"] = "float32"
     deterministic: bool = True
 
 

@@ -54,6 +54,7 @@ class TrainSpec:
     history_encoder: str = "pool"
     cost_limit: float | None = None  # constrained only; None: RARRL's own cost
     per_second_discount: bool = False
+    update_dtype: str = "float32"
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
@@ -65,7 +66,8 @@ def spec_for(pcfg: Any, scn: Any) -> TrainSpec:
     return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
                      seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
                      cost_limit=pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None,
-                     per_second_discount=scn.reward.per_second_discount)
+                     per_second_discount=scn.reward.per_second_discount,
+                     update_dtype=pcfg.update_dtype)
 
 
 def cached_checkpoint(scn: Any, spec: TrainSpec) -> Path:
@@ -78,7 +80,7 @@ def cached_checkpoint(scn: Any, spec: TrainSpec) -> Path:
 def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PPOConfig:
     kw = dict(DEFAULT_PPO)
     kw.update(total_steps=spec.steps, seed=spec.seed, history_encoder=spec.history_encoder,
-              per_second_discount=spec.per_second_discount,
+              per_second_discount=spec.per_second_discount, update_dtype=spec.update_dtype,
               constrained=spec.kind == "constrained_ppo", cost_limit=cost_limit)
     kw.update(overrides)
     return PPOConfig(**kw)
