@@ -17,6 +17,7 @@ from scipy.stats import chisquare
 
 from rarrl_des.policies.learned import LearnedDecider, run_batched
 from rarrl_des.rl.networks import (
+    NUMPY_MAX_ROWS,
     HistorySpec,
     OrchestrationPolicy,
     RolloutSampler,
@@ -124,12 +125,13 @@ def test_numpy_actor_follows_parameter_updates_and_defers_near_ties():
     ("pool", (256, 256, 256), (256, 256, 256)), ("flat", (32,), (16, 16)), ("pool", (), (8,)),
     ("gru", (16,), (16,)), ("pool", (16,), ()),
 ])
-def test_rollout_sampler_gives_the_torch_joint_and_values(encoder, actor, critic):
+@pytest.mark.parametrize("rows", [NUMPY_MAX_ROWS, 64])  # numpy and torch matrix products
+def test_rollout_sampler_gives_the_torch_joint_and_values(encoder, actor, critic, rows):
     torch.manual_seed(3)
     p = OrchestrationPolicy(30, history=HistorySpec(4, 3, 6), encoder=encoder,
                             actor_hidden=actor, critic_hidden=critic)
-    obs = torch.randn(64, 30)
-    masks = torch.rand(64, 7) < 0.6
+    obs = torch.randn(rows, 30)
+    masks = torch.rand(rows, 7) < 0.6
     masks[:, 0] = True
     masks[0] = True
     sampler = RolloutSampler(p, np.random.default_rng(0))
@@ -138,8 +140,8 @@ def test_rollout_sampler_gives_the_torch_joint_and_values(encoder, actor, critic
     actions, logp, values = sampler.act(obs.numpy(), masks.numpy())
     np.testing.assert_allclose(values, value.numpy(), atol=1e-5)
     np.testing.assert_allclose(sampler.value(obs.numpy()), value.numpy(), atol=1e-5)
-    np.testing.assert_allclose(logp, joint.numpy()[np.arange(64), actions], atol=1e-5)
-    assert masks.numpy()[np.arange(64), actions].all()  # never a masked action
+    np.testing.assert_allclose(logp, joint.numpy()[np.arange(rows), actions], atol=1e-5)
+    assert masks.numpy()[np.arange(rows), actions].all()  # never a masked action
     head, _ = sampler.heads(obs.numpy())
     got = masked_log_joint(head, masks.numpy())
     assert (np.isfinite(got) == masks.numpy()).all()

@@ -475,6 +475,10 @@ def masked_log_joint(head: np.ndarray, masks: np.ndarray) -> np.ndarray:
     return joint
 
 
+#: ``RolloutSampler`` batches up to this many rows run their matrix products in numpy.
+NUMPY_MAX_ROWS = 8
+
+
 class RolloutSampler:
     """Masked sampling and values for the trainers' rollouts: ``OrchestrationPolicy.act`` and
     ``value`` for a batch of numpy observations, several times faster.
@@ -494,38 +498,60 @@ class RolloutSampler:
 
     def __init__(self, policy: OrchestrationPolicy, rng: np.random.Generator) -> None:
         self.policy, self.rng = policy, rng
-        self._first: tuple[np.ndarray, np.ndarray] | None = None
+        self._numpy: tuple | None = None
+        self._torch: tuple | None = None
         try:
             aw, ab = folded_layers(policy, "actor")
             cw, cb = folded_layers(policy, "critic")
         except ValueError:  # GRU: the torch forward
             return
         # (in, out) copies: ``x @ W`` on contiguous weights is the fast BLAS case.
-        self._n_actor = aw[0].shape[0]
-        self._first = (np.ascontiguousarray(np.concatenate((aw[0], cw[0])).T),
-                       np.concatenate((ab[0], cb[0])))
-        self._actor = [(np.ascontiguousarray(w.T), b) for w, b in zip(aw[1:], ab[1:], strict=True)]
-        self._critic = [(np.ascontiguousarray(w.T), b) for w, b in zip(cw[1:], cb[1:], strict=True)]
+        self._numpy = (
+            np.ascontiguousarray(np.concatenate((aw[0], cw[0])).T),
+            np.concatenate((ab[0], cb[0])),
+            aw[0].shape[0],
+            [(np.ascontiguousarray(w.T), b) for w, b in zip(aw[1:], ab[1:], strict=True)],
+            [(np.ascontiguousarray(w.T), b) for w, b in zip(cw[1:], cb[1:], strict=True)],
+        )
+        t = torch.from_numpy  # the same arrays, for batches above NUMPY_MAX_ROWS
+        w0, b0, n, actor, critic = self._numpy
+        self._torch = (t(w0), t(b0), n, [(t(w), t(b)) for w, b in actor],
+                       [(t(w), t(b)) for w, b in critic])
+
+    @staticmethod
+    def _forward(x: Any, layers: tuple) -> tuple[Any, Any]:
+        """The folded actor and critic on ``x`` (numpy arrays or torch tensors alike)."""
+        w0, b0, n, actor, critic = layers
+        h = x @ w0
+        h += b0
+        a, c = h[:, :n], h[:, n:]
+        for w, b in actor:  # each layer after the first reads a ReLU of the last
+            a = a.clip(min=0) @ w
+            a += b
+        for w, b in critic:
+            c = c.clip(min=0) @ w
+            c += b
+        return a, c[:, 0]
 
     def heads(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(actor head outputs [B, 7] float32, values [B] float32)`` of observations [B, D]."""
+        """``(actor head outputs [B, 7] float32, values [B] float32)`` of observations [B, D].
+
+        Up to ``NUMPY_MAX_ROWS`` rows the matrix products run in numpy, twice as fast as
+        torch's there; above, in torch on the folded weights (one thread, as the trainers set
+        it): numpy's BLAS (OpenBLAS) starts threads of its own for larger products, which on a
+        busy 2-core machine made them 100x slower.
+        """
         x = np.asarray(obs, dtype=np.float32)
-        if self._first is None:
+        if self._numpy is None:
             p = self.policy
             with torch.inference_mode():
                 t = torch.from_numpy(np.ascontiguousarray(x))
                 return p.policy_head(p.actor(p.actor_encoder(t))).numpy(), p.value(t).numpy()
-        w0, b0 = self._first
-        h = x @ w0
-        h += b0
-        a, c = h[:, : self._n_actor], h[:, self._n_actor :]
-        for w, b in self._actor:  # each layer after the first reads a ReLU of the last
-            a = np.maximum(a, 0.0, out=a) @ w
-            a += b
-        for w, b in self._critic:
-            c = np.maximum(c, 0.0, out=c) @ w
-            c += b
-        return a, c[:, 0]
+        if len(x) <= NUMPY_MAX_ROWS:
+            return self._forward(x, self._numpy)
+        with torch.inference_mode():
+            a, c = self._forward(torch.from_numpy(np.ascontiguousarray(x)), self._torch)
+            return a.numpy(), c.numpy()
 
     def value(self, obs: np.ndarray) -> np.ndarray:
         """State values [B] (float32)."""
