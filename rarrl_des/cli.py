@@ -204,7 +204,7 @@ def train(
     out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/train-<name>-<policy>-s<seed>).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
-    update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the update's matrix products in bfloat16 (about 1.4x faster training on CPUs with native bfloat16, much slower without).")] = "float32",
+    update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:

@@ -2,10 +2,11 @@
 
 Every detail is in this file: an in-process pool of ``num_envs`` environments with manual
 resets (the final observation of a truncated episode is kept and bootstrapped with its value),
-one batched forward per step (``RolloutSampler``: numpy, the policy of the update), preallocated rollout buffers, GAE with per-step or per-second
-discounting, shuffled minibatches, clipped surrogate, clipped value loss, entropy bonus,
-advantage normalisation, grad-norm clip, optional target-KL stop, lr annealing, and the dual
-update ``lambda <- max(0, lambda + lr_lambda * (E[C] - C_max))`` of constrained PPO.
+one batched forward per step (``RolloutSampler``: numpy, the parameters of the update),
+preallocated rollout buffers, GAE with per-step or per-second discounting, shuffled
+minibatches, clipped surrogate, clipped value loss, entropy bonus, advantage normalisation,
+grad-norm clip, optional target-KL stop, lr annealing, the update's matrix products in
+float32 or bfloat16 (``update_dtype``), and the dual update ``lambda <- max(0, lambda + lr_lambda * (E[C] - C_max))`` of constrained PPO.
 
 Driving it::
 
@@ -117,8 +118,8 @@ class PPOConfig:
     """Seeds network init, action sampling, minibatch shuffles and every env episode seed."""
     update_dtype: str = "float32"
     """Precision of the update's matrix products: "float32", or "bfloat16" (``torch.autocast``:
-    bfloat16 matrix products with float32 parameters, optimiser and losses). bfloat16 about
-    halves the cost of the update on CPUs with native bfloat16 (AVX512-BF16, AMX) and is much
+    bfloat16 matrix products with float32 parameters, optimiser and losses). bfloat16 cuts the
+    update's cost by about a third on CPUs with native bfloat16 (AVX512-BF16, AMX) and is much
     slower on CPUs without it; results differ from float32 runs."""
     torch_threads: int = 1
     """torch intra-op threads for the update phase of ``train()`` (restored afterwards). The
@@ -149,7 +150,8 @@ class PPOConfig:
         if self.lagrange_lr < 0 or self.lagrange_init < 0:
             raise ValueError("lagrange_lr and lagrange_init must be >= 0")
         if self.update_dtype not in UPDATE_DTYPES:
-            raise ValueError(f"update_dtype must be one of {sorted(UPDATE_DTYPES)}, got {self.update_dtype!r}")
+            raise ValueError(
+                f"update_dtype must be one of {sorted(UPDATE_DTYPES)}, got {self.update_dtype!r}")
 
     @property
     def batch_size(self) -> int:
