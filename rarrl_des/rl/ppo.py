@@ -6,7 +6,8 @@ one batched forward per step (``RolloutSampler``: numpy, the parameters of the u
 preallocated rollout buffers, GAE with per-step or per-second discounting, shuffled
 minibatches, clipped surrogate, clipped value loss, entropy bonus, advantage normalisation,
 grad-norm clip, optional target-KL stop, lr annealing, the update's matrix products in
-float32 or bfloat16 (``update_dtype``), and the dual update ``lambda <- max(0, lambda + lr_lambda * (E[C] - C_max))`` of constrained PPO.
+float32 or bfloat16 (``update_dtype``), and the dual update
+``lambda <- max(0, lambda + lr_lambda * (E[C] - C_max))`` of constrained PPO.
 
 Driving it::
 
