@@ -14,9 +14,11 @@ by return), on the same test episodes (common random numbers):
 - ``nominal``: the training world;
 - ``latency x2`` (``--inflation``): every LLM call twice as slow, policies unchanged. The
   latency-aware policy is shown twice: with the observation as the simulator builds it
-  (reference = the *inflated* mean, ``ref as shipped``: the inflation is divided out, the
-  policy cannot see it) and with the reference fixed at the training world's mean
-  (``ref fixed``: what a deployed policy would see).
+  (``ref as shipped``: the latency features divided by the scenario's fixed
+  ``observation.latency_ref_s``) and with the reference set explicitly to the training
+  world's mean (``ref fixed``: what a deployed policy would see). Since the reference became
+  a fixed scenario value the two are the same world and give identical rows, kept as a check
+  (the first version divided by the *inflated* mean, which hid the inflation).
 
 A policy only learns to use a feature that varies in training. So both variants are also
 trained (``--mix``, default on: latency x1 and x``--inflation``) on a *mixture* of worlds that
@@ -433,8 +435,9 @@ def run(opts: C.StudyOpts) -> Path:
                 "wait; mean ± std over train seeds. Heuristic tuned on validation seeds "
                 f"({n_vseeds} x {n_veps}) by return. Queue wait: per robot-episode; wait p95: over "
                 "the episode's calls; throughput: successes per hour of fleet makespan. "
-                "'ref as shipped': the latency features divided by the inflated mean latency; "
-                "'ref fixed': by the training world's mean."))]
+                "'ref as shipped': the latency features divided by the scenario's "
+                "observation.latency_ref_s; 'ref fixed': by the training world's mean (the same "
+                "world at the default 0.82 s)."))]
     pshown = pd.DataFrame([{
         "setting": r["setting"], "condition": r["condition"], "policy": r["policy"],
         "ΔTSR (pp)": C.pm(r["d_tsr"], r["d_tsr_se"], scale=100, mark=_mark(r["p_tsr"])),
