@@ -53,8 +53,6 @@ generator for action sampling (``RolloutSampler``).
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,12 +70,9 @@ from .networks import HistorySpec, OrchestrationPolicy, RolloutSampler
 from .ppo import (
     EpisodeStats,
     PPOConfig,
+    PPOLoop,
     _adam,
-    _nanmean,
     compute_gae,
-    explained_variance,
-    lagrange_update,
-    ppo_update,
 )
 
 __all__ = ["FleetPPOTrainer", "FleetBatch", "fleet_gae", "episode_seed_for"]
@@ -321,7 +316,7 @@ class _FleetWorld:
         self.completions += 1
 
 
-class FleetPPOTrainer:
+class FleetPPOTrainer(PPOLoop):
     """PPO / constrained PPO with one shared policy over every robot of ``num_envs`` fleets.
 
     ``world`` is the fleet's ``WorldConfig`` (``world.robots`` robots sharing one endpoint;
@@ -386,29 +381,14 @@ class FleetPPOTrainer:
         self.optimizer = _adam(policy, cfg)
         self.worlds = [_FleetWorld(self, i) for i in range(cfg.num_envs)]
         self.batch: FleetBatch | None = None
-        self.lagrange_lambda = float(cfg.lagrange_init)
-        self.ep_cost_estimate: float | None = None
-        self.global_step = 0
-        self.update_idx = 0
-        self.episodes = 0
+        self._init_loop()
         self.worlds_started = 0
         self.decisions = 0  # decisions answered so far (all worlds)
         self.forwards = 0  # policy forwards made for them
-        self._started = False
-        self._t0 = time.perf_counter()
         self._placeholders: set = set()
         self._buf: list[_Tr] = []
         self._finals: list[_Tr] = []
         self._finished: list[EpisodeStats] = []
-        self.diag_keys: tuple[str, ...] = (
-            "global_step", "update", "episodes", "return_mean", "tsr", "tokens_mean",
-            "cost_mean", "ep_len_mean", "policy_loss", "value_loss", "entropy", "approx_kl",
-            "clipfrac", "explained_variance", "lr", "sps",
-        ) + (("lagrange_lambda", "ep_cost_mean") if cfg.constrained else ())  # fmt: skip
-
-    @property
-    def num_updates(self) -> int:
-        return self.config.num_updates
 
     # -- decisions --------------------------------------------------------------------------
 
@@ -541,69 +521,10 @@ class FleetPPOTrainer:
         b.advantages[:] = adv
         b.returns[:] = ret
 
-    # -- update (PPOTrainer.update on a batch of any size) -----------------------------------
-
-    def update(self) -> dict[str, float]:
-        """``ppo_update`` over the rollout's transitions."""
-        return ppo_update(self.policy, self.optimizer, self.batch.t, len(self.batch),
-                          self.config, self.torch_gen)
-
-    # -- loop (as PPOTrainer) -----------------------------------------------------------------
-
-    def train_one_update(self) -> dict[str, float]:
-        cfg = self.config
-        self.update_idx += 1
-        lr = cfg.lr
-        if cfg.anneal_lr:
-            lr = cfg.lr * (1.0 - (self.update_idx - 1) / cfg.num_updates)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        torch.set_num_threads(1)
-        episodes = self.collect_rollout()
-        torch.set_num_threads(cfg.torch_threads)
-        costs = [e.cost for e in episodes]
-        if cfg.constrained:
-            if costs:
-                self.ep_cost_estimate = float(np.mean(costs))
-            if self.ep_cost_estimate is not None:
-                self.lagrange_lambda = lagrange_update(
-                    self.lagrange_lambda, self.ep_cost_estimate, cfg.cost_limit, cfg.lagrange_lr)
-        self.compute_advantages()
-        stats = self.update()
-        diag = {
-            "global_step": self.global_step,
-            "update": self.update_idx,
-            "episodes": self.episodes,
-            "return_mean": _nanmean([e.ret for e in episodes]),
-            "tsr": _nanmean([e.success for e in episodes]),
-            "tokens_mean": _nanmean([e.tokens for e in episodes]),
-            "cost_mean": _nanmean(costs),
-            "ep_len_mean": _nanmean([e.length for e in episodes]),
-            **stats,
-            "explained_variance": explained_variance(self.batch.values, self.batch.returns),
-            "lr": lr,
-            "sps": self.global_step / max(time.perf_counter() - self._t0, 1e-9),
-        }
-        if cfg.constrained:
-            diag["lagrange_lambda"] = self.lagrange_lambda
-            est = self.ep_cost_estimate
-            diag["ep_cost_mean"] = math.nan if est is None else est
-        return {k: diag[k] for k in self.diag_keys}
-
-    def train(self) -> OrchestrationPolicy:
-        """Run ``num_updates`` updates (or until the callback returns False); the policy."""
-        threads = torch.get_num_threads()
-        self._t0 = time.perf_counter()
-        try:
-            self.policy.train()
-            for _ in range(self.num_updates - self.update_idx):
-                diag = self.train_one_update()
-                if self.callback is not None and self.callback(diag) is False:
-                    break
-        finally:
-            torch.set_num_threads(threads)
-        self.policy.eval()
-        return self.policy
+    def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
+        """The batch's flat tensors, its size, and its values and returns."""
+        b = self.batch
+        return b.t, len(b), b.values, b.returns
 
     def close(self) -> None:
         for w in self.worlds:

@@ -492,7 +492,121 @@ def _adam(policy: torch.nn.Module, cfg: PPOConfig) -> torch.optim.Adam:
         return torch.optim.Adam(policy.parameters(), lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
 
 
-class PPOTrainer:
+class PPOLoop:
+    """The update loop both trainers share (``PPOTrainer``, ``rl.fleet.FleetPPOTrainer``):
+    lr schedule, rollout, dual step of constrained PPO, advantages, PPO update, diagnostics.
+
+    A subclass sets ``config``, ``callback``, ``policy``, ``optimizer`` and ``torch_gen``, calls
+    ``_init_loop()``, and provides ``collect_rollout()`` (the finished episodes),
+    ``compute_advantages()`` and ``rollout_batch()`` (the flat tensors of the rollout, their
+    number, and the values and returns for the explained variance).
+    """
+
+    config: PPOConfig
+    callback: Callable[[dict[str, float]], bool | None] | None
+    policy: OrchestrationPolicy
+    optimizer: torch.optim.Optimizer
+    torch_gen: torch.Generator
+
+    def _init_loop(self) -> None:
+        cfg = self.config
+        self.lagrange_lambda = float(cfg.lagrange_init)
+        self.ep_cost_estimate: float | None = None
+        self.global_step = 0
+        self.update_idx = 0
+        self.episodes = 0
+        self._started = False
+        self._t0 = time.perf_counter()
+        self.diag_keys: tuple[str, ...] = (
+            "global_step", "update", "episodes", "return_mean", "tsr", "tokens_mean",
+            "cost_mean", "ep_len_mean", "policy_loss", "value_loss", "entropy", "approx_kl",
+            "clipfrac", "explained_variance", "lr", "sps",
+        ) + (("lagrange_lambda", "ep_cost_mean") if cfg.constrained else ())  # fmt: skip
+
+    @property
+    def num_updates(self) -> int:
+        return self.config.num_updates
+
+    def collect_rollout(self) -> list[EpisodeStats]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def compute_advantages(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def update(self) -> dict[str, float]:
+        """``ppo_update`` over the rollout's transitions; loss statistics."""
+        tensors, n, _, _ = self.rollout_batch()
+        return ppo_update(self.policy, self.optimizer, tensors, n, self.config, self.torch_gen)
+
+    def train_one_update(self) -> dict[str, float]:
+        """Rollout, (dual update), advantages, PPO update; the diagnostics dict.
+
+        Sets torch's thread count (1 for the rollout, ``torch_threads`` for the update);
+        ``train()`` restores the caller's afterwards.
+        """
+        cfg = self.config
+        self.update_idx += 1
+        lr = cfg.lr
+        if cfg.anneal_lr:
+            lr = cfg.lr * (1.0 - (self.update_idx - 1) / cfg.num_updates)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+        torch.set_num_threads(1)  # small batches: threads only add overhead
+        episodes = self.collect_rollout()
+        torch.set_num_threads(cfg.torch_threads)
+        costs = [e.cost for e in episodes]
+        if cfg.constrained:
+            if costs:
+                self.ep_cost_estimate = float(np.mean(costs))
+            if self.ep_cost_estimate is not None:
+                self.lagrange_lambda = lagrange_update(
+                    self.lagrange_lambda, self.ep_cost_estimate, cfg.cost_limit, cfg.lagrange_lr
+                )
+        self.compute_advantages()
+        stats = self.update()
+        _, _, values, returns = self.rollout_batch()
+
+        diag = {
+            "global_step": self.global_step,
+            "update": self.update_idx,
+            "episodes": self.episodes,
+            "return_mean": _nanmean([e.ret for e in episodes]),
+            "tsr": _nanmean([e.success for e in episodes]),
+            "tokens_mean": _nanmean([e.tokens for e in episodes]),
+            "cost_mean": _nanmean(costs),
+            "ep_len_mean": _nanmean([e.length for e in episodes]),
+            **stats,
+            "explained_variance": explained_variance(values, returns),
+            "lr": lr,
+            "sps": self.global_step / max(time.perf_counter() - self._t0, 1e-9),
+        }
+        if cfg.constrained:
+            diag["lagrange_lambda"] = self.lagrange_lambda
+            est = self.ep_cost_estimate
+            diag["ep_cost_mean"] = math.nan if est is None else est
+        return {k: diag[k] for k in self.diag_keys}
+
+    def train(self) -> OrchestrationPolicy:
+        """Run ``num_updates`` updates (or until the callback returns False); the policy."""
+        threads = torch.get_num_threads()
+        self._t0 = time.perf_counter()
+        try:
+            self.policy.train()
+            for _ in range(self.num_updates - self.update_idx):
+                diag = self.train_one_update()
+                if self.callback is not None and self.callback(diag) is False:
+                    break
+        finally:
+            torch.set_num_threads(threads)
+        self.policy.eval()
+        return self.policy
+
+
+class PPOTrainer(PPOLoop):
     """Owns the env pool, the policy, the optimiser and the Lagrange multiplier.
 
     ``make_env(i)`` builds env ``i`` of the pool. ``history`` (a ``HistorySpec``) says where the
@@ -540,22 +654,7 @@ class PPOTrainer:
         self.policy = policy
         self.optimizer = _adam(policy, cfg)
         self.buf = RolloutBuffer.allocate(cfg.n_steps, cfg.num_envs, self.pool.obs_dim)
-        self.lagrange_lambda = float(cfg.lagrange_init)
-        self.ep_cost_estimate: float | None = None
-        self.global_step = 0
-        self.update_idx = 0
-        self.episodes = 0
-        self._started = False
-        self._t0 = time.perf_counter()
-        self.diag_keys: tuple[str, ...] = (
-            "global_step", "update", "episodes", "return_mean", "tsr", "tokens_mean",
-            "cost_mean", "ep_len_mean", "policy_loss", "value_loss", "entropy", "approx_kl",
-            "clipfrac", "explained_variance", "lr", "sps",
-        ) + (("lagrange_lambda", "ep_cost_mean") if cfg.constrained else ())  # fmt: skip
-
-    @property
-    def num_updates(self) -> int:
-        return self.config.num_updates
+        self._init_loop()
 
     # -- rollout --------------------------------------------------------------------------------
 
@@ -601,77 +700,9 @@ class PPOTrainer:
         buf.advantages[:] = adv
         buf.returns[:] = ret
 
-    # -- update ---------------------------------------------------------------------------------
-
-    def update(self) -> dict[str, float]:
-        """``n_epochs`` passes of shuffled minibatches over the buffer; loss statistics."""
-        return ppo_update(self.policy, self.optimizer, self.buf.t, self.config.batch_size,
-                          self.config, self.torch_gen)
-
-    # -- loop -----------------------------------------------------------------------------------
-
-    def train_one_update(self) -> dict[str, float]:
-        """Rollout, (dual update), advantages, PPO update; the diagnostics dict.
-
-        Sets torch's thread count (1 for the rollout, ``torch_threads`` for the update);
-        ``train()`` restores the caller's afterwards.
-        """
-        cfg = self.config
-        self.update_idx += 1
-        lr = cfg.lr
-        if cfg.anneal_lr:
-            lr = cfg.lr * (1.0 - (self.update_idx - 1) / cfg.num_updates)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-
-        torch.set_num_threads(1)  # batches of num_envs rows: threads only add overhead
-        episodes = self.collect_rollout()
-        torch.set_num_threads(cfg.torch_threads)
-        costs = [e.cost for e in episodes]
-        if cfg.constrained:
-            if costs:
-                self.ep_cost_estimate = float(np.mean(costs))
-            if self.ep_cost_estimate is not None:
-                self.lagrange_lambda = lagrange_update(
-                    self.lagrange_lambda, self.ep_cost_estimate, cfg.cost_limit, cfg.lagrange_lr
-                )
-        self.compute_advantages()
-        stats = self.update()
-
-        diag = {
-            "global_step": self.global_step,
-            "update": self.update_idx,
-            "episodes": self.episodes,
-            "return_mean": _nanmean([e.ret for e in episodes]),
-            "tsr": _nanmean([e.success for e in episodes]),
-            "tokens_mean": _nanmean([e.tokens for e in episodes]),
-            "cost_mean": _nanmean(costs),
-            "ep_len_mean": _nanmean([e.length for e in episodes]),
-            **stats,
-            "explained_variance": explained_variance(self.buf.values, self.buf.returns),
-            "lr": lr,
-            "sps": self.global_step / max(time.perf_counter() - self._t0, 1e-9),
-        }
-        if cfg.constrained:
-            diag["lagrange_lambda"] = self.lagrange_lambda
-            est = self.ep_cost_estimate
-            diag["ep_cost_mean"] = math.nan if est is None else est
-        return {k: diag[k] for k in self.diag_keys}
-
-    def train(self) -> OrchestrationPolicy:
-        """Run ``num_updates`` updates (or until the callback returns False); the policy."""
-        threads = torch.get_num_threads()
-        self._t0 = time.perf_counter()
-        try:
-            self.policy.train()
-            for _ in range(self.num_updates - self.update_idx):
-                diag = self.train_one_update()
-                if self.callback is not None and self.callback(diag) is False:
-                    break
-        finally:
-            torch.set_num_threads(threads)
-        self.policy.eval()
-        return self.policy
+    def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
+        """The buffer's flat tensors, their number, and its values and returns."""
+        return self.buf.t, self.config.batch_size, self.buf.values, self.buf.returns
 
     def close(self) -> None:
         self.pool.close()
