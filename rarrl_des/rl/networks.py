@@ -466,7 +466,8 @@ def masked_log_joint(head: np.ndarray, masks: np.ndarray) -> np.ndarray:
     head = np.asarray(head, dtype=np.float64)
     roles, level = head[:, N_THINK : N_THINK + N_ROLES], head[:, N_THINK + N_ROLES :]
     mr, ml = roles.max(axis=1, keepdims=True), level.max(axis=1, keepdims=True)
-    sums = np.exp(roles - mr).sum(axis=1, keepdims=True) * np.exp(level - ml).sum(axis=1, keepdims=True)
+    sums = (np.exp(roles - mr).sum(axis=1, keepdims=True)
+            * np.exp(level - ml).sum(axis=1, keepdims=True))
     joint = head @ _JOINT_MAP
     joint[:, 1:] -= mr + ml + np.log(sums)
     joint[~np.asarray(masks, dtype=bool)] = -math.inf
