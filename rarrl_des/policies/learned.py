@@ -98,11 +98,12 @@ def run_batched(
     """Run the episodes of ``seeds`` with ``policy`` deciding deterministically (argmax), up
     to ``batch`` worlds side by side; returns each episode's records, in order.
 
-    Each round advances every live world until one of its robots asks for a decision (or it
-    finishes; the next episode then takes its place), then answers all those decisions with
-    one forward (``NumpyActor.decide_batch``). A world is paused only while its request
-    waits, and nothing else of it runs meanwhile, so the records are exactly those of
-    ``World(cfg, seed, [LearnedDecider(policy, ...)] * robots).run()``.
+    Every live world is paused at a decision of one of its robots. A round answers all those
+    decisions with one forward (``NumpyActor.decide_batch``), and each world, right after its
+    answer (while its objects are still in the cache), runs on to its next decision; a world
+    that finishes instead gives its place to the next episode. A world is paused only while
+    its request waits, and nothing else of it runs meanwhile, so the records are exactly
+    those of ``World(cfg, seed, [LearnedDecider(policy, ...)] * robots).run()``.
 
     ``on_error(i, exc)``: called when episode ``i`` raises (it may raise something else);
     the exception is re-raised after it.
@@ -113,8 +114,26 @@ def run_batched(
     if fast is None:
         raise ValueError("run_batched needs a policy with a numpy actor (not a GRU encoder)")
     out: list[list[Any]] = [[] for _ in seeds]
+
+    def advance(i: int, world: Any, pending: list[_PendingDecider]) -> _PendingDecider | None:
+        """Run ``world`` to its next decision (returned) or to its end (records kept)."""
+        step, done = world.env.step, world.done
+        try:
+            # What World.run's env.run(until=done) processes (until ``done`` has been
+            # processed: its callbacks are gone), stopping at requests.
+            while not pending and done.callbacks is not None:
+                step()
+            if len(pending) > 1:  # pragma: no cover - one event wakes one robot
+                raise RuntimeError("two robots asked for a decision in one event")
+        except Exception as exc:
+            _fail(on_error, i, exc)
+        if pending:
+            return pending.pop()
+        out[i] = world.finish_records()
+        return None
+
     next_i = 0
-    live: list[tuple] = []  # (episode index, world, its pending queue, env.step, world.done)
+    live: list[tuple] = []  # (episode index, world, its pending queue, the waiting decider)
     while live or next_i < len(seeds):
         while len(live) < batch and next_i < len(seeds):
             i = next_i
@@ -127,36 +146,25 @@ def run_batched(
                     d.env = world.env
             except Exception as exc:
                 _fail(on_error, i, exc)
-            live.append((i, world, pending, world.env.step, world.done))
-        waiting: list[tuple[int, _PendingDecider]] = []
+            d = advance(i, world, pending)
+            if d is not None:
+                live.append((i, world, pending, d))
+        if not live:
+            continue
+        ctxs = [d.ctx for _, _, _, d in live]
+        obs = np.stack([c.obs() for c in ctxs])
+        masks = np.array([c.feasible for c in ctxs], dtype=bool)
+        actions = fast.decide_batch(obs, masks)
         still = []
-        for item in live:
-            i, world, pending, step, done = item
+        for (i, world, pending, d), a in zip(live, actions, strict=True):
             try:
-                # What World.run's env.run(until=done) processes (until ``done`` has been
-                # processed: its callbacks are gone), stopping at requests.
-                while not pending and done.callbacks is not None:
-                    step()
-                if len(pending) > 1:  # pragma: no cover - one event wakes one robot
-                    raise RuntimeError("two robots asked for a decision in one event")
+                d.answer(a)
             except Exception as exc:
                 _fail(on_error, i, exc)
-            if pending:
-                waiting.append((i, pending.pop()))
-                still.append(item)
-            else:
-                out[i] = world.finish_records()
+            d = advance(i, world, pending)
+            if d is not None:
+                still.append((i, world, pending, d))
         live = still
-        if waiting:
-            ctxs = [d.ctx for _, d in waiting]
-            obs = np.stack([c.obs() for c in ctxs])
-            masks = np.array([c.feasible for c in ctxs], dtype=bool)
-            actions = fast.decide_batch(obs, masks)
-            for (i, d), a in zip(waiting, actions, strict=True):
-                try:
-                    d.answer(a)
-                except Exception as exc:
-                    _fail(on_error, i, exc)
     return out
 
 
