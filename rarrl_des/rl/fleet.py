@@ -512,10 +512,7 @@ class FleetPPOTrainer(PPOLoop):
     def compute_advantages(self) -> None:
         """Per-robot GAE on ``r - lambda * cost`` (constrained) or ``r``, into the batch."""
         cfg, b = self.config, self.batch
-        rewards = b.rewards
-        if cfg.constrained:
-            rewards = rewards - self.lagrange_lambda * b.costs
-        gammas = cfg.gamma ** b.dts.astype(np.float64) if cfg.per_second_discount else cfg.gamma
+        rewards, gammas = self.gae_inputs(b.rewards, b.costs, b.dts)
         adv, ret = fleet_gae(b.robot, rewards, b.values, b.terminated, b.truncated,
                              b.final_values, b.last_values, gammas, cfg.gae_lambda)
         b.advantages[:] = adv

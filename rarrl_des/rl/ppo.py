@@ -536,6 +536,16 @@ class PPOLoop:
     def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
         raise NotImplementedError  # pragma: no cover - abstract
 
+    def gae_inputs(self, rewards: np.ndarray, costs: np.ndarray,
+                   dts: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
+        """The rewards GAE runs on (``r - lambda * cost`` when constrained, else ``r``) and the
+        discount of each step (``gamma ** dt`` with ``per_second_discount``, else ``gamma``)."""
+        cfg = self.config
+        if cfg.constrained:
+            rewards = rewards - self.lagrange_lambda * costs
+        gammas = cfg.gamma ** dts.astype(np.float64) if cfg.per_second_discount else cfg.gamma
+        return rewards, gammas
+
     def update(self) -> dict[str, float]:
         """``ppo_update`` over the rollout's transitions; loss statistics."""
         tensors, n, _, _ = self.rollout_batch()
@@ -689,10 +699,7 @@ class PPOTrainer(PPOLoop):
     def compute_advantages(self) -> None:
         """GAE on ``r - lambda * cost`` (constrained) or ``r``, into the buffer."""
         cfg, buf = self.config, self.buf
-        rewards = buf.rewards
-        if cfg.constrained:
-            rewards = rewards - self.lagrange_lambda * buf.costs
-        gammas = cfg.gamma ** buf.dts.astype(np.float64) if cfg.per_second_discount else cfg.gamma
+        rewards, gammas = self.gae_inputs(buf.rewards, buf.costs, buf.dts)
         adv, ret = compute_gae(
             rewards, buf.values, buf.last_values, buf.terminated, buf.truncated,
             buf.final_values, gammas, cfg.gae_lambda,
