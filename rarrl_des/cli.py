@@ -331,6 +331,27 @@ def report(
     console.print(f"rewrote summary.csv, figures and report.md in {run_dir} (reference: {ref})")
 
 
+def _usage_error_types() -> tuple[tuple[type, ...], tuple[type, ...]]:
+    """The exception classes of a command-line usage error and of an abort.
+
+    Typer 0.29+ carries its own copy of click (``typer.exceptions.TyperException`` is the base
+    of its usage errors); older typer releases use click itself, which is then installed. Only
+    what is importable is used: click is not a dependency of this project.
+    """
+    usage: list[type] = []
+    abort: list[type] = [typer.Abort]
+    with contextlib.suppress(ImportError):
+        from typer.exceptions import TyperException
+
+        usage.append(TyperException)
+    with contextlib.suppress(ImportError):
+        import click
+
+        usage.append(click.exceptions.ClickException)
+        abort.append(click.exceptions.Abort)
+    return tuple(usage), tuple(abort)
+
+
 def main() -> None:
     """Console entry point: one-line errors with exit code 2, tracebacks only with --debug.
 
@@ -379,15 +400,14 @@ def main() -> None:
         sys.exit(code or 0)
     except KeyboardInterrupt:
         interrupted(128 + _STATE["signal"] if "signal" in _STATE else 130)
-    except Exception as e:  # click usage errors and the like
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
+    except Exception as e:  # usage errors (bad option, missing argument, value out of range)
+        usage, abort = _usage_error_types()
+        if isinstance(e, usage) and hasattr(e, "show"):
             if debug:
                 raise
             e.show()
             sys.exit(2)
-        if isinstance(e, click.exceptions.Abort):
+        if isinstance(e, abort):
             interrupted(130)
         raise
     # Without standalone mode typer turns Ctrl-C into exit code 130 and returns the code of
