@@ -140,3 +140,26 @@ def test_error_text_is_printed_verbatim(tmp_path):
                    "conditions: [{name: slow, set: {llm.latency.inflaton: 2}}]\n")
     line = one_line_error(cli("validate", str(bad)))
     assert "conditions[slow].set: llm.latency.inflaton" in line
+
+
+def _cli_without_click(*args: str) -> subprocess.CompletedProcess:
+    """The CLI in a process where ``import click`` fails, as after the README's user install
+    (click is not a dependency; typer 0.29+ carries its own copy)."""
+    code = ("import sys; sys.modules['click'] = None; sys.argv = ['rarrl-des', *sys.argv[1:]]; "
+            "from rarrl_des.cli import main; main()")
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=120)
+
+
+@pytest.mark.parametrize("args", [
+    ("run", SHOCK, "--episodes", "0"),
+    ("run", SHOCK, "--workers", "0"),
+    ("run", SHOCK, "--no-such-option"),
+    ("trace", SHOCK),
+])
+def test_usage_error_without_click_is_exit_2_without_traceback(args):
+    r = _cli_without_click(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and "ModuleNotFoundError" not in r.stderr
+    assert "Error:" in r.stderr and "Usage: rarrl-des" in r.stderr
