@@ -284,10 +284,8 @@ def load(path: Path | str) -> Scenario:
 
 def _train_group(scns: list[Scenario]) -> list[str]:
     """Train (or find cached) every learned policy of these scenarios, in order."""
-    from rarrl_des.experiment import _init_worker
     from rarrl_des.policies.learned import ensure_trained
 
-    _init_worker()
     paths: list[str] = []
     for scn in scns:
         paths += [str(p) for p in ensure_trained(scn).values()]
@@ -338,22 +336,11 @@ def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], No
     say = log or _stderr
     t0 = time.perf_counter()
     advance = progress("training learned policies", len(todo)) if progress else None
-    if workers <= 1 or len(todo) == 1:
-        for g in todo:
-            _train_group(g)
-            if advance:
-                advance(1)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from multiprocessing import get_context
+    from rarrl_des._pool import imap_unordered
 
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)),
-                                 mp_context=get_context("spawn")) as pool:
-            futs = [pool.submit(_train_group, g) for g in todo]
-            for fut in as_completed(futs):
-                fut.result()
-                if advance:
-                    advance(1)
+    for _i, _paths in imap_unordered(_train_group, [(g,) for g in todo], workers):
+        if advance:
+            advance(1)
     say(f"  trained/checked {sum(len(g) for g in todo)} learned policies in "
         f"{time.perf_counter() - t0:.0f} s")
 

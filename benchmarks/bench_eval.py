@@ -65,7 +65,7 @@ from rarrl_des.policies.baselines import NeverDecider  # noqa: E402
 from rarrl_des.policies.learned import LearnedDecider  # noqa: E402
 
 try:  # absent before the numpy and batched paths (to measure the code before them)
-    from rarrl_des.experiment import freeze_import_heap as _freeze_heap_once
+    from rarrl_des._pool import freeze_import_heap as _freeze_heap_once
     from rarrl_des.policies.learned import run_batched
 except ImportError:  # pragma: no cover
     run_batched = None

@@ -44,7 +44,7 @@ from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
 from rarrl_des.sim.world import World  # noqa: E402
 
 try:
-    from rarrl_des.experiment import freeze_import_heap as _freeze_heap_once
+    from rarrl_des._pool import freeze_import_heap as _freeze_heap_once
 except ImportError:  # pragma: no cover - the code before it (to measure it)
     def _freeze_heap_once() -> None:
         pass

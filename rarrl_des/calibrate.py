@@ -25,8 +25,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from rarrl_des._io import atomic_write
 from rarrl_des.errors import DataFileError, UserError
-from rarrl_des.report.tables import atomic_write
 
 if TYPE_CHECKING:
     from rich.console import Console

@@ -93,7 +93,8 @@ def run(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory."""
-    from .experiment import freeze_import_heap, run_scenario
+    from ._pool import freeze_import_heap
+    from .experiment import run_scenario
     from .report.tables import console_table
     from .scenario import load_scenario
 
@@ -228,11 +229,10 @@ def train(
         raise UserError("--cost-limit is required for constrained_ppo (kilo-tokens per episode; "
                         "in `rarrl-des run` it defaults to RARRL's own cost)")
     out = out or Path("runs") / f"train-{scn.name}-{policy}-s{seed}"
-    if out.exists() and not overwrite:
-        raise UserError(f"{out}: already exists (pass --overwrite to replace it)")
-    from .rundir import check_writable
+    from ._io import check_replaceable, check_writable
 
-    check_writable(out)  # before training, not after
+    check_replaceable(out, overwrite, "output folder")  # before training, not after
+    check_writable(out, "output folder")
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)

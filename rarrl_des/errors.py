@@ -21,6 +21,16 @@ class CheckpointError(UserError):
     """A checkpoint that is missing, corrupt, or does not fit the scenario."""
 
 
+class SweepError(UserError):
+    """A sweep file that cannot be loaded, or a sweep folder that cannot be used."""
+
+
+class SweepCellsFailed(UserError):
+    """Some sweep cells raised: the others are stored; ``failures.csv`` says which and why."""
+
+    exit_code = 1
+
+
 class EpisodeError(Exception):
     """An episode raised an unexpected exception (a bug, not a user mistake).
 

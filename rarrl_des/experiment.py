@@ -15,21 +15,17 @@ or Ctrl-C removes the temporary folder (``rundir.py``).
 
 from __future__ import annotations
 
-import gc
 import math
 import os
 import shutil
-import signal
-import threading
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from ._pool import imap_unordered
 from .errors import CheckpointError, EpisodeError, UserError
 from .policies.baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
 from .scenario import Scenario, world_config
@@ -39,6 +35,7 @@ from .sim.rng import episode_seed_key, episode_seed_sequence
 from .sim.world import World
 
 ProgressFn = Callable[[int], None]
+Sink = Callable[[int, list[dict]], None]
 
 #: Most episodes in one job. A job's records are held in memory until they are written (or
 #: returned by a worker), so this bounds a run's memory whatever its size. Results do not
@@ -168,27 +165,6 @@ def run_job(scn: Scenario, job: Job) -> list[dict[str, Any]]:
     return _run_job_serial(scn, job, pcfg, params, cfg, described)
 
 
-_HEAP_FROZEN = False
-
-
-def freeze_import_heap() -> None:
-    """Move what this process holds before its first job (imported modules: pandas, pyarrow,
-    torch, ...) out of the cyclic garbage collector's view, once (``gc.freeze``).
-
-    A long episode (a fleet of hundreds of robots) keeps enough objects alive to trigger
-    full collections, and each full collection would walk that whole import heap again
-    (~0.1 s with torch loaded): a 256-robot fleet spent a third of its time there. What is
-    frozen stays alive, as it would anyway (garbage found now is collected first).
-
-    Process-wide, so only the CLI and the worker processes call it, never the library.
-    """
-    global _HEAP_FROZEN
-    if not _HEAP_FROZEN:
-        _HEAP_FROZEN = True
-        gc.collect()
-        gc.freeze()
-
-
 def _run_job_serial(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], cfg: Any,
                     described: str) -> list[dict[str, Any]]:
     """``run_job``'s episodes one at a time."""
@@ -266,92 +242,18 @@ def _episode_failure(scn: Scenario, job: Job, episode: int, params: str, exc: Ex
             f"episode {episode}: {type(exc).__name__}" + (f": {text}" if text else ""))
 
 
-def _exit_with_parent() -> None:
-    """End this worker as soon as its parent process is gone (killed with -9, say): a pool
-    worker waiting for jobs would otherwise wait forever (it holds its queue's write end)."""
-    import multiprocessing
-
-    parent = multiprocessing.parent_process()
-    if parent is None:  # pragma: no cover
-        return
-
-    def watch() -> None:
-        from multiprocessing.connection import wait
-
-        wait([parent.sentinel])
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-def _init_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    _exit_with_parent()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-    freeze_import_heap()
-
-
-Sink = Callable[[int, list[dict]], None]
-
-
 def _run_jobs(scn: Scenario, jobs: list[Job], workers: int, progress: ProgressFn | None,
               sink: Sink) -> None:
-    """Run jobs serially or in a process pool, handing each job's rows to ``sink(i, rows)``.
+    """Run jobs serially or in the process pool, handing each job's rows to ``sink(i, rows)``.
 
     Jobs may finish in any order; ``i`` is the job's index, so consumers keep job order
     (deterministic results). Only the rows of finished, not yet consumed jobs are in memory.
-    On an error or Ctrl-C the workers are stopped at once (not waited for).
     """
-    if workers <= 1 or len(jobs) <= 1:
-        for i, job in enumerate(jobs):
-            sink(i, run_job(scn, job))
-            if progress:
-                progress(job.episodes)
-        return
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
-                               initializer=_init_worker)
-    try:
-        # Workers are spawned while jobs are submitted, with SIGINT blocked: they inherit
-        # the mask, so a Ctrl-C to the process group never interrupts a worker halfway
-        # through its imports (before its initializer ignores SIGINT). The parent unblocks
-        # right after, and a Ctrl-C that came meanwhile is delivered then, not lost.
-        block = (hasattr(signal, "pthread_sigmask")
-                 and threading.current_thread() is threading.main_thread())
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
-        try:
-            futures = {pool.submit(run_job, scn, job): i for i, job in enumerate(jobs)}
-        finally:
-            if block:
-                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        for fut in as_completed(futures):
-            i = futures.pop(fut)
-            rows = fut.result()
-            del fut
-            sink(i, rows)
-            del rows
-            if progress:
-                progress(jobs[i].episodes)
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel what has not started and terminate the workers (do not wait for their jobs)."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in procs:
-        proc.join(timeout=5)
+    for i, rows in imap_unordered(run_job, [(scn, job) for job in jobs], workers):
+        sink(i, rows)
+        del rows
+        if progress:
+            progress(jobs[i].episodes)
 
 
 def _split_episodes(n: int, parts: int, max_size: int | None = None) -> list[tuple[int, int]]:

@@ -89,9 +89,6 @@ def _opts(name: str, out: Path, quick: bool, log: Callable[[str], None] | None) 
 
 def _run_study(name: str, out: str, quick: bool) -> tuple[str, float]:
     """One study (in a worker process, or inline)."""
-    from .experiment import _init_worker
-
-    _init_worker()
     t0 = time.perf_counter()
     mod = _study_module(name)
     mod.run(_opts(name, Path(out), quick, None))
@@ -201,34 +198,19 @@ def _cpu_seconds() -> float | None:
 
 def _pool_map(fn: Callable[..., Any], args: list[tuple], workers: int,
               on_result: Callable[[Any], None] | None) -> list[Any]:
-    """``fn(*a)`` for each ``a``, ``workers`` at a time in spawned processes (inline for 1)."""
-    results = []
-    if workers <= 1 or len(args) <= 1:
-        for a in args:
-            r = fn(*a)
-            results.append(r)
-            if on_result:
-                on_result(r)
-        return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from multiprocessing import get_context
+    """``fn(*a)`` for each ``a``, ``workers`` at a time in the process pool (inline for 1)."""
+    from ._pool import imap_unordered
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=get_context("spawn")) as pool:
-        futs = [pool.submit(fn, *a) for a in args]
-        try:
-            for fut in as_completed(futs):
-                r = fut.result()
-                results.append(r)
-                if on_result:
-                    on_result(r)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    results = []
+    for _i, r in imap_unordered(fn, args, workers):
+        results.append(r)
+        if on_result:
+            on_result(r)
     return results
 
 
 def _write_index(out: Path, chosen: Sequence[str], quick: bool, times: dict, cache: Path) -> Path:
-    from .report.tables import atomic_write_text
+    from ._io import atomic_write_text
 
     mode = "quick (smoke test: the numbers are not meaningful)" if quick else "full"
     cmd = "python analysis/reproduce_all.py" + (" --quick" if quick else "") + f" --out {out}"

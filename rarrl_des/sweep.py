@@ -38,13 +38,9 @@ import difflib
 import hashlib
 import itertools
 import json
-import os
 import re
 import shutil
-import signal
-import sys
 import traceback
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,7 +50,9 @@ import pandas as pd
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ScenarioError, UserError
+from ._io import atomic_write_path, atomic_write_text
+from ._pool import BACKENDS, TaskFailed, imap_unordered
+from .errors import ScenarioError, SweepCellsFailed, SweepError, UserError
 from .experiment import run_scenario
 from .scenario import Scenario, _set_path, _split_path, _validate, load_scenario, world_config
 
@@ -63,7 +61,6 @@ __all__ = [
     "load_sweep", "run_sweep", "sweep_command",
 ]
 
-BACKENDS = ("serial", "process", "ray")
 #: The metrics plotted against the swept parameters: (column, axis label, scale, heat-map format).
 PLOT_METRICS = (
     ("tsr", "task success rate, TSR (%)", 100.0, "{:.0f}"),
@@ -74,16 +71,6 @@ PLOT_METRICS = (
 _FORMAT = 1  # version of the folder layout and of the cell-id recipe
 
 ProgressFactory = Callable[[str, int], Callable[..., None]]
-
-
-class SweepError(UserError):
-    """A sweep file that cannot be loaded, or a sweep folder that cannot be used."""
-
-
-class SweepCellsFailed(UserError):
-    """Some cells raised: the others are stored; ``failures.csv`` says which and why."""
-
-    exit_code = 1
 
 
 # --- the sweep file ---------------------------------------------------------------------
@@ -371,23 +358,6 @@ _OURS = ("cells", "plots", "sweep.json", "sweep.source.yaml", "sweep.csv", "swee
          "failures.csv", "sweep.md")
 
 
-def _atomic_write_bytes(path: Path, write: Callable[[Path], None]) -> None:
-    """``write(tmp)`` then ``os.replace(tmp, path)``: a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, lambda t: t.write_text(text, encoding="utf-8"))
-
-
 def _fingerprint(cells: list[Cell]) -> str:
     return hashlib.sha256(json.dumps([c.cell_id for c in cells]).encode()).hexdigest()[:16]
 
@@ -446,8 +416,8 @@ class _Store:
             "cells": [{"cell": c.index, "cell_id": c.cell_id, "values": c.values,
                        "seeds": c.seeds_text()} for c in cells],
         }
-        _atomic_text(out / "sweep.source.yaml", sweep.text)
-        _atomic_text(manifest, json.dumps(record, indent=1, default=str) + "\n")
+        atomic_write_text(out / "sweep.source.yaml", sweep.text)
+        atomic_write_text(manifest, json.dumps(record, indent=1, default=str) + "\n")
 
     def wipe(self) -> None:
         for name in _OURS:
@@ -460,7 +430,7 @@ class _Store:
     def write_cell(self, cell_id: str, summary: pd.DataFrame) -> None:
         df = summary.reset_index(drop=True).copy()
         df.insert(0, "cell_id", cell_id)
-        _atomic_write_bytes(self.cell_path(cell_id), lambda t: df.to_parquet(t, index=False))
+        atomic_write_path(self.cell_path(cell_id), lambda t: df.to_parquet(t, index=False))
 
     def read_cell(self, cell_id: str) -> pd.DataFrame:
         return pd.read_parquet(self.cell_path(cell_id))
@@ -491,101 +461,6 @@ def _run_cell(payload: tuple[int, str, Scenario]) -> dict[str, Any]:
         return {"ok": True, "summary": res.summary}
     except Exception as e:  # noqa: BLE001 - reported with the cell; KeyboardInterrupt propagates
         return {"ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
-
-
-def _init_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    torch = sys.modules.get("torch")
-    if torch is not None:  # pragma: no cover
-        torch.set_num_threads(1)
-
-
-def _crash(e: BaseException) -> dict[str, Any]:
-    return {"ok": False, "error": f"{type(e).__name__}: {e}",
-            "traceback": "".join(traceback.format_exception(type(e), e, e.__traceback__))}
-
-
-OnResult = Callable[[tuple[int, str, Scenario], dict[str, Any]], None]
-
-
-def _serial(payloads: list, on_result: OnResult, **_: Any) -> None:
-    for p in payloads:
-        on_result(p, _run_cell(p))
-
-
-def _process(payloads: list, on_result: OnResult, workers: int, **_: Any) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from multiprocessing import get_context
-
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                               initializer=_init_worker)
-    try:
-        futures = {pool.submit(_run_cell, p): p for p in payloads}
-        for fut in as_completed(futures):
-            try:
-                r = fut.result()
-            except Exception as e:  # noqa: BLE001 - a worker died (BrokenProcessPool) and the like
-                r = _crash(e)
-            on_result(futures[fut], r)
-    except BaseException:
-        # Ctrl-C or an error here: stop now, do not wait for the running cells.
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for pr in procs:
-            with contextlib.suppress(Exception):
-                pr.terminate()
-        for pr in procs:
-            with contextlib.suppress(Exception):
-                pr.join(timeout=5)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _ray(payloads: list, on_result: OnResult, workers: int, address: str | None = None,
-         **_: Any) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise UserError("--backend ray needs ray, an optional extra: pip install 'rarrl-des[ray]'") from None
-    import logging
-
-    started = False
-    if not ray.is_initialized():
-        try:
-            if address:  # an existing cluster: its own resources and settings
-                ray.init(address=address, logging_level=logging.WARNING)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                         logging_level=logging.WARNING)
-        except (ConnectionError, RuntimeError, ValueError) as e:
-            where = f"the ray cluster at {address}" if address else "a local ray instance"
-            raise UserError(f"--backend ray: cannot start or join {where}: {e}") from None
-        started = True
-    try:
-        task = ray.remote(num_cpus=1, max_retries=0)(_run_cell)
-        refs = {task.remote(p): p for p in payloads}
-        pending = list(refs)
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                for ref in done:
-                    try:
-                        r = ray.get(ref)
-                    except Exception as e:  # noqa: BLE001 - a worker died, and the like
-                        r = _crash(e)
-                    on_result(refs[ref], r)
-        except BaseException:
-            for ref in pending:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
-            raise
-    finally:
-        if started:
-            ray.shutdown()
-
-
-_RUNNERS = {"serial": _serial, "process": _process, "ray": _ray}
 
 
 # --- the sweep --------------------------------------------------------------------------
@@ -658,7 +533,11 @@ def run_sweep(
 
     if todo:
         payloads = [(c.index, c.cell_id, c.scenario) for c in todo]
-        _RUNNERS[backend](payloads, on_result, workers=workers, address=address)
+        for i, r in imap_unordered(_run_cell, [(p,) for p in payloads], workers,
+                                   backend=backend, address=address, capture_errors=True):
+            if isinstance(r, TaskFailed):  # the worker died (or ray lost it)
+                r = {"ok": False, "error": r.error, "traceback": r.traceback}
+            on_result(payloads[i], r)
 
     frame = _collect(store, cells, sweep.keys)
     fail_rows = [
@@ -668,12 +547,12 @@ def run_sweep(
         for c in cells if c.cell_id in failures
     ]
     if not frame.empty:
-        _atomic_write_bytes(out / "sweep.parquet", lambda t: frame.to_parquet(t, index=False))
-        _atomic_write_bytes(out / "sweep.csv",
+        atomic_write_path(out / "sweep.parquet", lambda t: frame.to_parquet(t, index=False))
+        atomic_write_path(out / "sweep.csv",
                             lambda t: frame.to_csv(t, index=False, lineterminator="\n"))
     if fail_rows:
         fdf = pd.DataFrame(fail_rows)
-        _atomic_write_bytes(out / "failures.csv",
+        atomic_write_path(out / "failures.csv",
                             lambda t: fdf.to_csv(t, index=False, lineterminator="\n"))
     else:
         with contextlib.suppress(FileNotFoundError):
@@ -798,7 +677,7 @@ def _write_report(out: Path, sweep: Sweep, cells: list[Cell], frame: pd.DataFram
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     if figures_:
         lines += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures_] + [""]
-    _atomic_text(out / "sweep.md", "\n".join(lines))
+    atomic_write_text(out / "sweep.md", "\n".join(lines))
 
 
 # --- command line -----------------------------------------------------------------------

@@ -468,7 +468,7 @@ def test_run_directory_under_a_regular_file(tmp_path, monkeypatch, capsys):
     assert time.monotonic() - started < 10  # refused before running anything
     assert afile.read_text() == "not a folder"
     line = one_line(*main_cli(monkeypatch, capsys, "train", SHOCK, "--steps", "10", "--out", out)[::2])
-    assert f"{out}: cannot be written ({afile} is a file, not a folder)" in line
+    assert f"{out}: cannot write the output folder ({afile} is a file, not a folder)" in line
 
 
 @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
@@ -488,17 +488,44 @@ def test_run_directory_in_a_read_only_folder(tmp_path, monkeypatch, capsys):
 def test_existing_run_directory_is_refused_unless_overwrite(tmp_path, monkeypatch, capsys):
     p = scenario_file(tmp_path, merged())
     out = tmp_path / "run"
-    out.mkdir()
+    code, _o, err = main_cli(monkeypatch, capsys, "run", p, "--out", out)
+    assert code == 0, err
     (out / "keep.txt").write_text("old results")
     line = one_line(*main_cli(monkeypatch, capsys, "run", p, "--out", out)[::2])
     assert f"{out}: run directory already exists (pass --overwrite to replace it)" in line
     assert (out / "keep.txt").read_text() == "old results"
     code, _o, err = main_cli(monkeypatch, capsys, "run", p, "--out", out, "--overwrite")
-    assert code == 0, err
+    assert code == 0, err  # a run directory this tool wrote is replaced
     assert not (out / "keep.txt").exists() and (out / "summary.csv").is_file()
     assert not list(tmp_path.glob(".run.*"))
     line = one_line(*main_cli(monkeypatch, capsys, "train", p, "--steps", "10", "--out", out)[::2])
     assert "already exists (pass --overwrite" in line
+
+
+@pytest.mark.parametrize("command", ["run", "train"])
+def test_overwrite_never_deletes_a_folder_this_tool_did_not_write(tmp_path, monkeypatch, capsys,
+                                                                   command):
+    """Issue 14 item 2: ``--overwrite`` on a user's folder (or on ``.``) is refused."""
+    p = scenario_file(tmp_path, merged())
+    mine = tmp_path / "thesis"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("x")
+    extra = ["--steps", "10"] if command == "train" else []
+    line = one_line(*main_cli(monkeypatch, capsys, command, p, "--out", mine, "--overwrite",
+                              *extra)[::2])
+    assert "was not written by rarrl-des" in line
+    assert (mine / "thesis.tex").read_text() == "x"
+    monkeypatch.chdir(tmp_path)
+    line = one_line(*main_cli(monkeypatch, capsys, command, p, "--out", ".", "--overwrite",
+                              *extra)[::2])
+    assert "was not written by rarrl-des" in line
+    assert Path(p).is_file() and (mine / "thesis.tex").is_file()
+    afile = tmp_path / "a_file"
+    afile.write_text("keep")
+    line = one_line(*main_cli(monkeypatch, capsys, command, p, "--out", afile, "--overwrite",
+                              *extra)[::2])
+    assert "is not a folder written by rarrl-des" in line and afile.read_text() == "keep"
+    assert not list(tmp_path.glob(".a_file.*"))
 
 
 def test_a_run_directory_that_appears_during_the_run_is_not_replaced(tmp_path):

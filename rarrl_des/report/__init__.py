@@ -10,8 +10,6 @@ from rarrl_des.report.figures import (
 )
 from rarrl_des.report.markdown import write_report
 from rarrl_des.report.tables import (
-    atomic_write,
-    atomic_write_text,
     console_table,
     format_summary,
     significance_mark,
@@ -20,8 +18,6 @@ from rarrl_des.report.tables import (
 )
 
 __all__ = [
-    "atomic_write",
-    "atomic_write_text",
     "console_table",
     "format_summary",
     "plot_heatmap",

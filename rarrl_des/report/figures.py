@@ -20,7 +20,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from rarrl_des.report.tables import atomic_write, significance_mark
+from rarrl_des._io import atomic_write
+from rarrl_des.report.tables import significance_mark
 
 DPI = 110
 #: Fixed colours for the policies of the paper; other names take the next free tab10 colour.

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from rarrl_des._io import atomic_write_text
 from rarrl_des.report.tables import (
     FLEET_COLUMNS,
     MISSING,
     SHOCK_COLUMNS,
-    atomic_write_text,
     format_p,
     format_summary,
     significance_mark,

@@ -7,50 +7,18 @@ so the markdown report and the CLI show the same thing.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import Any, Literal
 
 import pandas as pd
 
+from rarrl_des._io import atomic_write
+
 MISSING = "—"  # shown for a missing or NaN value
-
-# --------------------------------------------------------------------------------------------
-# Atomic writes (shared by figures and markdown)
-
-
-def atomic_write(
-    path: str | os.PathLike[str], write: Callable[[IO[Any]], Any], *, binary: bool = False
-) -> Path:
-    """Write ``path`` through a temporary file in the same folder, then ``os.replace`` it, so
-    that a reader never sees a half-written file. ``write`` receives the open file."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        if binary:
-            with open(tmp, "xb") as fh:
-                write(fh)
-        else:
-            with open(tmp, "x", encoding="utf-8", newline="") as fh:
-                write(fh)
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return out
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write UTF-8 ``text`` to ``path`` atomically."""
-    return atomic_write(path, lambda fh: fh.write(text))
-
 
 def write_csv(df: pd.DataFrame, path: str | os.PathLike[str], *, index: bool = False) -> Path:
     """Write ``df`` as CSV atomically (e.g. ``summary.csv``)."""

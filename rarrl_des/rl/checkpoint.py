@@ -18,7 +18,6 @@ import os
 import pickle
 import platform
 import re
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from rarrl_des._io import atomic_write_bytes
 from rarrl_des.errors import CheckpointError
 from rarrl_des.rl.actions import ACTION_NAMES, N_ACTIONS
 from rarrl_des.rl.networks import HistorySpec, NetworkConfig, OrchestrationPolicy
@@ -148,19 +148,6 @@ def checkpoint_paths(path: str | os.PathLike) -> tuple[Path, Path]:
     return p / WEIGHTS_NAME, p / SIDECAR_NAME
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_checkpoint(
     path: str | os.PathLike, policy: OrchestrationPolicy, meta: CheckpointMeta
 ) -> tuple[Path, Path]:
@@ -176,8 +163,8 @@ def save_checkpoint(
     torch.save(state, buf)
     data = buf.getvalue()
     meta = meta.model_copy(update={"weights_sha256": hashlib.sha256(data).hexdigest()})
-    _atomic_write(pt, data)
-    _atomic_write(sidecar, (meta.model_dump_json(indent=2) + "\n").encode())
+    atomic_write_bytes(pt, data)
+    atomic_write_bytes(sidecar, (meta.model_dump_json(indent=2) + "\n").encode())
     return pt, sidecar
 
 

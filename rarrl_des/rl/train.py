@@ -13,7 +13,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 
 import pandas as pd
 
+from .._io import commit_dir, stage_dir
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .ppo import PPOConfig, PPOTrainer
@@ -130,8 +130,7 @@ def train_policy(
     finally:
         trainer.close()
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    tmp = stage_dir(out_dir, overwrite=True, what="training folder")
     try:
         meta = CheckpointMeta.for_policy(
             policy, obs_features=list(feature_names), policy_kind=spec.kind,
@@ -147,13 +146,10 @@ def train_policy(
                        "environment steps", "training TSR (%)", yscale=100.0,
                        title=f"{spec.kind} ({spec.variant}) on {scn.name}")
         (tmp / "train_spec.json").write_text(json.dumps(dict(spec.__dict__, cost_limit_used=limit)))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out_dir / "policy.pt"
+    return commit_dir(tmp, out_dir, "train", overwrite=True) / "policy.pt"
 
 
 def final_cost(checkpoint: Path) -> float:
