@@ -110,7 +110,7 @@ def run(opts: C.StudyOpts) -> Path:
         ensure_trained(tr)
         ckpt[tr.policies[0].label] = str(checkpoint_for(tr.policies[0], tr).resolve())
 
-    base_policies = [p.model_dump(mode="json") for p in w["A"].policies if p.kind not in C.LEARNED]
+    base_policies = [p.model_dump(mode="json") for p in w["A"].policies if not p.is_learned]
     learned = [{"kind": "ppo", "name": lab + suffix, "checkpoint": ckpt[lab], "deterministic": not suffix}
                for suffix in ("", C.SAMPLED) for lab in RARRL]
     runs, res = [], {}

@@ -40,9 +40,10 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # ``python analysis/x.py``: make ``analysis.*`` importable
     sys.path.insert(0, str(REPO))
 
+from rarrl_des._io import atomic_write_text  # noqa: E402
 from rarrl_des.experiment import Results, run_scenario  # noqa: E402
-from rarrl_des.report.tables import atomic_write_text, to_markdown, write_csv  # noqa: E402
-from rarrl_des.scenario import Scenario, load_scenario, scenario_from_dict  # noqa: E402
+from rarrl_des.report.tables import to_markdown, write_csv  # noqa: E402
+from rarrl_des.scenario import LEARNED_KINDS, Scenario, load_scenario, scenario_from_dict  # noqa: E402
 
 SCENARIOS = REPO / "scenarios"
 
@@ -56,7 +57,7 @@ PAPER_NAMES: dict[str, str] = {
     "constrained_ppo": "Constrained PPO",
 }
 
-LEARNED = ("ppo", "constrained_ppo")
+LEARNED = LEARNED_KINDS
 
 #: Label suffix of a learned policy evaluated by sampling its actions (``deterministic:
 #: false``) instead of taking the mode of its action distribution (the default, "greedy").
@@ -171,7 +172,7 @@ def scenario_paths(opts: StudyOpts, defaults: Sequence[Path]) -> list[Path]:
 
 
 def learned_indices(scn: Scenario) -> list[int]:
-    return [i for i, p in enumerate(scn.policies) if p.kind in LEARNED]
+    return [i for i, p in enumerate(scn.policies) if p.is_learned]
 
 
 def sizing_overrides(scn: Scenario, opts: StudyOpts) -> list[str]:
@@ -207,12 +208,12 @@ def apply_overrides(scn: Scenario, overrides: Sequence[str]) -> Scenario:
     """``--set`` items applied to an already loaded (possibly modified) scenario."""
     if not overrides:
         return scn
-    from rarrl_des.scenario import _set_path, parse_override
+    from rarrl_des.scenario import parse_override, set_path
 
     def fn(d: dict) -> None:
         for item in overrides:
             key, value = parse_override(item)
-            _set_path(d, key, value, where=f"{scn.source or '<scenario>'}: --set")
+            set_path(d, key, value, where=f"{scn.source or '<scenario>'}: --set")
 
     return modify(scn, fn)
 
@@ -308,7 +309,7 @@ def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
     seen: set[str] = set()
     for scn in scns:
         for p in scn.policies:
-            if p.kind not in LEARNED or p.checkpoint:
+            if not p.is_learned or p.checkpoint:
                 continue
             spec = spec_for(p, scn)
             path = str(cached_checkpoint(scn, spec))
@@ -357,7 +358,7 @@ def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Res
     reproducible: the jobs then run in a fixed order in this process.
     """
     workers = opts.workers
-    if any(p.kind in LEARNED and not p.deterministic for p in scn.policies):
+    if any(p.is_learned and not p.deterministic for p in scn.policies):
         import torch
 
         from rarrl_des.policies.learned import ensure_trained, make_learned_decider
@@ -367,7 +368,7 @@ def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Res
         # (by an earlier run) would not, so the sampled decisions would depend on history.
         ensure_trained(scn)
         for p in scn.policies:
-            if p.kind in LEARNED:
+            if p.is_learned:
                 make_learned_decider(p, scn)
         torch.manual_seed(SAMPLING_SEED + scn.evaluation.base_seed)
         workers = 1
@@ -388,7 +389,7 @@ def seeds_text(scn: Scenario) -> str:
         parts.append(f"tuning of {', '.join(tunable)} on validation seeds {ev.base_seed}.."
                      f"{ev.base_seed + ev.validation_seeds - 1} x {ev.validation_episodes} episodes "
                      f"(split `validation`)")
-    learned = [p for p in scn.policies if p.kind in LEARNED]
+    learned = [p for p in scn.policies if p.is_learned]
     trained = sorted({(p.train_seed, p.train_steps) for p in learned if not p.checkpoint})
     if trained:
         parts.append("training on split `train`: " + "; ".join(
@@ -413,7 +414,7 @@ def seeds_record(scn: Scenario) -> dict[str, Any]:
                        "episodes": ev.validation_episodes},
         "train": {p.label: {"train_seed": p.train_seed, "train_steps": p.train_steps,
                             "checkpoint": p.checkpoint}
-                  for p in scn.policies if p.kind in LEARNED},
+                  for p in scn.policies if p.is_learned},
     }
 
 

@@ -185,9 +185,9 @@ def train_mixture(scn, levels: list[float], log=None) -> Path:
     from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
     from rarrl_des.rl.fleet import FleetPPOTrainer
     from rarrl_des.rl.train import cache_root, ppo_config, spec_for
-    from rarrl_des.scenario import world_config
+    from rarrl_des.scenario import condition_scenarios, world_config
 
-    nominal = scn.condition_scenarios()[0][1]
+    nominal = condition_scenarios(scn)[0][1]
     spec = spec_for(scn.policies[0], scn)
     base = world_config(nominal)
     ref = base.observation.latency_ref_s

@@ -35,9 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     for ts in range(args.train_seeds):
         scn = load_scenario(args.scenario, [
             f"policies[{i}].train_seed={ts}" for i, p in
-            enumerate(load_scenario(args.scenario).policies) if p.kind in ("ppo", "constrained_ppo")
+            enumerate(load_scenario(args.scenario).policies) if p.is_learned
         ] + [f"policies[{i}].train_steps={args.steps}" for i, p in
-             enumerate(load_scenario(args.scenario).policies) if p.kind in ("ppo", "constrained_ppo")])
+             enumerate(load_scenario(args.scenario).policies) if p.is_learned])
         res = run_scenario(scn, episodes=args.episodes)
         s = res.summary.copy()
         s["train_seed"] = ts

@@ -110,7 +110,7 @@ def run(
                                progress=bars, overwrite=overwrite, command=_command_line())
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
-        learned = any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies)
+        learned = any(p.is_learned for p in scn.policies)
         _STATE["interrupted"] = (f"interrupted: nothing was written ({kept}; the run's temporary "
                                  "folder was removed)" + ("; policies trained before the "
                                  "interrupt stay in the cache" if learned else ""))
@@ -127,10 +127,10 @@ def validate(
     set_: SetOpt = None,
 ) -> None:
     """Check a scenario file (schema, ranges, referenced files) without running it."""
-    from .scenario import load_scenario, world_config
+    from .scenario import condition_scenarios, load_scenario, world_config
 
     scn = load_scenario(scenario, set_ or ())
-    for _name, cs in scn.condition_scenarios():
+    for _name, cs in condition_scenarios(scn):
         for p in cs.policies:
             world_config(cs, variant=getattr(p, "variant", "full"))
     conds = [c.name for c in scn.conditions] or ["default"]
@@ -211,10 +211,10 @@ def train(
 ) -> None:
     """Train an orchestration policy (RARRL) with PPO through the step-level adapter."""
     from .rl.train import TrainSpec, train_policy
-    from .scenario import load_scenario
+    from .scenario import LEARNED_KINDS, load_scenario
 
     variants = ("no_budget", "no_history", "planner_only", "verifier_only", "fixed_level")
-    if policy in ("ppo", "constrained_ppo"):
+    if policy in LEARNED_KINDS:
         kind, variant = policy, "full"
     elif policy in variants:
         kind, variant = "ppo", policy

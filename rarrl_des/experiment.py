@@ -28,7 +28,7 @@ import pandas as pd
 from ._pool import imap_unordered
 from .errors import CheckpointError, EpisodeError, UserError
 from .policies.baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
-from .scenario import Scenario, world_config
+from .scenario import Scenario, condition_scenarios, world_config
 from .sim.reasoning import ACTION_NAMES
 from .sim.records import EpisodeRecord
 from .sim.rng import episode_seed_key, episode_seed_sequence
@@ -143,7 +143,7 @@ _WORKER_CACHE: dict[str, Any] = {}
 def _condition_map(scn: Scenario) -> dict[str, Scenario]:
     cached = _WORKER_CACHE.get("conds")
     if cached is None or cached[0] is not scn:
-        cached = _WORKER_CACHE["conds"] = (scn, dict(scn.condition_scenarios()))
+        cached = _WORKER_CACHE["conds"] = (scn, dict(condition_scenarios(scn)))
     return cached[1]
 
 
@@ -195,7 +195,7 @@ EVAL_BATCH = 64
 
 def _batched_eval(pcfg: Any) -> bool:
     """Whether a job of this policy runs batched: deterministic learned policies."""
-    return pcfg.kind in ("ppo", "constrained_ppo") and bool(getattr(pcfg, "deterministic", False))
+    return pcfg.is_learned and bool(getattr(pcfg, "deterministic", False))
 
 
 def _run_job_batched(scn: Scenario, job: Job, pcfg: Any, params: dict[str, Any], cfg: Any,
@@ -348,7 +348,7 @@ def _summary_frame(path: Path) -> pd.DataFrame:
 
 def plan(scn: Scenario) -> tuple[list[tuple[str, Any, list[dict]]], list[str]]:
     """The policies with their candidate parameters, and the condition names of a run."""
-    conds = [name for name, _ in scn.condition_scenarios()]
+    conds = [name for name, _ in condition_scenarios(scn)]
     tuning = [(p.label, p, tunable_grid(p)) for p in scn.policies]
     return tuning, conds
 
@@ -401,7 +401,7 @@ def _check_checkpoints(scn: Scenario) -> None:
     from .policies.learned import make_learned_decider
 
     for i, p in enumerate(scn.policies):
-        if p.kind in ("ppo", "constrained_ppo") and p.checkpoint:
+        if p.is_learned and p.checkpoint:
             try:
                 make_learned_decider(p, scn)
             except CheckpointError as e:
@@ -419,12 +419,12 @@ def _run_scenario(scn: Scenario, tmp: Path | None, *, seeds: int | None, episode
     nominal = conds[0]
     # Build every world once before running anything: what only the models can check (a
     # latency trace, a p95 beyond any lognormal) fails now, not in the middle of the run.
-    for _name, cs in scn.condition_scenarios():
+    for _name, cs in condition_scenarios(scn):
         for p in cs.policies:
             world_config(cs, variant=getattr(p, "variant", "full"))
 
     # 0. Learned policies: load their checkpoints, or train them once (cached).
-    if any(p.kind in ("ppo", "constrained_ppo") for p in scn.policies):
+    if any(p.is_learned for p in scn.policies):
         from .policies.learned import ensure_trained
 
         _check_checkpoints(scn)
@@ -502,7 +502,7 @@ def trace_episode(
 
     Tunable policies use ``params`` if given, else their first candidate.
     """
-    conds = dict(scn.condition_scenarios())
+    conds = dict(condition_scenarios(scn))
     cond_name = condition or next(iter(conds))
     if cond_name not in conds:
         from .errors import UserError

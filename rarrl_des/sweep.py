@@ -54,7 +54,16 @@ from ._io import atomic_write_path, atomic_write_text
 from ._pool import BACKENDS, TaskFailed, imap_unordered
 from .errors import ScenarioError, SweepCellsFailed, SweepError, UserError
 from .experiment import run_scenario
-from .scenario import Scenario, _set_path, _split_path, _validate, load_scenario, world_config
+from .scenario import (
+    Scenario,
+    condition_scenarios,
+    get_path,
+    load_scenario,
+    set_path,
+    split_path,
+    validate_scenario,
+    world_config,
+)
 
 __all__ = [
     "BACKENDS", "Cell", "Sweep", "SweepCellsFailed", "SweepError", "SweepSpec",
@@ -152,16 +161,6 @@ def _format_spec_error(err: dict) -> str:
 
 def _shown(values: dict[str, Any]) -> str:
     return ", ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in values.items())
-
-
-def _get_path(d: Any, key: str) -> Any:
-    cur = d
-    for p in _split_path(key):
-        try:
-            cur = cur[p]
-        except (KeyError, IndexError, TypeError):
-            return None
-    return cur
 
 
 def _column_value(v: Any) -> Any:
@@ -262,13 +261,13 @@ class Sweep:
             d = copy.deepcopy(base)
             try:
                 for k, v in values.items():
-                    _set_path(d, k, copy.deepcopy(v), where=f"{self.path}: {self.kind}")
+                    set_path(d, k, copy.deepcopy(v), where=f"{self.path}: {self.kind}")
                 if episodes is not None:
                     d["evaluation"]["episodes"] = episodes
                 if seeds is not None:
                     d["evaluation"]["seeds"] = seeds
                 d["evaluation"]["workers"] = 1  # cells are the unit of parallelism
-                scn = _validate(d, source)
+                scn = validate_scenario(d, source)
             except ScenarioError as e:
                 msg = str(e)
                 if msg.startswith(f"{self.path}: "):  # a bad key: already names the sweep file
@@ -279,7 +278,7 @@ class Sweep:
             except UserError as e:
                 raise SweepError(f"{where}: {_strip_source(str(e), source)}") from None
             dump = scn.model_dump(mode="json")
-            columns = {k: _column_value(_get_path(dump, k)) for k in keys}
+            columns = {k: _column_value(get_path(dump, k)) for k in keys}
             out.append(Cell(i, dict(values), columns, scn, cell_id_of(scn)))
         return out
 
@@ -294,7 +293,7 @@ def _strip_source(msg: str, source: Path | None) -> str:
 def _check_world(scn: Scenario) -> None:
     """What ``rarrl-des validate`` checks beyond the schema: every condition builds a world."""
     variants = sorted({getattr(p, "variant", "full") for p in scn.policies})
-    for _name, cs in scn.condition_scenarios():
+    for _name, cs in condition_scenarios(scn):
         for v in variants:
             world_config(cs, variant=v)
 
@@ -326,7 +325,7 @@ def load_sweep(path: str | Path) -> Sweep:
         raise SweepError(f"{p}: {_format_spec_error(errs[0])}{more}") from None
     for k in spec.keys():
         try:
-            _split_path(k)
+            split_path(k)
         except ScenarioError:
             raise SweepError(f"{p}: {spec.kind}: {k!r} is not a key path "
                              "(expected e.g. llm.latency.inflation or budget.shocks[0].fraction)") from None
@@ -341,8 +340,8 @@ def load_sweep(path: str | Path) -> Sweep:
         d = base.model_dump(mode="json")
         try:
             for k, v in spec.set_.items():
-                _set_path(d, k, v, where=f"{p}: set")
-            base = _validate(d, base.source)
+                set_path(d, k, v, where=f"{p}: set")
+            base = validate_scenario(d, base.source)
         except ScenarioError as e:
             msg = str(e)
             raise SweepError(msg if msg.startswith(f"{p}: ")

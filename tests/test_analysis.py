@@ -20,6 +20,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from analysis import common as C  # noqa: E402
+from rarrl_des.scenario import condition_scenarios  # noqa: E402
 
 SCN = REPO / "scenarios"
 
@@ -166,7 +167,7 @@ def test_budget_shock_sham_condition(tmp_path):
     from analysis import budget_shock
 
     (scn,) = budget_shock.plan(C.StudyOpts(out=tmp_path))
-    conds = dict(scn.condition_scenarios())
+    conds = dict(condition_scenarios(scn))
     assert list(conds) == ["no_shock", "shock", budget_shock.SHAM]
     assert [s.fraction for s in conds[budget_shock.SHAM].budget.shocks] == [0.0]
     assert conds[budget_shock.SHAM].budget.shocks[0].window_s == conds["shock"].budget.shocks[0].window_s
@@ -178,7 +179,7 @@ def test_latency_conditions(tmp_path):
 
     scns = L.plan(C.StudyOpts(out=tmp_path, extra={"cv": [1, 2.5]}))
     var = scns[0]
-    conds = dict(var.condition_scenarios())
+    conds = dict(condition_scenarios(var))
     assert list(conds) == ["cv_x1", "cv_x2.5"]
     assert conds["cv_x2.5"].llm.latency.cv_scale == 2.5 and conds["cv_x2.5"].robot.cv_scale == 2.5
     assert all(s.policies[-1].kind == "ppo" for s in scns)
@@ -195,7 +196,7 @@ def test_ceiling_cells(tmp_path):
     assert scn.task.difficulty.high == pytest.approx(2 * base.task.difficulty.high)
     assert scn.reasoning.eta_planner == scn.reasoning.eta_verifier == 0.5
     assert sorted(p.label for p in scn.policies) == ["always", "heuristic", "never", "ppo", "ppo_sampled"]
-    assert dict(scn.condition_scenarios())[ceiling.UNLIMITED].budget.tokens >= 1e9
+    assert dict(condition_scenarios(scn))[ceiling.UNLIMITED].budget.tokens >= 1e9
 
 
 def test_ablation_variants(tmp_path):

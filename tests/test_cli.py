@@ -68,7 +68,7 @@ def tiny_training() -> list[str]:
     """``--set``s that train the scenario's learned policies for a few steps only."""
     out = []
     for i, p in enumerate(load_scenario(SHOCK).policies):
-        if p.kind in ("ppo", "constrained_ppo"):
+        if p.is_learned:
             out += ["--set", f"policies[{i}].train_steps=2048"]
     return out
 

@@ -21,7 +21,8 @@ import pytest
 import yaml
 from pydantic import BaseModel
 
-from rarrl_des import scenario as S
+from rarrl_des.scenario import condition_scenarios, scenario_from_dict, world_config
+from rarrl_des.scenario import schema as S
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -222,7 +223,7 @@ def test_scenarios_md_tables_match_the_schema() -> None:
     for name, rows in tables.items():
         model = getattr(S, name, None)
         assert isinstance(model, type) and issubclass(model, BaseModel), \
-            f"defaults:{name} in docs/scenarios.md is not a model of rarrl_des.scenario"
+            f"defaults:{name} in docs/scenarios.md is not a model of rarrl_des.scenario.schema"
         expected = {n: _field_default(model, n) for n in _own_fields(model, set(tables))}
         errors += _check_table(name, rows, expected)
     assert not errors, "docs/scenarios.md is out of date:\n" + "\n".join(errors)
@@ -300,7 +301,7 @@ def tiny_run():
     """A few episodes of every kind of group: tuned, untuned, with and without a shock, a fleet."""
     from rarrl_des.experiment import run_scenario
 
-    scn = S.scenario_from_dict({
+    scn = scenario_from_dict({
         "name": "docs_check",
         "task": {"kind": "delivery", "horizon": 10},
         "budget": {"tokens": 3000},
@@ -345,9 +346,9 @@ def test_annotated_example_is_a_valid_scenario() -> None:
     text = _read("scenarios.md")
     m = re.search(r"<!--\s*example\s*-->\s*```yaml\n(.*?)```", text, re.S)
     assert m, "docs/scenarios.md has no <!-- example --> yaml block"
-    scn = S.scenario_from_dict(yaml.safe_load(m.group(1)))
-    for _name, cond in scn.condition_scenarios():
-        S.world_config(cond)
+    scn = scenario_from_dict(yaml.safe_load(m.group(1)))
+    for _name, cond in condition_scenarios(scn):
+        world_config(cond)
 
 
 def _slug(heading: str) -> str:

@@ -29,12 +29,12 @@ from hypothesis import strategies as st
 
 from rarrl_des.errors import UserError
 from rarrl_des.experiment import run_scenario
-from rarrl_des.scenario import load_scenario, world_config
+from rarrl_des.scenario import LEARNED_KINDS, condition_scenarios, load_scenario, world_config
 
 VERBOSE = os.environ.get("RARRL_FUZZ_VERBOSE") == "1"
 CASE_SECONDS = 30  # one case may take this long, no more (a hang fails the test)
 BASELINE_POLICIES = yaml.safe_load(BASELINES.split("=", 1)[1])
-LEARNED = ("ppo", "constrained_ppo")
+LEARNED = LEARNED_KINDS
 
 
 def _with_baselines(d: dict) -> dict:
@@ -160,7 +160,7 @@ RUN_LIMITS = ["evaluation.seeds=1", "evaluation.episodes=2", "evaluation.validat
 
 def check_invariants(scn, res) -> None:
     e = res.episodes
-    conds = dict(scn.condition_scenarios())
+    conds = dict(condition_scenarios(scn))
     assert len(e) == 2 * len(scn.policies) * len(conds) * scn.fleet.robots
     for cond, g in e.groupby("condition"):
         assert (g["steps"] <= conds[cond].task.horizon).all()
@@ -189,7 +189,7 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
             path.write_text(yaml.safe_dump(data, sort_keys=False))
             try:
                 scn = load_scenario(path)
-                for _name, cs in scn.condition_scenarios():
+                for _name, cs in condition_scenarios(scn):
                     for p in cs.policies:
                         world_config(cs, variant=getattr(p, "variant", "full"))
                 limits = list(RUN_LIMITS)

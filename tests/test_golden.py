@@ -25,13 +25,13 @@ import pytest
 from conftest import SCENARIOS
 
 from rarrl_des.experiment import run_scenario
-from rarrl_des.scenario import load_scenario, scenario_from_dict
+from rarrl_des.scenario import LEARNED_KINDS, load_scenario, scenario_from_dict
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 REGEN = os.environ.get("RARRL_DES_REGEN_GOLDEN") == "1"
 SHIPPED = sorted(SCENARIOS.glob("*.yaml")) + sorted((SCENARIOS / "studies").glob("*.yaml"))
 SIZE = {"seeds": 1, "episodes": 30, "validation_seeds": 1, "validation_episodes": 20}
-LEARNED = ("ppo", "constrained_ppo")
+LEARNED = LEARNED_KINDS
 
 
 def _small(path: Path, keep_learned: bool = False, train_steps: int = 6144):
@@ -106,7 +106,7 @@ def test_learned_policies_match_golden_on_the_cpu_that_wrote_them(tmp_path, monk
     for stem in ("runtime_delivery", "budget_shock"):
         scn = _small(SCENARIOS / f"{stem}.yaml", keep_learned=True)
         res = run_scenario(scn)
-        learned = [p for p in scn.policies if p.kind in LEARNED]
+        learned = [p for p in scn.policies if p.is_learned]
         out["scenarios"][stem] = {
             "weights": {p.label: _state_hash(cached_checkpoint(scn, spec_for(p, scn)))
                         for p in learned},

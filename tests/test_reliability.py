@@ -323,8 +323,9 @@ def save_fitting_checkpoint(scn, folder: Path):
     from rarrl_des.rl.env import make_env
     from rarrl_des.rl.networks import OrchestrationPolicy
     from rarrl_des.rl.ppo import env_history_spec
+    from rarrl_des.scenario import condition_scenarios
 
-    env = make_env(scn.condition_scenarios()[0][1])
+    env = make_env(condition_scenarios(scn)[0][1])
     try:
         torch.manual_seed(0)
         policy = OrchestrationPolicy(env.observation_space.shape[0], history=env_history_spec(env),
@@ -863,4 +864,4 @@ def test_the_package_never_evaluates_or_unpickles_untrusted_input():
                 if "weights_only=True" not in m.group(1):
                     hits.append(f"{path.relative_to(ROOT)}:{n}: torch.load without weights_only=True")
     assert not hits, "\n".join(hits)
-    assert "yaml.safe_load" in (ROOT / "rarrl_des" / "scenario.py").read_text()
+    assert "yaml.safe_load" in (ROOT / "rarrl_des" / "scenario" / "load.py").read_text()

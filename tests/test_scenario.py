@@ -9,7 +9,7 @@ import yaml
 from conftest import SCENARIOS
 
 from rarrl_des.errors import ScenarioError
-from rarrl_des.scenario import load_scenario, world_config
+from rarrl_des.scenario import condition_scenarios, load_scenario, world_config
 
 SHIPPED = sorted(SCENARIOS.glob("*.yaml"))
 BASE = {"task": {"kind": "delivery"}, "policies": [{"kind": "never"}]}
@@ -24,7 +24,7 @@ def write(tmp_path: Path, data, name: str = "s.yaml") -> Path:
 def error_of(path: Path, overrides=()) -> str:
     with pytest.raises(ScenarioError) as e:
         sc = load_scenario(path, overrides)
-        for _name, cs in sc.condition_scenarios():
+        for _name, cs in condition_scenarios(sc):
             world_config(cs)
     msg = str(e.value)
     assert "\n" not in msg, msg
@@ -46,7 +46,7 @@ def merged(**sections):
 def test_every_shipped_scenario_validates_and_builds(path):
     scn = load_scenario(path)
     assert scn.policies and scn.source == path.resolve()
-    for _name, cs in scn.condition_scenarios():
+    for _name, cs in condition_scenarios(scn):
         for p in cs.policies:
             cfg = world_config(cs, variant=getattr(p, "variant", "full"))
             assert cfg.horizon >= 1 and cfg.task_kind == scn.task.kind
@@ -158,8 +158,77 @@ def test_bad_condition_override_names_the_file_and_condition(tmp_path):
 
 def test_conditions_override_the_base():
     scn = load_scenario(SCENARIOS / "budget_shock.yaml")
-    conds = dict(scn.condition_scenarios())
+    conds = dict(condition_scenarios(scn))
     assert list(conds) == ["no_shock", "shock"]
     assert conds["no_shock"].budget.shocks == []
     assert [(s.fraction, s.window_s) for s in conds["shock"].budget.shocks] == [(0.5, (2.0, 6.0))]
     assert world_config(conds["shock"]).shocks[0].window_s == (2.0, 6.0)
+
+
+# --- the package: one owner per concept -------------------------------------------------
+
+
+def test_the_override_language_is_public_and_round_trips():
+    from rarrl_des.scenario import get_path, set_path, split_path
+
+    assert split_path("budget.shocks[1].window_s[0]") == ["budget", "shocks", 1, "window_s", 0]
+    d = load_scenario(SCENARIOS / "budget_shock.yaml").model_dump(mode="json")
+    set_path(d, "policies[0].name", "first")
+    assert get_path(d, "policies[0].name") == "first"
+    assert get_path(d, "policies[99].name") is None and get_path(d, "nokey.x") is None
+    with pytest.raises(ScenarioError, match="bad override path"):
+        split_path("task..x")
+
+
+def test_is_learned_is_true_exactly_for_the_learned_kinds():
+    from rarrl_des.scenario import LEARNED_KINDS, scenario_from_dict
+
+    kinds = ["never", "always", "fixed", "heuristic", "ppo", "constrained_ppo"]
+    scn = scenario_from_dict({"task": {"kind": "delivery"},
+                              "policies": [{"kind": k} for k in kinds]})
+    assert [p.kind for p in scn.policies if p.is_learned] == list(LEARNED_KINDS)
+    assert LEARNED_KINDS == ("ppo", "constrained_ppo")
+
+
+def test_defaults_the_simulation_defines_are_taken_from_it():
+    """A default is written once: the schema's defaults equal the sim's."""
+    from rarrl_des.scenario import schema as S
+    from rarrl_des.sim.endpoint import EndpointFaults
+    from rarrl_des.sim.latency import PAPER_MEAN_S
+    from rarrl_des.sim.world import ObservationSpec, RewardParams, ShockSpec
+
+    assert S.RewardCfg().params() == RewardParams()
+    obs = S.ObservationCfg()
+    assert ObservationSpec(**obs.model_dump()) == ObservationSpec()
+    assert ShockSpec(S.ShockCfg().fraction, S.ShockCfg().window_s) == ShockSpec()
+    f, ef = S.FaultsCfg(), EndpointFaults()
+    assert (f.max_retries, f.backoff_base_s, f.backoff_factor, f.max_backoff_s, f.jitter) == (
+        ef.max_retries, ef.base_s, ef.factor, ef.max_backoff_s, ef.jitter)
+    # Without mean_s, the p95 check compares with the latency models' own default mean.
+    with pytest.raises(ValueError, match=f"must be above mean_s \\({PAPER_MEAN_S}\\)"):
+        S.LatencyCfg(p95_s=PAPER_MEAN_S)
+
+
+def test_the_scenario_package_imports_only_downward():
+    """Inside ``rarrl_des.scenario`` each module imports only the ones listed before it, and
+    the package imports nothing above ``sim``, ``errors`` and ``traces``."""
+    import ast
+
+    import rarrl_des.scenario as pkg
+
+    order = ["fields", "task_schema", "schema", "overrides", "messages", "load", "build"]
+    allowed_outside = {"sim", "errors", "traces"}
+    folder = Path(pkg.__file__).parent
+    assert sorted(p.stem for p in folder.glob("*.py")) == sorted(order + ["__init__"])
+    for i, name in enumerate(order):
+        tree = ast.parse((folder / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                target = (node.module or "").split(".")[0]
+                if node.level == 1:
+                    assert target in order[:i], f"scenario/{name}.py imports .{target}"
+                else:
+                    assert target in allowed_outside, f"scenario/{name}.py imports ..{target}"
+            elif isinstance(node, (ast.Import, ast.ImportFrom)) and not getattr(node, "level", 0):
+                mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module]
+                assert not any(m.startswith("rarrl_des") for m in mods), (name, mods)

@@ -207,7 +207,7 @@ def ensure_trained(scn: Any, progress_factory: Any = None) -> dict[str, Path]:
     from ..rl.train import cached_checkpoint, final_cost, spec_for, train_policy
 
     out: dict[str, Path] = {}
-    learned = [p for p in scn.policies if p.kind in ("ppo", "constrained_ppo")]
+    learned = [p for p in scn.policies if p.is_learned]
     learned.sort(key=lambda p: p.kind != "ppo")  # RARRL first: it sets C_max
     rarrl_cost: dict[str, float] = {}
     for p in learned:

@@ -21,6 +21,7 @@ from typing import Any
 import pandas as pd
 
 from .._io import commit_dir, stage_dir
+from ..scenario import condition_scenarios
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .ppo import PPOConfig, PPOTrainer
@@ -72,7 +73,7 @@ def spec_for(pcfg: Any, scn: Any) -> TrainSpec:
 
 def cached_checkpoint(scn: Any, spec: TrainSpec) -> Path:
     """Path of the cached checkpoint for ``spec`` on ``scn``'s nominal world."""
-    nominal = scn.condition_scenarios()[0][1]
+    nominal = condition_scenarios(scn)[0][1]
     name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
     return cache_root() / "checkpoints" / name / "policy.pt"
 
@@ -102,7 +103,7 @@ def train_policy(
     """
     from ..report.figures import plot_lines
 
-    nominal = scn.condition_scenarios()[0][1]
+    nominal = condition_scenarios(scn)[0][1]
     limit = cost_limit if cost_limit is not None else (spec.cost_limit or 0.0)
     cfg = ppo_config(spec, cost_limit=limit, **ppo_overrides)
     rows: list[dict[str, float]] = []
@@ -164,6 +165,6 @@ def load_policy(path: Path, scn: Any, variant: str = "full", include_latency: bo
     """Load a checkpoint and check that it fits the scenario's observation and actions."""
     from ..scenario import world_config  # (any fleet size: the features are per robot)
 
-    names = world_config(scn.condition_scenarios()[0][1], variant=variant,
+    names = world_config(condition_scenarios(scn)[0][1], variant=variant,
                          include_latency=include_latency).feature_names()
     return load_checkpoint(path, expected_obs_dim=len(names), expected_obs_features=names)

@@ -1,0 +1,113 @@
+"""Building the simulation's ``WorldConfig`` from a validated scenario.
+
+The sim's constructors check what the schema cannot (a p95/mean beyond any lognormal, a
+``cv_scale`` of 0, an empty token table): their ``ValueError`` becomes a ``ScenarioError``
+naming the file and the block.
+"""
+
+from __future__ import annotations
+
+from ..errors import DataFileError, ScenarioError
+from ..sim.endpoint import EndpointFaults, LLMEndpoint
+from ..sim.latency import LatencyModel, make_latency_model
+from ..sim.robot import ActionDurations
+from ..sim.tokens import TokenCostModel, TokenModel, UnitCostModel
+from ..sim.world import ObservationSpec, ShockSpec, WorldConfig
+from ..traces import load_latency_samples
+from .schema import FaultsCfg, Scenario
+
+__all__ = ["world_config"]
+
+
+def world_config(scn: Scenario, variant: str = "full",
+                 include_latency: bool | None = None) -> WorldConfig:
+    """The simulation's ``WorldConfig`` for ``scn`` (``variant``: an ablation's switches).
+
+    ``include_latency`` overrides ``observation.include_latency``. A parameter combination
+    the simulation refuses is reported as a ``ScenarioError``.
+    """
+    try:
+        return _world_config(scn, variant, include_latency)
+    except ValueError as e:
+        raise ScenarioError(f"{_where(scn)}: {e}") from None
+
+
+def _where(scn: Scenario) -> str:
+    return str(scn.source) if scn.source else "<scenario>"
+
+
+def _world_config(scn: Scenario, variant: str, include_latency: bool | None) -> WorldConfig:
+    latency, tokens = _latency_model(scn), _token_model(scn)
+    faults = _faults(scn.llm.faults) if scn.llm.faults is not None else None
+    concurrency, discipline = scn.llm.concurrency, scn.llm.discipline
+
+    def make_endpoint(env, streams):
+        return LLMEndpoint(env, latency, tokens, streams.llm_latency, streams.llm_tokens,
+                           concurrency=concurrency, discipline=discipline, faults=faults,
+                           fault_stream=streams.faults)
+
+    obs = scn.observation
+    durations = ActionDurations(
+        {k: (v.mean_s, v.cv) for k, v in scn.robot.durations.items()},
+        inflation=scn.robot.inflation, cv_scale=scn.robot.cv_scale,
+    )
+    return WorldConfig(
+        task_kind=scn.task.kind,
+        task_params=scn.task.task_params(),
+        horizon=scn.task.horizon,
+        deadline_s=scn.task.deadline_s,
+        difficulty=(scn.task.difficulty.low, scn.task.difficulty.high),
+        durations=durations,
+        reasoning=scn.reasoning.params(),
+        reward=scn.reward.params(),
+        budget_tokens=scn.budget.token_range(),
+        shocks=tuple(ShockSpec(s.fraction, tuple(s.window_s)) for s in scn.budget.shocks),
+        make_endpoint=make_endpoint,
+        allowed_actions=scn.allowed_actions(variant),
+        observation=ObservationSpec(
+            history_k=obs.history_k,
+            include_budget=obs.include_budget and variant != "no_budget",
+            include_history=obs.include_history and variant != "no_history",
+            include_latency=obs.include_latency if include_latency is None else include_latency,
+            latency_ref_s=obs.latency_ref_s,
+        ),
+        robots=scn.fleet.robots,
+        priority_by_robot=scn.fleet.priority_by_robot,
+    )
+
+
+def _latency_model(scn: Scenario) -> LatencyModel:
+    lat = scn.llm.latency
+    samples = None
+    if lat.dist == "empirical":
+        try:
+            samples = load_latency_samples(scn.resolve_path(lat.path), column=lat.column)
+        except DataFileError as e:  # name the scenario file and the field too
+            raise DataFileError(f"{_where(scn)}: llm.latency.path: {e}") from None
+    try:
+        return make_latency_model(
+            lat.dist, mean_s=lat.mean_s, p95_s=lat.p95_s, std_s=lat.std_s, samples=samples,
+            inflation=lat.inflation, cv_scale=lat.cv_scale,
+            heavy_tail=lat.heavy_tail.model_dump() if lat.heavy_tail else None,
+            token_linear=lat.token_linear.model_dump(exclude_none=True) if lat.token_linear else None,
+        )
+    except ValueError as e:
+        raise ScenarioError(f"{_where(scn)}: llm.latency: {e}") from None
+
+
+def _token_model(scn: Scenario) -> TokenCostModel:
+    tok = scn.llm.tokens
+    try:
+        if tok.model == "tokens":
+            return TokenModel(tok.prompt_tokens, tok.mean_total_at_512, tok.completion_cv)
+        return UnitCostModel(tok.unit_ranges, tok.tokens_per_unit)
+    except ValueError as e:
+        raise ScenarioError(f"{_where(scn)}: llm.tokens: {e}") from None
+
+
+def _faults(f: FaultsCfg) -> EndpointFaults:
+    return EndpointFaults(
+        timeout_s=f.timeout_s, p_transient=f.p_transient, rpm=f.rpm, tpm=f.tpm,
+        max_retries=f.max_retries, base_s=f.backoff_base_s, factor=f.backoff_factor,
+        max_backoff_s=f.max_backoff_s, jitter=f.jitter, outages=[tuple(w) for w in f.outages],
+    )

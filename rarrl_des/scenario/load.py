@@ -1,0 +1,114 @@
+"""Loading scenarios: a YAML file or a mapping -> a validated :class:`Scenario`.
+
+Every mistake is a :class:`ScenarioError` whose one-line message names the file and the field.
+``--set`` overrides and a scenario's ``conditions`` are applied to the dict form and validated
+again, so an override can never produce a scenario the schema would refuse.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from ..errors import ScenarioError
+from .messages import validation_message
+from .overrides import parse_override, set_path
+from .schema import Scenario
+
+__all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "scenario_from_dict",
+           "validate_scenario"]
+
+#: Most values a scenario may hold once YAML aliases are expanded (a guard against alias
+#: bombs: a few lines of anchors can stand for billions of values).
+MAX_VALUES = 100_000
+
+
+def validate_scenario(data: Any, source: Path | None = None, context: str = "") -> Scenario:
+    """Validate a scenario's dict form; ``source`` (the file, resolved) is kept on the result.
+
+    ``context`` (e.g. ``"after --set"``) is put before the field in an error message.
+    """
+    where = str(source) if source else "<scenario>"
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where}: a scenario must be a YAML mapping, got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data, context={"source": source})
+    except ValidationError as e:
+        raise ScenarioError(f"{where}: {validation_message(e.errors(), context)}") from None
+
+
+def scenario_from_dict(data: dict, source: str | Path | None = None) -> Scenario:
+    """Validate a scenario given as a mapping (for tests and programmatic use)."""
+    return validate_scenario(data, Path(source).resolve() if source else None)
+
+
+def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, validate and apply ``--set`` overrides to a scenario file."""
+    p = Path(path)
+    if not p.exists():
+        raise ScenarioError(f"{p}: no such scenario file")
+    if p.is_dir():
+        raise ScenarioError(f"{p}: is a directory, not a scenario file")
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{p}: cannot read: {e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or "invalid YAML"
+        raise ScenarioError(f"{p}: not valid YAML{line}: {problem}") from None
+    _check_size(data, p)
+    source = p.resolve()
+    scn = validate_scenario(data, source)
+    if overrides:
+        d = scn.model_dump(mode="json")
+        for item in overrides:
+            try:
+                key, value = parse_override(item)
+            except ScenarioError as e:
+                raise ScenarioError(f"{source}: {e}") from None
+            set_path(d, key, value, where=f"{source}: --set")
+        scn = validate_scenario(d, source, context="after --set")
+    return scn
+
+
+def condition_scenarios(scn: Scenario) -> list[tuple[str, Scenario]]:
+    """``(name, scenario)`` for each condition of ``scn`` (the base alone if there are none).
+
+    Each condition's ``set`` is applied to the base and the result validated again.
+    """
+    if not scn.conditions:
+        return [("default", scn)]
+    base = scn.model_dump(mode="json")
+    base["conditions"] = []
+    out = []
+    for c in scn.conditions:
+        d = copy.deepcopy(base)
+        for key, value in c.set.items():
+            set_path(d, key, value, where=f"{scn.source or '<scenario>'}: conditions[{c.name}].set")
+        out.append((c.name, validate_scenario(d, scn.source, context=f"condition {c.name!r}")))
+    return out
+
+
+def _check_size(data: Any, p: Path) -> None:
+    count = 0
+    stack = [data]
+    while stack:
+        x = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ScenarioError(f"{p}: more than {MAX_VALUES:,} values once YAML aliases are "
+                                "expanded; not a scenario")
+        if isinstance(x, dict):
+            stack.extend(x.keys())
+            stack.extend(x.values())
+        elif isinstance(x, list):
+            stack.extend(x)

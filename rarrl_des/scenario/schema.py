@@ -1,0 +1,408 @@
+"""The pydantic schema of a scenario: one model per section of the YAML file.
+
+Unknown keys are refused, ranges are checked. Defaults that the simulation also defines are
+read from the simulation (task classes, ``RewardParams``, ``ObservationSpec``, ...), so each
+is written once. The root model is :class:`Scenario`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import yaml
+from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
+
+from ..sim.endpoint import EndpointFaults, LLMEndpoint
+from ..sim.latency import PAPER_MEAN_S, make_latency_model
+from ..sim.reasoning import (
+    ACT,
+    ACTION_NAMES,
+    N_ACTIONS,
+    PAPER_PRESET,
+    ReasoningParams,
+    action_index,
+)
+from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
+from ..sim.tokens import TokenModel, UnitCostModel
+from ..sim.world import ObservationSpec, RewardParams, ShockSpec, WorldConfig
+from .fields import NonNeg, Pos, PosInt, Prob, Strict, range_pair, sim_default
+from .task_schema import (
+    DecompositionCfg,
+    DeliveryCfg,
+    DifficultyCfg,
+    InspectionCfg,
+    NavigationCfg,
+    StructuredNavigationCfg,
+    TaskBase,
+    TaskCfg,
+)
+
+__all__ = [
+    "LEARNED_KINDS", "POLICY_MODELS", "AlwaysCfg", "BudgetCfg", "ConditionCfg", "DecompositionCfg",
+    "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
+    "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
+    "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
+    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StructuredNavigationCfg", "TaskBase",
+    "TaskCfg", "TokenLinearCfg", "TokensCfg",
+]
+
+# --- robot, reasoning -------------------------------------------------------------------
+
+
+class DurationCfg(Strict):
+    mean_s: NonNeg
+    cv: NonNeg = 0.3
+
+
+class RobotCfg(Strict):
+    """Executor action durations (lognormal per kind) and the execution-latency knobs."""
+
+    durations: dict[Literal[ACTION_KINDS], DurationCfg] = {  # type: ignore[valid-type]
+        k: DurationCfg(mean_s=m, cv=c) for k, (m, c) in DEFAULT_DURATIONS.items()
+    }
+    inflation: Pos = sim_default(ActionDurations, "inflation")
+    cv_scale: NonNeg = sim_default(ActionDurations, "cv_scale")
+
+
+_RP = ReasoningParams()
+
+
+class ReasoningCfg(Strict):
+    """Reasoning strength: ``alpha = eta_role * g(level) * u(s)``."""
+
+    eta_planner: Prob = _RP.eta_planner
+    eta_verifier: Prob = _RP.eta_verifier
+    g1: Prob = _RP.g1
+    g2: Prob = _RP.g2
+    plan_horizon: PosInt = _RP.plan_horizon
+    uncertainty_blend: Prob = _RP.uncertainty_blend
+    actions: Literal["all", "paper"] = "all"
+
+    def params(self) -> ReasoningParams:
+        return ReasoningParams(**self.model_dump(exclude={"actions"}))
+
+
+# --- LLM endpoint -----------------------------------------------------------------------
+
+
+class HeavyTailCfg(Strict):
+    p: Prob
+    scale: Annotated[float, Field(ge=1.0)]
+
+
+class TokenLinearCfg(Strict):
+    tpot_s: NonNeg
+    mean_completion_tokens: Pos | None = None
+
+
+class LatencyCfg(Strict):
+    """Service-time model of one LLM call (see docs/scenarios.md)."""
+
+    dist: Literal["lognormal", "gamma", "weibull", "empirical", "exponential"] = "lognormal"
+    mean_s: Pos | None = None
+    p95_s: Pos | None = None
+    std_s: Pos | None = None
+    path: str | None = None
+    column: str | None = None
+    inflation: Pos = sim_default(make_latency_model, "inflation")
+    cv_scale: NonNeg = sim_default(make_latency_model, "cv_scale")
+    heavy_tail: HeavyTailCfg | None = None
+    token_linear: TokenLinearCfg | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> LatencyCfg:
+        # Without mean_s the latency models use the paper's mean.
+        mean = self.mean_s or PAPER_MEAN_S
+        if self.p95_s is not None and self.std_s is not None:
+            raise ValueError("give p95_s or std_s, not both")
+        if self.p95_s is not None and self.p95_s <= mean:
+            raise ValueError(f"p95_s ({self.p95_s}) must be above mean_s ({mean})")
+        if self.dist == "empirical" and not self.path:
+            raise ValueError("dist 'empirical' needs a 'path' to a latency trace")
+        if self.dist != "empirical" and (self.path or self.column):
+            raise ValueError("'path' and 'column' are only for dist 'empirical'")
+        if self.dist == "exponential" and (self.p95_s or self.std_s):
+            raise ValueError("dist 'exponential' takes no p95_s or std_s")
+        return self
+
+
+class TokensCfg(Strict):
+    """Tokens per call: real token counts, or the abstract tasks' cost units."""
+
+    model: Literal["tokens", "units"] = "tokens"
+    prompt_tokens: dict[str, Annotated[int, Field(ge=0)]] = TokenModel().prompt_tokens
+    mean_total_at_512: Pos = sim_default(TokenModel, "mean_total_at_512")
+    completion_cv: Pos = sim_default(TokenModel, "completion_cv")
+    unit_ranges: dict[int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
+    tokens_per_unit: Pos = sim_default(UnitCostModel, "tokens_per_unit")
+
+
+_EF = EndpointFaults()
+
+
+class FaultsCfg(Strict):
+    """Real endpoint behaviour: timeouts, transient errors, rate limits, outages."""
+
+    timeout_s: Pos | None = _EF.timeout_s
+    p_transient: Prob = _EF.p_transient
+    rpm: Pos | None = _EF.rpm
+    tpm: Pos | None = _EF.tpm
+    max_retries: Annotated[int, Field(ge=0, le=100)] = _EF.max_retries
+    backoff_base_s: NonNeg = _EF.base_s
+    backoff_factor: Annotated[float, Field(ge=1.0)] = _EF.factor
+    max_backoff_s: NonNeg = _EF.max_backoff_s
+    jitter: Literal["none", "full", "equal"] = _EF.jitter  # type: ignore[assignment]
+    outages: list[tuple[NonNeg, NonNeg]] = list(_EF.outages)
+
+    @field_validator("outages")
+    @classmethod
+    def _outages(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        for lo, hi in v:
+            if not lo < hi:
+                raise ValueError(f"outage window ({lo}, {hi}): start must be before end")
+        return v
+
+
+class LLMCfg(Strict):
+    concurrency: PosInt = sim_default(LLMEndpoint, "concurrency")
+    discipline: Literal["fifo", "priority"] = sim_default(LLMEndpoint, "discipline")
+    latency: LatencyCfg = LatencyCfg()
+    tokens: TokensCfg = TokensCfg()
+    faults: FaultsCfg | None = None
+
+
+# --- budget, reward, observation --------------------------------------------------------
+
+_SHOCK = ShockSpec()
+
+
+class ShockCfg(Strict):
+    fraction: Prob = _SHOCK.fraction
+    window_s: tuple[NonNeg, NonNeg] = _SHOCK.window_s
+
+    @field_validator("window_s")
+    @classmethod
+    def _window(cls, v: tuple[float, float]) -> tuple[float, float]:
+        return range_pair(v, "shock window")
+
+
+class BudgetCfg(Strict):
+    """Per-episode token budget (a number, or [low, high] drawn per episode) and shocks."""
+
+    tokens: Pos | tuple[Pos, Pos] = 6000.0
+    shocks: list[ShockCfg] = []
+
+    @field_validator("tokens")
+    @classmethod
+    def _tokens(cls, v: Any) -> Any:
+        if isinstance(v, tuple):
+            return range_pair(v, "budget tokens")
+        return v
+
+    def token_range(self) -> tuple[float, float]:
+        t = self.tokens
+        return (float(t), float(t)) if not isinstance(t, tuple) else t
+
+
+_RW = RewardParams()
+
+
+class RewardCfg(Strict):
+    """``r = success*[done] - lam*dt/t_ref_s - mu*[failed] - lam_tokens*tokens/budget``."""
+
+    success: float = _RW.success
+    lam: NonNeg = _RW.lam
+    mu: NonNeg = _RW.mu
+    t_ref_s: Pos = _RW.t_ref_s
+    lam_tokens: NonNeg = _RW.lam_tokens
+    per_second_discount: bool = False
+
+    def params(self) -> RewardParams:
+        return RewardParams(**self.model_dump(exclude={"per_second_discount"}))
+
+
+_OBS = ObservationSpec()
+
+
+class ObservationCfg(Strict):
+    history_k: Annotated[int, Field(ge=1, le=1000)] = _OBS.history_k
+    include_budget: bool = _OBS.include_budget
+    include_history: bool = _OBS.include_history
+    include_latency: bool = _OBS.include_latency
+    #: Fixed reference that normalises the latency features (a slower provider shows up).
+    latency_ref_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
+
+
+# --- policies, conditions, evaluation ---------------------------------------------------
+
+ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
+
+
+class _PolicyBase(Strict):
+    name: str | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind  # type: ignore[attr-defined]
+
+    @property
+    def is_learned(self) -> bool:
+        """A trained policy (PPO or constrained PPO), not a fixed rule."""
+        return False
+
+
+class NeverCfg(_PolicyBase):
+    kind: Literal["never"]
+
+
+class AlwaysCfg(_PolicyBase):
+    kind: Literal["always"]
+    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
+
+
+class FixedCfg(_PolicyBase):
+    """Think every k steps; a list of k is tuned on validation seeds."""
+
+    kind: Literal["fixed"]
+    k: PosInt | list[PosInt] = [3, 5]
+    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
+
+
+class HeuristicCfg(_PolicyBase):
+    """Think when the uncertainty proxy >= threshold; a list is tuned on validation seeds."""
+
+    kind: Literal["heuristic"]
+    threshold: NonNeg | list[NonNeg] = [0.2, 0.4, 0.6, 0.8]
+    repeat_weight: NonNeg = 0.5
+    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
+
+
+Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
+#: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
+LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
+
+
+class LearnedCfg(_PolicyBase):
+    """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
+
+    kind: Literal[LEARNED_KINDS]  # type: ignore[valid-type]
+    variant: Variant = "full"
+    checkpoint: str | None = None
+    train_steps: PosInt = 60_000
+    train_seed: int = 0
+    cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
+    history_encoder: Literal["pool", "gru", "flat"] = "pool"
+    update_dtype: Literal["float32", "bfloat16"] = "float32"
+    deterministic: bool = True
+
+    @property
+    def is_learned(self) -> bool:
+        return True
+
+
+POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, LearnedCfg)
+PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]
+
+
+class ConditionCfg(Strict):
+    """A named variant of the scenario: dotted-path overrides applied to the base."""
+
+    name: str
+    set: dict[str, Any] = {}
+
+
+class EvaluationCfg(Strict):
+    seeds: PosInt = 5
+    episodes: PosInt = 200
+    validation_seeds: PosInt = 2
+    validation_episodes: PosInt = 100
+    base_seed: Annotated[int, Field(ge=0)] = 0
+    reference: str | None = None  # policy for paired t-tests (default: the first policy)
+    workers: PosInt = 1
+
+
+class FleetCfg(Strict):
+    robots: Annotated[int, Field(ge=1, le=1000)] = sim_default(WorldConfig, "robots")
+    priority_by_robot: bool = sim_default(WorldConfig, "priority_by_robot")
+
+
+class Scenario(Strict):
+    """One study: a world, the policies to compare, conditions, and how to evaluate.
+
+    Validate with ``Scenario.model_validate(data, context={"source": path})`` (or
+    :func:`rarrl_des.scenario.validate_scenario`) so that relative paths resolve against the
+    scenario file's folder.
+    """
+
+    name: str = "scenario"
+    description: str = ""
+    task: TaskCfg
+    robot: RobotCfg = RobotCfg()
+    reasoning: ReasoningCfg = ReasoningCfg()
+    llm: LLMCfg = LLMCfg()
+    budget: BudgetCfg = BudgetCfg()
+    reward: RewardCfg = RewardCfg()
+    observation: ObservationCfg = ObservationCfg()
+    fleet: FleetCfg = FleetCfg()
+    policies: list[PolicyCfg] = Field(min_length=1)
+    conditions: list[ConditionCfg] = []
+    evaluation: EvaluationCfg = EvaluationCfg()
+
+    _source: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _names(self, info: ValidationInfo) -> Scenario:
+        labels = [p.label for p in self.policies]
+        dup = sorted({n for n in labels if labels.count(n) > 1})
+        if dup:
+            raise ValueError(f"duplicate policy names {dup}: give each a distinct 'name'")
+        conds = [c.name for c in self.conditions]
+        dupc = sorted({n for n in conds if conds.count(n) > 1})
+        if dupc:
+            raise ValueError(f"duplicate condition names {dupc}")
+        if self.evaluation.reference is not None and self.evaluation.reference not in labels:
+            raise ValueError(f"evaluation.reference {self.evaluation.reference!r} is not one of the policies {labels}")
+        if info.context:
+            self._source = info.context.get("source")
+        return self
+
+    # -- derived -----------------------------------------------------------------------
+
+    @property
+    def source(self) -> Path | None:
+        """The scenario file (resolved), or None for a scenario built in code."""
+        return self._source
+
+    @property
+    def base_dir(self) -> Path:
+        return self._source.parent if self._source else Path.cwd()
+
+    def resolve_path(self, p: str) -> Path:
+        """A path from the scenario, relative to the scenario file's folder."""
+        q = Path(p).expanduser()
+        return q if q.is_absolute() else (self.base_dir / q)
+
+    @property
+    def reference_policy(self) -> str:
+        return self.evaluation.reference or self.policies[0].label
+
+    def allowed_actions(self, variant: str = "full") -> tuple[int, ...]:
+        allowed = set(PAPER_PRESET if self.reasoning.actions == "paper" else range(N_ACTIONS))
+        if variant == "planner_only":
+            allowed &= {ACT, action_index(0, 1), action_index(0, 2)}
+        elif variant == "verifier_only":
+            allowed &= {ACT, action_index(1, 1), action_index(1, 2)}
+        elif variant == "fixed_level":
+            allowed &= {ACT} | {action_index(r, 2) for r in range(3)}
+        return tuple(sorted(allowed))
+
+    def world_hash(self) -> str:
+        """Hash of everything that defines the world (not policies or evaluation)."""
+        d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation"})
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
