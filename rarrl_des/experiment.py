@@ -29,7 +29,7 @@ from ._pool import imap_unordered
 from .errors import CheckpointError, EpisodeError, UserError
 from .policies.baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
 from .scenario import Scenario, world_config
-from .sim.reasoning import ACTION_NAMES
+from .sim.actions import ACTION_NAMES
 from .sim.records import EpisodeRecord
 from .sim.rng import episode_seed_key, episode_seed_sequence
 from .sim.world import World

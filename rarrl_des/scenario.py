@@ -29,7 +29,8 @@ from pydantic import (
 )
 
 from .errors import DataFileError, ScenarioError
-from .sim.reasoning import ACT, ACTION_NAMES, N_ACTIONS, PAPER_PRESET, ReasoningParams, action_index
+from .sim.actions import ACT, ACTION_NAMES, N_ACTIONS, PAPER_PRESET, action_index
+from .sim.reasoning import ReasoningParams
 from .sim.robot import ACTION_KINDS, DEFAULT_DURATIONS
 from .sim.tasks import TASKS
 
@@ -757,11 +758,11 @@ def world_config(scn: Scenario, variant: str = "full", include_latency: bool | N
 
 
 def _world_config(scn: Scenario, variant: str, include_latency: bool | None):
+    from .sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
     from .sim.endpoint import EndpointFaults, LLMEndpoint
     from .sim.latency import make_latency_model
     from .sim.robot import ActionDurations
     from .sim.tokens import TokenModel, UnitCostModel
-    from .sim.world import ObservationSpec, RewardParams, ShockSpec, WorldConfig
 
     lat = scn.llm.latency
     samples = None

@@ -14,8 +14,8 @@ from typing import Any
 import pytest
 
 from rarrl_des.scenario import scenario_from_dict, world_config
+from rarrl_des.sim.actions import ACT
 from rarrl_des.sim.endpoint import LLMEndpoint
-from rarrl_des.sim.reasoning import ACT
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"

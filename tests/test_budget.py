@@ -9,8 +9,8 @@ import pytest
 from conftest import SURE_NAVIGATION, ScriptedDecider, tiny_config
 
 from rarrl_des.scenario import scenario_from_dict, world_config
+from rarrl_des.sim.actions import ACT, FULL_REASONING, action_index
 from rarrl_des.sim.budget import Budget
-from rarrl_des.sim.reasoning import ACT, FULL_REASONING, action_index
 from rarrl_des.sim.rng import episode_seed_sequence
 from rarrl_des.sim.world import World
 

@@ -107,17 +107,29 @@ def test_numpy_and_batched_decisions_are_the_torch_ones(robots, encoder):
 
 
 def test_numpy_actor_follows_parameter_updates_and_defers_near_ties():
-    policy = OrchestrationPolicy(44, history=(19, 5, 5))
+    policy = OrchestrationPolicy(44, history=(19, 5, 5)).eval()
+    obs = np.random.default_rng(0).random((16, 44)).astype(np.float32)
     a = policy.fast_actor()
-    assert policy.fast_actor() is a
+    assert policy.fast_actor() is a  # eval mode, weights unchanged: reused
     with torch.no_grad():
-        policy.actor[0].weight.mul_(2.0)
+        policy.actor[0].weight.mul_(-3.0)
+        policy.policy_head.bias[1] += 5.0  # THINK far ahead
+    feasible = [True] * 7
+    now = [policy.predict(o, np.ones(7, bool)) for o in obs]
+    assert [a.decide(o, feasible) for o in obs] != now  # the old copy is stale
+    policy.weights_changed()  # an in-place edit outside a trainer says so
     assert policy.fast_actor() is not a
     a = policy.fast_actor()
+    assert [a.decide(o, feasible) for o in obs] == now
+    # load_state_dict and training mode (an optimiser step at any time) need no word
+    policy.load_state_dict(policy.state_dict())
+    assert policy.fast_actor() is not a
+    policy.train()
+    assert policy.fast_actor() is not policy.fast_actor()
+    policy.eval()
+    a = policy.fast_actor()
     a.tolerance = float("inf")  # every decision is a "near-tie": torch decides
-    obs = np.random.default_rng(0).random(44).astype(np.float32)
-    feasible = [True] * 7
-    assert a.decide(obs, feasible) == policy.predict(obs, np.ones(7, bool))
+    assert a.decide(obs[0], feasible) == policy.predict(obs[0], np.ones(7, bool))
     assert a.fallbacks == 1
 
 

@@ -10,7 +10,8 @@ import pytest
 from conftest import RandomDecider, ScriptedDecider
 
 from rarrl_des.scenario import scenario_from_dict, world_config
-from rarrl_des.sim.reasoning import FULL_REASONING, Guidance
+from rarrl_des.sim.actions import FULL_REASONING
+from rarrl_des.sim.reasoning import Guidance
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams, episode_seed_sequence
 from rarrl_des.sim.tasks import TASKS
 from rarrl_des.sim.tasks.delivery import DELIVERING, INSPECTING, PICKING, SEARCH

@@ -7,7 +7,7 @@ import pytest
 from conftest import SURE_DELIVERY, SURE_NAVIGATION, RandomDecider, ScriptedDecider, tiny_config
 
 from rarrl_des.scenario import scenario_from_dict, world_config
-from rarrl_des.sim.reasoning import ACT, FULL_REASONING, action_index
+from rarrl_des.sim.actions import ACT, FULL_REASONING, action_index
 from rarrl_des.sim.tasks import TASKS
 from rarrl_des.sim.world import World
 

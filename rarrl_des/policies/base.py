@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from ..sim.world import DecisionContext
+from ..sim.agent import DecisionContext
 
 
 class Decider(Protocol):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..sim.reasoning import ACT, FULL_REASONING
-from ..sim.world import DecisionContext
+from ..sim.actions import ACT, FULL_REASONING
+from ..sim.agent import DecisionContext
 
 
 @dataclass

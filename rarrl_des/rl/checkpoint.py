@@ -28,8 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from rarrl_des._io import atomic_write_bytes
 from rarrl_des.errors import CheckpointError
-from rarrl_des.rl.actions import ACTION_NAMES, N_ACTIONS
 from rarrl_des.rl.networks import HistorySpec, NetworkConfig, OrchestrationPolicy
+from rarrl_des.sim.actions import ACTION_NAMES, N_ACTIONS
 
 #: Version of the checkpoint layout; bump when the sidecar or state_dict layout changes.
 FORMAT_VERSION = 1

@@ -1,31 +1,27 @@
 """The step-level adapter (DESIGN.md 3.8): one robot's decisions as a ``gymnasium.Env``.
 
-The world runs its decision loop (3.1) unchanged. The robot's decider is an
-``_ExternalDecider``: its ``decide`` stores the context, queues itself as a pending request and
-returns a ``simpy.Event``; the robot process then sleeps on that event. ``reset`` builds a fresh
-``World`` and advances SimPy until the first request; ``step(a)`` succeeds the pending event
-with ``a`` and advances SimPy until the next request or the end of the episode. So one
-``step`` is exactly one decision step of the world, and its reward is that step's reward
-(``r = success*[done] - lam*dt/t_ref - mu*[failed] (- lam_tok*tokens/B)``, 3.7): everything
-that happens between two decision points belongs to the decision that caused it.
+The world runs its decision loop (3.1) unchanged, driven by ``sim.driver.WorldDriver``: the
+robot's decider is an ``ExternalDecider``, so each decision pauses the world right after the
+SimPy step that asked for it. ``reset`` builds a fresh world and advances it to the first
+request; ``step(a)`` answers the pending request with ``a`` and advances to the next request
+or the end of the episode. So one ``step`` is exactly one decision step of the world, and its
+reward is that step's reward (``r = success*[done] - lam*dt/t_ref - mu*[failed]
+(- lam_tok*tokens/B)``, 3.7): everything that happens between two decision points belongs to
+the decision that caused it. With one robot nothing else is due at a decision instant, so an
+episode played through the adapter is the episode ``World.run`` plays with the same answers.
 
 Observation: ``WorldConfig.feature_names()``, all in [0, 1] (``Box(0, 1)``); the history pairs
-sit at ``history_slice()``. Action: ``Discrete(7)`` (``sim.reasoning`` encoding, 0 = ACT).
+sit at ``history_slice()``. Action: ``Discrete(7)`` (``sim.actions`` encoding, 0 = ACT).
 ``info["action_mask"]`` / ``action_masks()`` give the feasibility of the *next* decision
 (a THINK whose worst-case token cost exceeds the remaining budget, or one the variant
 disallows, is masked; ACT never is). An infeasible action passed to ``step`` is not an error:
-the world downgrades it to ACT (counted in ``info["episode"]["downgraded"]``).
+the world downgrades it to ACT (counted in ``info["episode"]["downgraded"]``). ``cost`` is in
+kilo-tokens (``COST_UNIT_TOKENS``).
 
 Seeding: each episode's ``SeedSequence`` is ``SeedSequence([split_id, draw])`` with ``draw``
 taken from the env's ``np_random`` (gymnasium seeding), so ``reset(seed=s)`` is reproducible;
 ``reset(options={"episode_seed": ss})`` replays exactly the episode that the baseline runner
 plays for ``ss`` (common random numbers), e.g. ``rng.episode_seed_sequence("test", 0, 7)``.
-
-Driving SimPy: the adapter calls ``simpy.Environment.step`` in a loop until a request is
-queued (what ``env.run(until=event)`` does internally, without its per-call stop event and
-exception), so it adds no randomness and no SimPy events beyond the decision event itself.
-``_WorldDriver`` holds the world and the request queue and knows nothing of gymnasium, so a
-fleet adapter can reuse it with one ``_ExternalDecider`` per robot.
 """
 
 from __future__ import annotations
@@ -35,70 +31,18 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import simpy
-from simpy.core import EmptySchedule
 
-from ..sim.reasoning import N_ACTIONS
+from ..sim.actions import N_ACTIONS
+from ..sim.agent import RobotAgent
+from ..sim.config import WorldConfig
+from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
-from ..sim.world import RobotAgent, World, WorldConfig
+from ..sim.tokens import COST_UNIT_TOKENS
+from ..sim.world import World
 
 __all__ = ["OrchestrationEnv", "make_env", "episode_stats"]
 
 _ACT_ONLY = (True,) + (False,) * (N_ACTIONS - 1)
-
-
-class _ExternalDecider:
-    """A robot's decider that hands each decision to an external agent (the adapter)."""
-
-    __slots__ = ("robot_id", "requests", "env", "ctx", "event")
-    name = "external"
-
-    def __init__(self, robot_id: int, requests: list) -> None:
-        self.robot_id = robot_id
-        self.requests = requests  # shared queue of deciders waiting for an answer
-        self.env: simpy.Environment | None = None
-        self.ctx = None
-        self.event: simpy.Event | None = None
-
-    def reset(self, episode: Any = None) -> None:
-        self.ctx = None
-        self.event = None
-
-    def decide(self, ctx):
-        ev = self.event = simpy.Event(self.env)
-        self.ctx = ctx
-        self.requests.append(self)
-        return ev
-
-    def answer(self, action: int) -> None:
-        ev, self.event = self.event, None
-        ev.succeed(action)
-
-
-class _WorldDriver:
-    """A ``World`` whose robots all decide externally, advanced request by request."""
-
-    __slots__ = ("world", "env", "deciders", "requests", "agents")
-
-    def __init__(self, cfg: WorldConfig, seed: np.random.SeedSequence,
-                 record_steps: bool = False) -> None:
-        self.requests: list[_ExternalDecider] = []
-        self.deciders = [_ExternalDecider(i, self.requests) for i in range(cfg.robots)]
-        self.world = World(cfg, seed, self.deciders, record_steps=record_steps)
-        self.env = self.world.env
-        self.agents: list[RobotAgent] = self.world.agents
-        for d in self.deciders:
-            d.env = self.env
-
-    def advance(self, finished: simpy.Event) -> None:
-        """Run SimPy until some robot requests a decision or ``finished`` has triggered."""
-        requests = self.requests
-        step = self.env.step
-        try:
-            while not requests and not finished.triggered:
-                step()
-        except EmptySchedule:  # pragma: no cover - the world always has a next event
-            raise RuntimeError("simulation ran out of events before the episode ended") from None
 
 
 class OrchestrationEnv(gym.Env):
@@ -149,10 +93,9 @@ class OrchestrationEnv(gym.Env):
             0.0, 1.0, shape=(len(self.feature_names),), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
         self.episode_seed: np.random.SeedSequence | None = None
-        self.driver: _WorldDriver | None = None
+        self.driver: WorldDriver | None = None
         self.agent: RobotAgent | None = None
-        self._decider: _ExternalDecider | None = None
-        self._finished: simpy.Event | None = None
+        self._waiting: ExternalDecider | None = None  # the robot's pending decision
         self._feasible: list[bool] = list(_ACT_ONLY)
         self._mask = np.array(_ACT_ONLY, dtype=bool)
         self._done = True
@@ -170,15 +113,12 @@ class OrchestrationEnv(gym.Env):
         elif not isinstance(ss, np.random.SeedSequence):
             ss = np.random.SeedSequence(ss)
         self.episode_seed = ss
-        drv = self.driver = _WorldDriver(self.cfg, ss, record_steps=self.record_steps)
+        drv = self.driver = WorldDriver(self.cfg, ss, record_steps=self.record_steps)
         self.agent = drv.agents[0]
-        self._decider = drv.deciders[0]
-        self._finished = self.agent.finished
-        drv.advance(self._finished)
-        if not drv.requests:  # pragma: no cover - the loop decides before its first step
+        if not drv.advance():  # pragma: no cover - the loop decides before its first step
             raise RuntimeError("the episode ended before its first decision")
-        drv.requests.clear()
-        ctx = self._decider.ctx
+        waiting = self._waiting = drv.pending[0]
+        ctx = waiting.ctx
         self._done = False
         feas = self._feasible = ctx.feasible
         mask = self._mask = np.array(feas, dtype=bool)
@@ -192,27 +132,28 @@ class OrchestrationEnv(gym.Env):
             raise ValueError(f"action must be in [0, {N_ACTIONS}), got {action!r}")
         drv = self.driver
         agent = self.agent
-        self._decider.answer(a)
-        drv.advance(self._finished)
+        drv.answer(self._waiting, a)
+        pending = drv.advance()
         li = agent.last_info
         tokens = li["tokens"]
-        if drv.requests:
-            drv.requests.clear()
-            ctx = self._decider.ctx
+        if pending:
+            waiting = self._waiting = pending[0]
+            ctx = waiting.ctx
             feas = self._feasible = ctx.feasible
             mask = self._mask = np.array(feas, dtype=bool)
             info = {"action_mask": mask, "dt": li["dt"], "tokens": tokens,
-                    "llm_time_s": li["llm_time_s"], "cost": tokens / 1000.0,
+                    "llm_time_s": li["llm_time_s"], "cost": tokens / COST_UNIT_TOKENS,
                     "think": li["think"], "failed": li["failed"]}
             return ctx.obs(), li["reward"], False, False, info
         # The episode ended with this step.
         self._done = True
-        self.world.finish_records()
+        self._waiting = None
+        drv.records()
         rec = agent.rec
         self._feasible = list(_ACT_ONLY)
         mask = self._mask = np.array(_ACT_ONLY, dtype=bool)
         info = {"action_mask": mask, "dt": li["dt"], "tokens": tokens,
-                "llm_time_s": li["llm_time_s"], "cost": tokens / 1000.0,
+                "llm_time_s": li["llm_time_s"], "cost": tokens / COST_UNIT_TOKENS,
                 "think": li["think"], "failed": li["failed"],
                 "is_success": bool(rec.success),
                 self.episode_key: episode_stats(self)}
@@ -225,8 +166,7 @@ class OrchestrationEnv(gym.Env):
     def close(self) -> None:
         self.driver = None
         self.agent = None
-        self._decider = None
-        self._finished = None
+        self._waiting = None
         self._done = True
 
     # -- helpers -----------------------------------------------------------------------------
@@ -265,7 +205,7 @@ def episode_stats(env: OrchestrationEnv) -> dict[str, float]:
     return {
         "return": ret, "length": length, "r": ret, "l": length,
         "success": float(rec.success), "terminated": float(rec.terminated),
-        "truncated": float(rec.truncated), "tokens": tokens, "cost": tokens / 1000.0,
+        "truncated": float(rec.truncated), "tokens": tokens, "cost": tokens / COST_UNIT_TOKENS,
         "time_s": time_s, "llm_time_s": float(rec.llm_time_s),
         "llm_wait_s": float(rec.llm_wait_s), "ri": float(rec.ri),
         "downgraded": float(rec.downgraded),

@@ -2,14 +2,13 @@
 
 The robots of a fleet share one ``LLMEndpoint`` and decide at different wall-clock instants, so
 gymnasium's lockstep ``step`` does not fit. ``FleetPPOTrainer`` drives ``num_envs`` fleet
-worlds itself (``_WorldDriver`` of the single-robot adapter, one ``_ExternalDecider`` per
-robot):
+worlds itself, each through a ``sim.driver.WorldDriver`` (every robot decides externally),
+in waves:
 
-1. each world is advanced event by event until some robot needs an answer to continue
-   (decisions are instantaneous: the world pauses at that instant; every robot that asked at
-   that instant is pending);
-2. the pending decisions of *all* worlds go through ONE policy forward (masked sampling as in
-   ``PPOTrainer``) and are answered;
+1. each world runs until some robot asks for a decision (the world pauses right after the
+   SimPy step that asked, as in the single-robot adapter);
+2. the waiting decisions of *all* worlds go through ONE policy forward (masked sampling as in
+   ``PPOTrainer``) and are answered (``Event.succeed``);
 3. repeat until every world has completed its share of the rollout.
 
 Trajectories are per robot. A robot's transition is (obs, mask, action, logp, value) at its
@@ -21,21 +20,20 @@ robot trajectory at a time; ``gamma ** dt`` with ``per_second_discount``) runs o
 robot's own transitions; the PPO update (``ppo_loss``, the same ``PPOConfig``, the same
 diagnostics, the dual step of constrained PPO) is the one of ``PPOTrainer``.
 
-Exactness of the pause. ``_ExternalDecider.decide`` returns an event that the robot process
-sleeps on. The sequential reference (``batch_decisions=False``) answers every request right
-after the ``Environment.step`` that made it, with its own forward, as the single-robot adapter
-does. The batched driver schedules the decision event at that same moment (so its place in
-SimPy's queue is the same), with a placeholder value, and keeps processing events; it pauses a
-world only when the next event to process *is* an unanswered decision, and writes the answer
-into the event before it is processed. Every event therefore runs in the same order as in the
-sequential reference, and each observation is taken at the moment of its request: batched and
-sequential decisions give the same worlds (tests/rl/test_fleet.py checks it).
+Batched and sequential decisions. A world paused at a request runs nothing until it is
+answered, so its events do not depend on how decisions are grouped into forwards: the
+sequential reference (``batch_decisions=False``) answers the same waves one forward per
+decision, in the same order, and draws the same sampling noise (``RolloutSampler`` draws
+row by row): the same worlds and transitions (tests/rl/test_fleet.py checks it). Robots that
+decide at the same instant go on in request order, each after the events already due then
+(see ``sim.driver``), which is not the order of inline deciders in ``World.run``.
 
 Rollout cut. A rollout has ``n_steps`` completed transitions per world (``num_envs * n_steps``
-in all, the batch of ``PPOTrainer``; a few more when several robots complete at the same
-instant). A world is frozen (no simulated time passes) at the instant its share is complete.
-A robot then is either pending (its next observation is known: its trajectory is bootstrapped
-with V(that observation)), finished (its last transition ended its episode), or in the middle
+in all, the batch of ``PPOTrainer``; a few more when several robots complete between two
+requests). A world is frozen (no simulated time passes) at the first request that finds its
+share complete. A robot then is either pending (its next observation is known: its
+trajectory is bootstrapped with V(that observation); the request is answered in the next
+rollout), finished (its last transition ended its episode), or in the middle
 of a step it decided earlier. Such an *open* decision is bootstrapped the same way (V of its
 observation) and carried into the next rollout, where it completes; its log-probability and
 value are then re-evaluated by the current policy (the policy PPO's ratio is anchored on),
@@ -60,12 +58,12 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium.utils import seeding
-from simpy.core import EmptySchedule
 
-from ..sim.reasoning import N_ACTIONS
+from ..sim.actions import N_ACTIONS
+from ..sim.config import WorldConfig
+from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
-from ..sim.world import WorldConfig
-from .env import _WorldDriver
+from ..sim.tokens import COST_UNIT_TOKENS
 from .networks import HistorySpec, OrchestrationPolicy, RolloutSampler
 from .ppo import (
     EpisodeStats,
@@ -173,10 +171,10 @@ class _Tr:
 class _Slot:
     """A robot of a world: what it waits for."""
 
-    __slots__ = ("pending", "obs", "mask", "open", "finished")
+    __slots__ = ("waiting", "obs", "mask", "open", "finished")
 
     def __init__(self) -> None:
-        self.pending = None  # the _ExternalDecider awaiting an answer (batched: event scheduled)
+        self.waiting = False  # its request is pending and recorded (obs, mask)
         self.obs: np.ndarray | None = None  # observation of the pending or open decision
         self.mask: np.ndarray | None = None
         self.open: _Tr | None = None  # answered decision whose step has not completed yet
@@ -192,9 +190,8 @@ class _FleetWorld:
         self.cfg = trainer.world_cfgs[index % len(trainer.world_cfgs)]
         self.R = self.cfg.robots
         self.offset = sum(trainer.world_cfgs[i % len(trainer.world_cfgs)].robots for i in range(index))
-        self.driver: _WorldDriver | None = None
+        self.driver: WorldDriver | None = None
         self.slots = [_Slot() for _ in range(self.R)]
-        self.waiting: list[int] = []  # robots with a pending decision, in request order
         self.completions = 0
         self.cut = False
         self.episode_seed: np.random.SeedSequence | None = None
@@ -205,110 +202,72 @@ class _FleetWorld:
         tr = self.trainer
         s = int(tr.seed_rng.integers(0, 2**32))
         self.episode_seed = episode_seed_for(tr.split_id, s)
-        self.driver = _WorldDriver(self.cfg, self.episode_seed, record_steps=tr.record_steps)
+        self.driver = WorldDriver(self.cfg, self.episode_seed, record_steps=tr.record_steps)
         self.slots = [_Slot() for _ in range(self.R)]
-        self.waiting = []
         tr.worlds_started += 1
 
     # -- driving ----------------------------------------------------------------------------
 
-    def pending(self) -> list[tuple[int, _Slot]]:
-        return [(r, self.slots[r]) for r in self.waiting]
+    def pending(self) -> list[tuple[ExternalDecider, _Slot]]:
+        """The robots waiting for an answer (request order) and their slots."""
+        return [(w, self.slots[w.robot]) for w in self.driver.pending]
 
     def advance(self) -> None:
-        """Process events until an unanswered decision is next, or the quota is complete.
+        """Run to the next requests, recording the steps they complete; cut at the quota.
 
-        A world whose episode ends as (or after) its quota completes starts its next episode
-        at once (as ``PPOTrainer``'s pool resets) and, batched, runs to that episode's first
-        decisions before it is cut, so that they are pending at the cut.
+        An episode that ends is followed at once by the next one (as ``PPOTrainer``'s pool
+        resets), run to its first requests: a world is always paused at a request, also at
+        the cut, where the requests wait for the next rollout.
         """
-        tr = self.trainer
-        batched = tr.batch_decisions
-        q = tr.config.n_steps
-        placeholders = tr._placeholders
-        fresh_past_quota = False
-        if not batched and self.waiting:  # requests left unanswered at the last cut
-            tr._decide_now(self)
-        while not self.cut:
-            drv = self.driver
-            env = drv.env
-            queue = env._queue  # SimPy's event heap: (time, priority, eid, event)
-            while True:
-                if batched and queue and queue[0][3] in placeholders:
-                    if fresh_past_quota:
-                        self.cut = True
-                    return  # the next event needs a decision: pause at this instant
-                try:
-                    env.step()  # the world has a next event until every robot is done
-                except EmptySchedule:  # pragma: no cover - a robot always has a next event
-                    raise RuntimeError("simulation ran out of events before the episode ended") from None
-                if drv.requests:
-                    self._requests()
-                if self._scan_finished():
-                    break  # every robot done: start the next episode
-                if not fresh_past_quota and self.completions >= q:
+        while True:
+            waiting = self.driver.advance()
+            self._record(waiting)
+            if waiting:
+                if self.completions >= self.trainer.config.n_steps:
                     self.cut = True
-                    return
-                if not batched and self.waiting:
-                    tr._decide_now(self)  # the sequential reference: answer right away
-            drv.world.finish_records()
+                return
+            self.driver.records()
             self.reset()
-            if self.completions >= q:
-                if not batched:
-                    self.cut = True
-                    return
-                fresh_past_quota = True
 
-    def _requests(self) -> None:
-        tr = self.trainer
+    def _record(self, waiting: list[ExternalDecider]) -> None:
+        """Complete the steps of the robots that finished or ask again; note new requests."""
         drv = self.driver
-        reqs = list(drv.requests)
-        drv.requests.clear()
-        for d in reqs:
-            slot = self.slots[d.robot_id]
-            ctx = d.ctx
+        for r, slot in enumerate(self.slots):
+            if not slot.finished and drv.agents[r].finished.triggered:
+                self._finish(r, slot)
+        for w in waiting:
+            slot = self.slots[w.robot]
+            if slot.waiting:  # recorded at an earlier pause (a cut)
+                continue
+            slot.waiting = True
+            ctx = w.ctx
             slot.obs = ctx.obs()
             slot.mask = np.array(ctx.feasible, dtype=bool)
             if slot.open is not None:  # this request completes the robot's previous step
-                li = drv.agents[d.robot_id].last_info
-                self._complete(slot.open, li, False, False)
+                self._complete(slot.open, drv.agents[w.robot].last_info, False, False)
                 slot.open = None
-            slot.pending = d
-            self.waiting.append(d.robot_id)
-            if tr.batch_decisions:
-                d.event.succeed(None)  # scheduled now, as an immediate answer would be
-                tr._placeholders.add(d.event)
 
-    def _scan_finished(self) -> bool:
-        drv = self.driver
-        all_done = True
-        for r, slot in enumerate(self.slots):
-            if slot.finished:
-                continue
-            agent = drv.agents[r]
-            if not agent.finished.triggered:
-                all_done = False
-                continue
-            slot.finished = True
-            rec = agent.rec
-            tr_ = slot.open
-            slot.open = None
-            if tr_ is not None:
-                term = bool(rec.terminated)
-                trunc = bool(rec.truncated) and not term
-                self._complete(tr_, agent.last_info, term, trunc)
-                if trunc:
-                    tr_.final_obs = agent.observation()
-                    self.trainer._finals.append(tr_)
-            tokens = float(rec.tokens)
-            self.trainer._finished.append(EpisodeStats(
-                ret=float(rec.return_), length=int(rec.steps), success=float(rec.success),
-                tokens=tokens, cost=tokens / 1000.0))
-        return all_done
+    def _finish(self, r: int, slot: _Slot) -> None:
+        """Robot ``r``'s episode ended: its last step completes; its episode statistics."""
+        agent = self.driver.agents[r]
+        slot.finished = True
+        rec = agent.rec
+        tr_, slot.open = slot.open, None
+        if tr_ is not None:
+            term = bool(rec.terminated)
+            trunc = bool(rec.truncated) and not term
+            self._complete(tr_, agent.last_info, term, trunc)
+            if trunc:
+                tr_.final_obs = agent.observation()
+                self.trainer._finals.append(tr_)
+        tokens = float(rec.tokens)
+        self.trainer._finished.append(EpisodeStats(
+            ret=float(rec.return_), length=int(rec.steps), success=float(rec.success),
+            tokens=tokens, cost=tokens / COST_UNIT_TOKENS))
 
     def _complete(self, t: _Tr, li: dict, terminated: bool, truncated: bool) -> None:
         t.reward = li["reward"]
-        t.cost = li["tokens"] / 1000.0
+        t.cost = li["tokens"] / COST_UNIT_TOKENS
         t.dt = li["dt"]
         t.terminated = terminated
         t.truncated = truncated
@@ -385,44 +344,30 @@ class FleetPPOTrainer(PPOLoop):
         self.worlds_started = 0
         self.decisions = 0  # decisions answered so far (all worlds)
         self.forwards = 0  # policy forwards made for them
-        self._placeholders: set = set()
         self._buf: list[_Tr] = []
         self._finals: list[_Tr] = []
         self._finished: list[EpisodeStats] = []
 
     # -- decisions --------------------------------------------------------------------------
 
-    def _answer(self, items: list[tuple[_FleetWorld, int, _Slot]]) -> None:
-        """One forward for the given pending decisions; record and answer them."""
-        obs = np.stack([s.obs for _, _, s in items])
-        masks = np.stack([s.mask for _, _, s in items])
-        action, logp, value = self._sampler.act(obs, masks)
-        self.forwards += 1
-        self.decisions += len(items)
-        acts = action.tolist()
-        lps = logp.tolist()
-        vals = value.tolist()
-        buf = self._buf
-        for k, (w, r, slot) in enumerate(items):
-            t = _Tr(slot.obs, slot.mask, w.offset + r)
-            t.action, t.logp, t.value = acts[k], lps[k], vals[k]
-            buf.append(t)
-            slot.open = t
-            w.waiting.remove(r)
-            d = slot.pending
-            slot.pending = None
-            ev = d.event
-            d.event = None
-            if self.batch_decisions:
-                self._placeholders.discard(ev)
-                ev._value = acts[k]  # the scheduled decision event now carries the answer
-            else:
-                ev.succeed(acts[k])
-
-    def _decide_now(self, w: _FleetWorld) -> None:
-        """Sequential reference: answer ``w``'s pending decisions one forward each."""
-        for r, s in w.pending():
-            self._answer([(w, r, s)])
+    def _answer(self, items: list[tuple[_FleetWorld, ExternalDecider, _Slot]]) -> None:
+        """Sample, record and answer the given pending decisions: one forward for all of them
+        (``batch_decisions``) or one each, in the same order (the same random draws)."""
+        groups = [items] if self.batch_decisions else [[it] for it in items]
+        for group in groups:
+            obs = np.stack([s.obs for _, _, s in group])
+            masks = np.stack([s.mask for _, _, s in group])
+            action, logp, value = self._sampler.act(obs, masks)
+            self.forwards += 1
+            self.decisions += len(group)
+            for (w, waiting, slot), a, lp, v in zip(group, action.tolist(), logp.tolist(),
+                                                    value.tolist(), strict=True):
+                t = _Tr(slot.obs, slot.mask, w.offset + waiting.robot)
+                t.action, t.logp, t.value = a, lp, v
+                self._buf.append(t)
+                slot.open = t
+                slot.waiting = False
+                w.driver.answer(waiting, a)
 
     # -- rollout ----------------------------------------------------------------------------
 
@@ -460,12 +405,8 @@ class FleetPPOTrainer(PPOLoop):
                 w.advance()
             self._final_values()
             active = [w for w in worlds if not w.cut]
-            while active:
-                items = [(w, r, s) for w in active for r, s in w.pending()]
-                if items:
-                    self._answer(items)
-                elif not self.batch_decisions:  # pragma: no cover - advance runs to the cut
-                    raise RuntimeError("sequential driver paused without a cut")
+            while active:  # a wave: every waiting robot of every active world
+                self._answer([(w, waiting, s) for w in active for waiting, s in w.pending()])
                 for w in active:
                     w.advance()
                 self._final_values()
@@ -526,4 +467,3 @@ class FleetPPOTrainer(PPOLoop):
     def close(self) -> None:
         for w in self.worlds:
             w.driver = None
-        self._placeholders.clear()

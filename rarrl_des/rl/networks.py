@@ -1,7 +1,7 @@
 """Actor-critic network with a factored, conditional, masked 7-action head.
 
 The actor outputs three groups of logits: think-vs-act (2), role set (3) and level (2). The
-joint log-probability over the 7 actions of ``rl.actions`` is
+joint log-probability over the 7 actions of ``sim.actions`` is
 
     log p(ACT)             = log p(act)
     log p(THINK(r, level)) = log p(think) + log p(r) + log p(level)
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rarrl_des.rl.actions import N_ACTIONS, N_LEVELS, N_ROLES, N_THINK
+from rarrl_des.sim.actions import N_ACTIONS, N_LEVELS, N_ROLES, N_THINK
 
 EncoderKind = Literal["pool", "gru", "flat"]
 ENCODERS: tuple[str, ...] = ("pool", "gru", "flat")
@@ -162,6 +162,9 @@ class OrchestrationPolicy(nn.Module):
         gru_hidden: int = 64,
     ):
         super().__init__()
+        #: Bumped whenever the parameters may have changed (``weights_changed``): the numpy
+        #: copy of ``fast_actor`` is rebuilt when it no longer matches.
+        self.weights_revision = 0
         self.config = NetworkConfig(
             obs_dim=int(obs_dim),
             history=HistorySpec.coerce(history),
@@ -277,15 +280,32 @@ class OrchestrationPolicy(nn.Module):
     def fast_actor(self) -> NumpyActor | None:
         """A numpy copy of the actor for deterministic decisions (None for a GRU encoder).
 
-        Made once and reused while the parameters are unchanged (an in-place update, e.g. an
-        optimiser step, bumps the tensors' versions and a new copy is made).
+        In eval mode it is made once and reused until ``weights_revision`` changes (entering
+        eval mode, ``load_state_dict`` and ``weights_changed`` bump it). In training mode,
+        where every optimiser step changes the weights, each call makes a fresh copy.
         """
         if self.actor_encoder.kind == "gru" and self.actor_encoder.history is not None:
             return None
         cached = self.__dict__.get("_fast_actor")
-        if cached is None or not cached.current():
+        if cached is None or self.training or cached.revision != self.weights_revision:
             cached = self.__dict__["_fast_actor"] = NumpyActor(self)
         return cached
+
+    def weights_changed(self) -> None:
+        """Say that the parameters were changed in place (outside ``load_state_dict`` and a
+        trainer's training mode): ``fast_actor`` then makes a new copy."""
+        self.weights_revision += 1
+
+    def train(self, mode: bool = True) -> OrchestrationPolicy:
+        """``nn.Module.train`` (``eval()`` is ``train(False)``); the weights may have changed."""
+        self.weights_changed()
+        return super().train(mode)
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        """``nn.Module.load_state_dict``; the weights changed."""
+        out = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self.weights_changed()
+        return out
 
     @torch.inference_mode()
     def action_probs(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -373,15 +393,7 @@ class NumpyActor:
         self.policy = policy
         self.fallbacks = 0  # decisions left to torch (near-ties)
         self.decisions = 0
-        # What the copy was made from: each parameter's slot, tensor and version (an in-place
-        # update bumps the version, a replaced Parameter changes the slot's tensor).
-        self._sources = [(m._parameters, name, p, p._version)
-                         for m in policy.modules() for name, p in m._parameters.items()
-                         if p is not None]
-
-    def current(self) -> bool:
-        """Whether the policy's parameters are still those this copy was made from."""
-        return all(slots.get(name) is p and p._version == v for slots, name, p, v in self._sources)
+        self.revision = policy.weights_revision  # the weights this copy was made from
 
     def head(self, obs: np.ndarray) -> np.ndarray:
         """The 7 head outputs [think(2) | roles(3) | level(2)] of one observation (float32)."""

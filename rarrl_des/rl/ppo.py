@@ -28,8 +28,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rarrl_des.rl.actions import ACT, N_ACTIONS
 from rarrl_des.rl.networks import ENCODERS, HistorySpec, OrchestrationPolicy, RolloutSampler
+from rarrl_des.sim.actions import ACT, N_ACTIONS
 
 #: The diagnostics of one update (the keys of ``callback(diag)``, the columns of a training log).
 #: Episode statistics are over the episodes that finished during that update's rollout (NaN

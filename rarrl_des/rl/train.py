@@ -21,6 +21,7 @@ from typing import Any
 import pandas as pd
 
 from .._io import commit_dir, stage_dir
+from ..sim.tokens import COST_UNIT_TOKENS  # noqa: F401  (the cost unit: kilo-tokens)
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .ppo import PPOConfig, PPOTrainer
@@ -32,9 +33,6 @@ DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_
 #: Part of every cache key: bumped whenever the trainer's results change for the same seed
 #: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
 TRAINER_VERSION = 2
-
-#: Per-episode reasoning cost unit for constrained PPO: kilo-tokens (info["cost"]).
-COST_UNIT_TOKENS = 1000.0
 
 
 def cache_root() -> Path:

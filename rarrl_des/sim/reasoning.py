@@ -1,6 +1,7 @@
-"""What thinking does: the 7 orchestration actions, guidance, and the reasoning gain.
+"""What thinking does: guidance, and the reasoning gain of each role and level.
 
-Guidance is the only channel from reasoning to execution (the executor is fixed):
+(Which THINK actions exist, and their encoding, is ``sim.actions``.) Guidance is the only
+channel from reasoning to execution (the executor is fixed):
 
 * the planner's plan persists for the next ``plan_horizon`` steps and lowers decision errors
   (wrong region, wrong sub-action, suboptimal move) and navigation failures;
@@ -15,36 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-PLANNER, VERIFIER = "planner", "verifier"
-
-#: Role sets, in the order of the action encoding; roles of a set are called in this order.
-ROLE_SETS: tuple[tuple[str, ...], ...] = ((PLANNER,), (VERIFIER,), (PLANNER, VERIFIER))
-LEVEL_MAX_TOKENS = {1: 256, 2: 512}
-
-ACT = 0
-N_ACTIONS = 7
-
-
-def action_index(role_set: int, level: int) -> int:
-    """Index of THINK(ROLE_SETS[role_set], level); 0 is ACT."""
-    return 1 + 2 * role_set + (level - 1)
-
-
-def decode_action(a: int) -> tuple[bool, int, int]:
-    """``(think, role_set, level)`` of action index ``a`` (role_set, level are -1 for ACT)."""
-    if a == ACT:
-        return False, -1, -1
-    r, lv = divmod(a - 1, 2)
-    return True, r, lv + 1
-
-
-ACTION_NAMES: tuple[str, ...] = ("ACT",) + tuple(
-    f"THINK({'+'.join(ROLE_SETS[r])},{lv})" for r in range(3) for lv in (1, 2)
-)
-
-#: Actions of the paper's own preset: c=1 planner at 256 tokens; c=2 planner then verifier at 512.
-PAPER_PRESET = (ACT, action_index(0, 1), action_index(2, 2))
-FULL_REASONING = action_index(2, 2)
+from .actions import PLANNER
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,9 @@ from rarrl_des.sim.rng import BlockStream
 
 #: The paper's measurement: mean tokens per invocation at ``max_tokens`` 512.
 PAPER_MEAN_TOTAL_AT_512 = 380.0
+#: Tokens per unit of reasoning cost (kilo-tokens): the ``cost`` of the adapter's infos, of
+#: episode statistics and of constrained PPO's limit.
+COST_UNIT_TOKENS = 1000.0
 
 
 class TokenCostModel(Protocol):

@@ -12,8 +12,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from rarrl_des.rl.actions import ACT, N_ACTIONS
 from rarrl_des.rl.ppo import PPOConfig
+from rarrl_des.sim.actions import ACT, N_ACTIONS
 
 
 class ProbeEnv(gym.Env):

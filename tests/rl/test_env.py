@@ -12,7 +12,7 @@ import pytest
 from rarrl_des.policies.baselines import AlwaysDecider, NeverDecider
 from rarrl_des.rl.env import OrchestrationEnv, episode_stats, make_env
 from rarrl_des.scenario import scenario_from_dict, world_config
-from rarrl_des.sim.reasoning import ACT, N_ACTIONS, action_index
+from rarrl_des.sim.actions import ACT, N_ACTIONS, action_index
 from rarrl_des.sim.rng import episode_seed_sequence
 from rarrl_des.sim.world import World
 

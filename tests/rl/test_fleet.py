@@ -14,7 +14,7 @@ from rarrl_des.rl.env import make_env
 from rarrl_des.rl.fleet import FleetPPOTrainer, fleet_gae
 from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, PPOTrainer, compute_gae
 from rarrl_des.scenario import scenario_from_dict, world_config
-from rarrl_des.sim.reasoning import ACTION_NAMES
+from rarrl_des.sim.actions import ACTION_NAMES
 from rarrl_des.sim.rng import episode_seed_sequence
 from rarrl_des.sim.world import World
 
@@ -167,12 +167,11 @@ def _rollouts(wc, cfg, batched: bool, n: int = 2):
 
 @pytest.mark.parametrize("robots,deterministic", [(8, False), (16, True)])
 def test_batched_decisions_equal_sequential_ones(robots, deterministic, monkeypatch):
-    # All robots start at the same instant (and meet again at the endpoint): the batched
-    # driver answers same-instant requests in one forward, the reference one by one. One
-    # world: with several, the worlds' resets (and so their episode seeds) come in another
-    # order when each world runs to its cut on its own.
+    # All robots start at the same instant (and meet again at the endpoint). A wave holds the
+    # waiting robots of every world: the batched trainer answers it with one forward, the
+    # reference with one forward per decision, in the same order (the same sampling noise).
     wc = world_config(fleet_scenario(robots=robots, concurrency=2))
-    cfg = config(num_envs=1, n_steps=6 * robots, minibatch_size=32)
+    cfg = config(num_envs=3, n_steps=3 * robots, minibatch_size=32)
     if deterministic:  # no Gumbel noise: the mode of the masked joint
         monkeypatch.setattr(fleet_mod.RolloutSampler, "noise", lambda self, shape: np.zeros(shape))
     ta, ba = _rollouts(wc, cfg, True)
@@ -180,11 +179,10 @@ def test_batched_decisions_equal_sequential_ones(robots, deterministic, monkeypa
     assert ta.forwards < ta.decisions and tb.forwards == tb.decisions
     assert ta.decisions == tb.decisions
     for x, y in zip(ba, bb, strict=True):
-        ox = oy = slice(None)
         for k in ("robot", "actions", "obs", "masks", "rewards", "dts", "terminated", "truncated"):
-            np.testing.assert_array_equal(getattr(x, k)[ox], getattr(y, k)[oy], err_msg=k)
-        np.testing.assert_allclose(x.logp[ox], y.logp[oy], atol=1e-5)
-        np.testing.assert_allclose(x.values[ox], y.values[oy], atol=1e-5)
+            np.testing.assert_array_equal(getattr(x, k), getattr(y, k), err_msg=k)
+        np.testing.assert_allclose(x.logp, y.logp, atol=1e-5)
+        np.testing.assert_allclose(x.values, y.values, atol=1e-5)
         np.testing.assert_allclose(x.last_values, y.last_values, atol=1e-5)
 
 
