@@ -137,7 +137,7 @@ def plan(opts: C.StudyOpts) -> list:
     return list(training_scenarios(opts).values())
 
 
-# -- evaluation (our own loop: it controls the latency reference of the observation) ----------
+# -- evaluation (its own worlds: it controls the latency reference of the observation) ------
 
 
 def _eval_sizes(opts: C.StudyOpts, scn) -> tuple[int, int, int, int]:
@@ -149,23 +149,41 @@ def _eval_sizes(opts: C.StudyOpts, scn) -> tuple[int, int, int, int]:
     return seeds, eps, vseeds, veps
 
 
+def _rows(recs_per_episode, split: str, keys: list[tuple[int, int]], labels: dict) -> list[dict]:
+    rows = []
+    for (s, e), recs in zip(keys, recs_per_episode, strict=True):
+        for rec in recs:
+            row = rec.as_dict()
+            row.update(split=split, seed=s, episode=e, **labels)
+            rows.append(row)
+    return rows
+
+
 def play(cfg, make_decider, split: str, seeds: range, episodes: int, **labels) -> list[dict]:
-    """Episodes ``seeds x episodes`` of ``split`` (as ``run_scenario`` plays them), one row per
-    robot and episode."""
+    """Episodes ``seeds x episodes`` of ``split`` (as ``run_scenario`` plays them) with inline
+    deciders, one row per robot and episode."""
     from rarrl_des.sim.rng import episode_seed_sequence
     from rarrl_des.sim.world import World
 
-    rows = []
-    for s in seeds:
-        for e in range(episodes):
-            deciders = [make_decider() for _ in range(cfg.robots)]
-            for d in deciders:
-                d.reset(None)
-            for rec in World(cfg, episode_seed_sequence(split, s, e), deciders).run():
-                row = rec.as_dict()
-                row.update(split=split, seed=s, episode=e, **labels)
-                rows.append(row)
-    return rows
+    keys = [(s, e) for s in seeds for e in range(episodes)]
+    recs = []
+    for s, e in keys:
+        deciders = [make_decider() for _ in range(cfg.robots)]
+        for d in deciders:
+            d.reset(None)
+        recs.append(World(cfg, episode_seed_sequence(split, s, e), deciders).run())
+    return _rows(recs, split, keys, labels)
+
+
+def play_policy(cfg, policy, split: str, seeds: range, episodes: int, **labels) -> list[dict]:
+    """``play`` for a learned policy deciding deterministically, answered through
+    ``sim.driver`` in batches as ``run_scenario`` does (``policies.learned.run_batched``)."""
+    from rarrl_des.policies.learned import run_batched
+    from rarrl_des.sim.rng import episode_seed_sequence
+
+    keys = [(s, e) for s in seeds for e in range(episodes)]
+    recs = run_batched(cfg, [episode_seed_sequence(split, s, e) for s, e in keys], policy)
+    return _rows(recs, split, keys, labels)
 
 
 def _with_ref(cfg, ref_s: float):
@@ -219,7 +237,6 @@ def train_mixture(scn, levels: list[float], log=None) -> Path:
 
 def evaluate_setting(opts: C.StudyOpts, st: Setting, scns: dict, checkpoints: dict) -> list[dict]:
     from rarrl_des.policies.baselines import AlwaysDecider, HeuristicDecider, NeverDecider
-    from rarrl_des.policies.learned import LearnedDecider
     from rarrl_des.rl.train import load_policy
     from rarrl_des.scenario import world_config
 
@@ -262,25 +279,26 @@ def evaluate_setting(opts: C.StudyOpts, st: Setting, scns: dict, checkpoints: di
         for seed in seeds_list:
             pol_p = load_policy(checkpoints[(st, False, seed)], scns[(st, False, seed)])[0]
             pol_a = load_policy(checkpoints[(st, True, seed)], scns[(st, True, seed)])[0]
-            out += play(wp, lambda p=pol_p: LearnedDecider(p, PAPER), "test", test, n_eps,
-                        policy=PAPER, train_seed=seed, params="", **common)
+            out += play_policy(wp, pol_p, "test", test, n_eps,
+                               policy=PAPER, train_seed=seed, params="", **common)
             if infl == 1.0:
-                out += play(wa, lambda p=pol_a: LearnedDecider(p, AWARE), "test", test, n_eps,
-                            policy=AWARE, train_seed=seed, params="", **common)
+                out += play_policy(wa, pol_a, "test", test, n_eps,
+                                   policy=AWARE, train_seed=seed, params="", **common)
             else:
-                out += play(wa, lambda p=pol_a: LearnedDecider(p, AWARE), "test", test, n_eps,
-                            policy=f"{AWARE} (ref as shipped)", train_seed=seed, params="", **common)
-                out += play(_with_ref(wa, ref_nominal), lambda p=pol_a: LearnedDecider(p, AWARE), "test",
-                            test, n_eps, policy=f"{AWARE} (ref fixed)", train_seed=seed, params="",
-                            **common)
+                out += play_policy(wa, pol_a, "test", test, n_eps,
+                                   policy=f"{AWARE} (ref as shipped)", train_seed=seed, params="",
+                                   **common)
+                out += play_policy(_with_ref(wa, ref_nominal), pol_a, "test", test, n_eps,
+                                   policy=f"{AWARE} (ref fixed)", train_seed=seed, params="",
+                                   **common)
             if (st, False, seed, MIX) in checkpoints:  # trained on the latency mixture
                 mp = load_policy(checkpoints[(st, False, seed, MIX)], scns[(st, False, seed)])[0]
                 ma = load_policy(checkpoints[(st, True, seed, MIX)], scns[(st, True, seed)])[0]
-                out += play(wp, lambda p=mp: LearnedDecider(p, PAPER), "test", test, n_eps,
-                            policy=f"{PAPER} ({MIX})", train_seed=seed, params="", **common)
-                out += play(_with_ref(wa, ref_nominal), lambda p=ma: LearnedDecider(p, AWARE), "test",
-                            test, n_eps, policy=f"{AWARE} ({MIX}, ref fixed)", train_seed=seed,
-                            params="", **common)
+                out += play_policy(wp, mp, "test", test, n_eps,
+                                   policy=f"{PAPER} ({MIX})", train_seed=seed, params="", **common)
+                out += play_policy(_with_ref(wa, ref_nominal), ma, "test", test, n_eps,
+                                   policy=f"{AWARE} ({MIX}, ref fixed)", train_seed=seed,
+                                   params="", **common)
     return out
 
 

@@ -7,8 +7,9 @@ request; ``step(a)`` answers the pending request with ``a`` and advances to the 
 or the end of the episode. So one ``step`` is exactly one decision step of the world, and its
 reward is that step's reward (``r = success*[done] - lam*dt/t_ref - mu*[failed]
 (- lam_tok*tokens/B)``, 3.7): everything that happens between two decision points belongs to
-the decision that caused it. With one robot nothing else is due at a decision instant, so an
-episode played through the adapter is the episode ``World.run`` plays with the same answers.
+the decision that caused it. An episode played through the adapter is the episode
+``World.run`` plays with the same answers (see ``sim.driver`` for the one degenerate
+exception, a budget shock at exactly a decision instant).
 
 Observation: ``WorldConfig.feature_names()``, all in [0, 1] (``Box(0, 1)``); the history pairs
 sit at ``history_slice()``. Action: ``Discrete(7)`` (``sim.actions`` encoding, 0 = ACT).

@@ -10,11 +10,14 @@ next ``advance``. Only public SimPy API is used (``step``, ``Event.succeed``,
 ``Event.processed``).
 
 What the robot then does is exactly what it does with an inline decider (the answer is an
-action index either way), but *when* differs by the events due at the same instant: with
-one robot there are none (every decision instant is the robot's own), so a driven episode
-equals ``World.run`` with a decider that gives the same answers; in a fleet, robots that
-decide at the same instant (all of them at t = 0) go on in request order after each other's
-pending events, where inline deciders would go on at once. Both modes are deterministic.
+action index either way), but *when* differs by the events due at the same instant. With one
+robot there are none (a decision instant is the robot's own), so a driven episode equals
+``World.run`` with a decider that gives the same answers; the one exception is a budget shock
+due at exactly a decision instant (a fixed shock time equal to a sum of exact durations),
+which runs before the driven robot decides and after the inline one. In a fleet, robots that
+decide at the same instant go on in request order after the events already due then (another
+robot's slot release or grant), where inline deciders go on at once; with a FIFO endpoint
+this rarely shows, by priority it does. Both modes are deterministic.
 
 A world paused at a request runs nothing until it is answered, so how many worlds are
 answered together, and in which batches, changes nothing in any of them: ``run_episodes``
