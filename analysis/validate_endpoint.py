@@ -24,15 +24,16 @@ import simpy
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rarrl_des.sim.endpoint import EndpointFaults, LLMEndpoint  # noqa: E402
+from rarrl_des.sim.endpoint import LLMEndpoint  # noqa: E402
+from rarrl_des.sim.faults import EndpointFaults  # noqa: E402
 from rarrl_des.sim.latency import (  # noqa: E402
     EmpiricalLatency,
     ExponentialLatency,
     HeavyTailMixture,
     LognormalLatency,
     TokenLinearLatency,
-    make_latency_model,
 )
+from rarrl_des.sim.latency_build import make_latency_model  # noqa: E402
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams  # noqa: E402
 from rarrl_des.sim.tokens import DEFAULT_UNIT_RANGES, TokenModel, UnitCostModel  # noqa: E402
 

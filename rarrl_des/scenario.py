@@ -759,8 +759,9 @@ def world_config(scn: Scenario, variant: str = "full", include_latency: bool | N
 
 def _world_config(scn: Scenario, variant: str, include_latency: bool | None):
     from .sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
-    from .sim.endpoint import EndpointFaults, LLMEndpoint
-    from .sim.latency import make_latency_model
+    from .sim.endpoint import LLMEndpoint
+    from .sim.faults import EndpointFaults
+    from .sim.latency_build import make_latency_model
     from .sim.robot import ActionDurations
     from .sim.tokens import TokenModel, UnitCostModel
 

@@ -233,7 +233,7 @@ def test_scenarios_md_tables_match_the_schema() -> None:
 
 def _model_md_sources() -> dict[str, dict[str, Any]]:
     """The code's values for each defaults table of docs/model.md."""
-    from rarrl_des.sim.latency import make_latency_model
+    from rarrl_des.sim.latency_build import make_latency_model
     from rarrl_des.sim.robot import DEFAULT_DURATIONS
     from rarrl_des.sim.tasks import TASKS
     from rarrl_des.sim.tokens import DEFAULT_UNIT_RANGES, TokenModel

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import simpy
 
-from rarrl_des.sim.endpoint import CallResult, LLMEndpoint, WaitHistogram
+from rarrl_des.sim.endpoint import CallResult, LLMEndpoint
+from rarrl_des.sim.endpoint_stats import WaitHistogram
 from rarrl_des.sim.latency import LognormalLatency, TokenLinearLatency
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams
 from rarrl_des.sim.tokens import TokenModel, UnitCostModel

@@ -9,7 +9,8 @@ import pytest
 import simpy
 from scipy import stats
 
-from rarrl_des.sim.endpoint import EndpointFaults, LLMEndpoint, SlidingWindowLimiter
+from rarrl_des.sim.endpoint import LLMEndpoint
+from rarrl_des.sim.faults import EndpointFaults, SlidingWindowLimiter
 from rarrl_des.sim.latency import LognormalLatency, lognormal_params_from_mean_p95
 from rarrl_des.sim.rng import EpisodeStreams
 from rarrl_des.sim.tokens import TokenModel

@@ -17,9 +17,9 @@ from rarrl_des.sim.latency import (
     TokenLinearLatency,
     WeibullLatency,
     lognormal_params_from_mean_p95,
-    make_latency_model,
     weibull_shape_from_cv,
 )
+from rarrl_des.sim.latency_build import make_latency_model
 from rarrl_des.sim.rng import BlockStream
 
 N = 200_000

@@ -2,12 +2,13 @@
 tasks, what thinking does, the robot's decision loop, the world, and the driver that pauses a
 world at its decisions. Imports only simpy, numpy and the standard library.
 
-Modules, bottom up: ``rng`` (per-purpose random streams), ``latency`` (service-time models),
-``tokens`` (tokens per call), ``endpoint`` (the shared LLM endpoint and its faults),
-``budget``, ``robot`` (executor actions and durations), ``tasks``, ``actions`` (the 7
+Modules, bottom up: ``rng`` (per-purpose random streams), ``latency`` (service-time
+models) and ``latency_build`` (a model from scenario fields), ``tokens`` (tokens per call),
+``faults`` and ``endpoint_stats`` (what ``endpoint``, the shared LLM endpoint, applies and
+keeps), ``budget``, ``robot`` (executor actions and durations), ``tasks``, ``actions`` (the 7
 orchestration actions: the one encoding), ``reasoning`` (guidance), ``records``, ``config``
 (``WorldConfig`` and its parts), ``agent`` (one robot's decision loop and observation),
-``world`` (one episode), ``driver`` (an external agent's seam).
+``world`` (one episode), ``driver`` (pausing a world at its decisions for an outside agent).
 """
 
 from .actions import (
@@ -28,7 +29,8 @@ from .agent import DecisionContext, RobotAgent
 from .budget import Budget
 from .config import ObservationSpec, RewardParams, ShockSpec, WorldConfig, think_limits
 from .driver import DecideBatch, ExternalDecider, WorldDriver, run_episodes
-from .endpoint import CallResult, EndpointFaults, LLMEndpoint
+from .endpoint import CallResult, LLMEndpoint
+from .faults import EndpointFaults
 from .latency import (
     EmpiricalLatency,
     ExponentialLatency,
@@ -38,8 +40,8 @@ from .latency import (
     LognormalLatency,
     TokenLinearLatency,
     WeibullLatency,
-    make_latency_model,
 )
+from .latency_build import make_latency_model
 from .reasoning import Guidance, ReasoningParams
 from .records import EpisodeRecord, StepRecord
 from .rng import EpisodeStreams, SeedKey, episode_seed_key, episode_seed_sequence

@@ -8,7 +8,8 @@ Every model draws from a ``BlockStream`` handed in by the caller (no RNG of its 
   same average).
 
 Defaults follow the paper's measurement of GPT-4o-mini in ALFRED: mean 0.82 s, p95 1.34 s
-(std 0.27 s measured; the lognormal fitted to mean and p95 has std ~0.28 s).
+(std 0.27 s measured; the lognormal fitted to mean and p95 has std ~0.28 s). A scenario's
+model is built by ``sim.latency_build.make_latency_model``.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class LatencyModel(Protocol):
     def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float: ...
 
 
-def _check_positive(name: str, value: float) -> float:
+def check_positive(name: str, value: float) -> float:
     value = float(value)
     if not (value > 0.0 and math.isfinite(value)):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
@@ -56,8 +57,8 @@ def lognormal_params_from_mean_p95(mean: float, p95: float) -> tuple[float, floa
     ``sigma^2/2 - z95*sigma + ln(p95/mean) = 0``; the smaller root is taken (the larger one is
     a wildly skewed distribution with the same two numbers).
     """
-    mean = _check_positive("mean", mean)
-    p95 = _check_positive("p95", p95)
+    mean = check_positive("mean", mean)
+    p95 = check_positive("p95", p95)
     if p95 <= mean:
         raise ValueError(f"p95 ({p95}) must exceed the mean ({mean}) for a lognormal fit")
     d = math.log(p95 / mean)
@@ -89,11 +90,11 @@ class LognormalLatency:
         inflation: float = 1.0,
         cv_scale: float = 1.0,
     ) -> None:
-        base_mean = _check_positive("mean_s", mean_s)
-        self.inflation = _check_positive("inflation", inflation)
-        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        base_mean = check_positive("mean_s", mean_s)
+        self.inflation = check_positive("inflation", inflation)
+        self.cv_scale = check_positive("cv_scale", cv_scale)
         if std_s is not None:
-            cv = _check_positive("std_s", std_s) / base_mean
+            cv = check_positive("std_s", std_s) / base_mean
         elif p95_s is not None:
             _, s0 = lognormal_params_from_mean_p95(base_mean, p95_s)
             cv = math.sqrt(math.expm1(s0 * s0))
@@ -142,77 +143,6 @@ def _gamma_variate(stream: BlockStream, shape: float) -> float:
             return d * v * boost
 
 
-def _gamma_lower_regularized(a: float, x: float) -> float:
-    """P(a, x), the gamma CDF (series or continued fraction; construction time only)."""
-    if x <= 0.0:
-        return 0.0
-    lg = math.lgamma(a)
-    if x < a + 1.0:
-        term = 1.0 / a
-        total = term
-        n = a
-        for _ in range(10_000):
-            n += 1.0
-            term *= x / n
-            total += term
-            if abs(term) < abs(total) * 1e-15:
-                break
-        return total * math.exp(-x + a * math.log(x) - lg)
-    # Lentz continued fraction for Q(a, x).
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c = 1.0 / tiny
-    d = 1.0 / b
-    h = d
-    for i in range(1, 10_000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            break
-    return 1.0 - math.exp(-x + a * math.log(x) - lg) * h
-
-
-def _gamma_cv_from_mean_p95(mean: float, p95: float) -> float:
-    """CV of the gamma with this mean and p95 (bisection on the shape)."""
-    ratio = p95 / mean
-    if ratio <= 1.0:
-        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
-
-    def p95_ratio(shape: float) -> float:  # p95 / mean for a gamma of this shape
-        lo, hi = 0.0, 1.0
-        while _gamma_lower_regularized(shape, hi * shape) < 0.95:
-            hi *= 2.0
-        for _ in range(100):
-            mid = 0.5 * (lo + hi)
-            if _gamma_lower_regularized(shape, mid * shape) < 0.95:
-                lo = mid
-            else:
-                hi = mid
-        return 0.5 * (lo + hi)
-
-    # p95/mean decreases in the shape on [0.1, 1e4] (CV 3.2 to 0.01); search log-shape.
-    lo, hi = math.log(0.1), math.log(1e4)
-    if not p95_ratio(math.exp(hi)) < ratio < p95_ratio(math.exp(lo)):
-        raise ValueError(
-            f"no gamma with shape in [0.1, 1e4] has mean {mean} and p95 {p95} "
-            f"(p95/mean must be in about (1.017, 5.8))"
-        )
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if p95_ratio(math.exp(mid)) > ratio:
-            lo = mid
-        else:
-            hi = mid
-    return 1.0 / math.sqrt(math.exp(0.5 * (lo + hi)))
-
-
 class GammaLatency:
     """Gamma service time with given mean and std (shape = 1/cv^2)."""
 
@@ -226,10 +156,10 @@ class GammaLatency:
         inflation: float = 1.0,
         cv_scale: float = 1.0,
     ) -> None:
-        base_mean = _check_positive("mean_s", mean_s)
-        self.inflation = _check_positive("inflation", inflation)
-        self.cv_scale = _check_positive("cv_scale", cv_scale)
-        cv = _check_positive("std_s", std_s) / base_mean * self.cv_scale
+        base_mean = check_positive("mean_s", mean_s)
+        self.inflation = check_positive("inflation", inflation)
+        self.cv_scale = check_positive("cv_scale", cv_scale)
+        cv = check_positive("std_s", std_s) / base_mean * self.cv_scale
         self.mean_s = base_mean * self.inflation
         self.std_s = self.mean_s * cv
         self.shape = 1.0 / (cv * cv)
@@ -239,7 +169,7 @@ class GammaLatency:
         return self.scale * _gamma_variate(stream, self.shape)
 
 
-def _weibull_cv(k: float) -> float:
+def weibull_cv(k: float) -> float:
     g1 = math.lgamma(1.0 + 1.0 / k)
     g2 = math.lgamma(1.0 + 2.0 / k)
     return math.sqrt(max(math.expm1(g2 - 2.0 * g1), 0.0))
@@ -247,13 +177,13 @@ def _weibull_cv(k: float) -> float:
 
 def weibull_shape_from_cv(cv: float) -> float:
     """Weibull shape ``k`` whose CV is ``cv`` (bisection on log k; CV decreases in k)."""
-    cv = _check_positive("cv", cv)
+    cv = check_positive("cv", cv)
     lo, hi = math.log(0.02), math.log(500.0)
-    if not _weibull_cv(math.exp(hi)) < cv < _weibull_cv(math.exp(lo)):
+    if not weibull_cv(math.exp(hi)) < cv < weibull_cv(math.exp(lo)):
         raise ValueError(f"Weibull CV {cv} is outside the supported range")
     for _ in range(100):
         mid = 0.5 * (lo + hi)
-        if _weibull_cv(math.exp(mid)) > cv:
+        if weibull_cv(math.exp(mid)) > cv:
             lo = mid
         else:
             hi = mid
@@ -273,45 +203,19 @@ class WeibullLatency:
         inflation: float = 1.0,
         cv_scale: float = 1.0,
     ) -> None:
-        base_mean = _check_positive("mean_s", mean_s)
-        self.inflation = _check_positive("inflation", inflation)
-        self.cv_scale = _check_positive("cv_scale", cv_scale)
-        cv = _check_positive("std_s", std_s) / base_mean * self.cv_scale
+        base_mean = check_positive("mean_s", mean_s)
+        self.inflation = check_positive("inflation", inflation)
+        self.cv_scale = check_positive("cv_scale", cv_scale)
+        cv = check_positive("std_s", std_s) / base_mean * self.cv_scale
         self.shape = weibull_shape_from_cv(cv)
         self._inv_shape = 1.0 / self.shape
         self.mean_s = base_mean * self.inflation
         self.scale = self.mean_s / math.exp(math.lgamma(1.0 + self._inv_shape))
-        self.std_s = self.mean_s * _weibull_cv(self.shape)
+        self.std_s = self.mean_s * weibull_cv(self.shape)
 
     def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
         # Inverse transform: scale * E^(1/k) with E standard exponential.
         return self.scale * stream.exponential() ** self._inv_shape
-
-
-def weibull_cv_from_mean_p95(mean: float, p95: float) -> float:
-    """CV of the Weibull with this mean and p95: ``p95/mean = ln(20)^(1/k) / G(1 + 1/k)``."""
-    ratio = p95 / mean
-    if ratio <= 1.0:
-        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
-    ln20 = math.log(20.0)
-
-    def r(k: float) -> float:
-        return math.exp(math.log(ln20) / k - math.lgamma(1.0 + 1.0 / k))
-
-    # p95/mean decreases in k on [0.5, 500] (from 4.49 to 1.003); search log-k.
-    lo, hi = math.log(0.5), math.log(500.0)
-    if not r(math.exp(hi)) < ratio < r(math.exp(lo)):
-        raise ValueError(
-            f"no Weibull with shape in [0.5, 500] has mean {mean} and p95 {p95} "
-            f"(p95/mean must be in about (1.004, 4.48))"
-        )
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        if r(math.exp(mid)) > ratio:
-            lo = mid
-        else:
-            hi = mid
-    return _weibull_cv(math.exp(0.5 * (lo + hi)))
 
 
 class ExponentialLatency:
@@ -320,8 +224,8 @@ class ExponentialLatency:
     __slots__ = ("mean_s", "std_s", "inflation")
 
     def __init__(self, mean_s: float = PAPER_MEAN_S, *, inflation: float = 1.0) -> None:
-        self.inflation = _check_positive("inflation", inflation)
-        self.mean_s = _check_positive("mean_s", mean_s) * self.inflation
+        self.inflation = check_positive("inflation", inflation)
+        self.mean_s = check_positive("mean_s", mean_s) * self.inflation
         self.std_s = self.mean_s
 
     def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
@@ -349,8 +253,8 @@ class EmpiricalLatency:
             raise ValueError("empirical latency needs at least one sample")
         if not all(x > 0.0 and math.isfinite(x) for x in values):
             raise ValueError("empirical latency samples must be positive finite seconds")
-        self.inflation = _check_positive("inflation", inflation)
-        self.cv_scale = _check_positive("cv_scale", cv_scale)
+        self.inflation = check_positive("inflation", inflation)
+        self.cv_scale = check_positive("cv_scale", cv_scale)
         m = math.fsum(values) / len(values)
         if self.cv_scale != 1.0:
             k = self.cv_scale
@@ -383,7 +287,7 @@ class HeavyTailMixture:
             raise ValueError(f"heavy_tail p must be in [0, 1], got {p!r}")
         self.base = base
         self.p = float(p)
-        self.scale = _check_positive("heavy_tail scale", scale)
+        self.scale = check_positive("heavy_tail scale", scale)
         factor = 1.0 - self.p + self.p * self.scale
         self.mean_s = base.mean_s * factor
         second = (base.std_s**2 + base.mean_s**2) * (1.0 - self.p + self.p * self.scale**2)
@@ -423,81 +327,4 @@ class TokenLinearLatency:
         return self.ttft.sample(stream) + completion_tokens * self.tpot_s
 
 
-def make_latency_model(
-    dist: str,
-    *,
-    mean_s: float | None = None,
-    p95_s: float | None = None,
-    std_s: float | None = None,
-    samples: Sequence[float] | None = None,
-    inflation: float = 1.0,
-    cv_scale: float = 1.0,
-    heavy_tail: dict | None = None,
-    token_linear: dict | None = None,
-) -> LatencyModel:
-    """Build a latency model from scenario fields.
-
-    ``mean_s`` defaults to 0.82 s for the parametric models. The spread comes from ``p95_s``
-    or ``std_s`` (at most one); with neither, the paper's spread is used (lognormal: p95/mean
-    = 1.34/0.82; gamma, weibull: CV = 0.27/0.82). ``empirical`` replays ``samples``; a given
-    ``mean_s`` rescales them to that mean. ``exponential`` (CV 1) admits no spread fields.
-    ``heavy_tail = {"p": .., "scale": ..}`` wraps the model in a ``HeavyTailMixture``;
-    ``token_linear = {"tpot_s": .., "mean_completion_tokens": ..}`` makes the model the
-    time-to-first-token of a ``TokenLinearLatency`` whose per-token time is also inflated.
-    """
-    if dist not in DISTRIBUTIONS:
-        raise ValueError(f"unknown latency dist {dist!r}; expected one of {list(DISTRIBUTIONS)}")
-    if p95_s is not None and std_s is not None:
-        raise ValueError("give p95_s or std_s for the latency spread, not both")
-    if dist != "empirical" and samples is not None:
-        raise ValueError(f"samples are only used by dist 'empirical', not {dist!r}")
-    mean = PAPER_MEAN_S if mean_s is None else _check_positive("mean_s", mean_s)
-    model: LatencyModel
-    if dist == "lognormal":
-        if std_s is None and p95_s is None:
-            p95_s = mean * PAPER_P95_S / PAPER_MEAN_S
-        model = LognormalLatency(mean, p95_s, std_s=std_s, inflation=inflation, cv_scale=cv_scale)
-    elif dist in ("gamma", "weibull"):
-        if std_s is None:
-            if p95_s is None:
-                std_s = mean * PAPER_STD_S / PAPER_MEAN_S
-            elif dist == "gamma":
-                std_s = mean * _gamma_cv_from_mean_p95(mean, _check_positive("p95_s", p95_s))
-            else:
-                std_s = mean * weibull_cv_from_mean_p95(mean, _check_positive("p95_s", p95_s))
-        cls = GammaLatency if dist == "gamma" else WeibullLatency
-        model = cls(mean, std_s, inflation=inflation, cv_scale=cv_scale)
-    elif dist == "exponential":
-        if std_s is not None or p95_s is not None or cv_scale != 1.0:
-            raise ValueError("exponential latency has CV 1: no p95_s, std_s or cv_scale")
-        model = ExponentialLatency(mean, inflation=inflation)
-    else:
-        if samples is None or len(samples) == 0:
-            raise ValueError("dist 'empirical' needs a non-empty list of samples (seconds)")
-        if std_s is not None or p95_s is not None:
-            raise ValueError("dist 'empirical' takes its spread from the samples (use cv_scale)")
-        values = [float(x) for x in samples]
-        if mean_s is not None:
-            if not all(x > 0.0 and math.isfinite(x) for x in values):
-                raise ValueError("empirical latency samples must be positive finite seconds")
-            r = mean / (math.fsum(values) / len(values))
-            values = [x * r for x in values]
-        model = EmpiricalLatency(values, inflation=inflation, cv_scale=cv_scale)
-    if heavy_tail is not None:
-        unknown = set(heavy_tail) - {"p", "scale"}
-        if unknown or not {"p", "scale"} <= set(heavy_tail):
-            raise ValueError(f"heavy_tail needs exactly keys 'p' and 'scale', got {heavy_tail}")
-        model = HeavyTailMixture(model, heavy_tail["p"], heavy_tail["scale"])
-    if token_linear is not None:
-        unknown = set(token_linear) - {"tpot_s", "mean_completion_tokens"}
-        if unknown or "tpot_s" not in token_linear:
-            raise ValueError(
-                f"token_linear needs key 'tpot_s' (and optionally 'mean_completion_tokens'), "
-                f"got {token_linear}"
-            )
-        model = TokenLinearLatency(
-            model,
-            float(token_linear["tpot_s"]) * _check_positive("inflation", inflation),
-            float(token_linear.get("mean_completion_tokens", 0.0)),
-        )
-    return model
+#END

@@ -83,50 +83,65 @@ class DeliveryTask(Task):
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         st = self.stage
         if st == SEARCH:
-            a_plan = guidance.planner_alpha(u)
-            cand = self.candidates
-            n = len(cand)
-            if self.true_region in cand and n > 1:
-                p_wrong = (1.0 - a_plan) * (1.0 - 1.0 / n)
-                if rng.random() < p_wrong:
-                    wrong = [r for r in cand if r != self.true_region]
-                    target = wrong[rng.integers(len(wrong))]
-                else:
-                    target = self.true_region
-            else:
-                target = cand[rng.integers(n)]
-            if rng.random() < (1.0 - a_plan) * self.p_nav:
-                return NAVIGATE, target, True
-            self.at = target
-            self.stage = INSPECTING
-            return NAVIGATE, target, False
+            return self._search(guidance, u, rng)
         if st == INSPECTING:
-            a_ver = guidance.verifier_alpha(u)
-            if self.at == self.true_region:
-                if rng.random() < (1.0 - a_ver) * self.p_fn:
-                    self._rule_out(self.at)  # missed it: invisible to the robot
-                    self.stage = SEARCH
-                else:
-                    self.holding_real = True
-                    self.stage = PICKING
-            elif rng.random() < (1.0 - a_ver) * self.p_fp:
-                self.holding_real = False  # a false positive: the wrong object
-                self.stage = PICKING
-            else:
-                self._rule_out(self.at)
-                self.stage = SEARCH
-            self.progress = 0.25 if self.stage == SEARCH else 0.5
-            return INSPECT, self.at, False
+            return self._inspect(guidance, u, rng)
         if st == PICKING:
-            a_ver = guidance.verifier_alpha(u)
-            if rng.random() < (1.0 - a_ver) * self.p_manip:
-                if rng.random() < self.p_break:
-                    self.done = True  # dropped or damaged for good
-                return PICK, self.at, True
-            self.stage = DELIVERING
-            self.progress = 0.75
-            return PICK, self.at, False
-        # DELIVERING
+            return self._pick(guidance, u, rng)
+        return self._deliver(guidance, u, rng)
+
+    def _search(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
+        """Navigate to a candidate region (the planner steers towards the true one)."""
+        a_plan = guidance.planner_alpha(u)
+        cand = self.candidates
+        n = len(cand)
+        if self.true_region in cand and n > 1:
+            p_wrong = (1.0 - a_plan) * (1.0 - 1.0 / n)
+            if rng.random() < p_wrong:
+                wrong = [r for r in cand if r != self.true_region]
+                target = wrong[rng.integers(len(wrong))]
+            else:
+                target = self.true_region
+        else:
+            target = cand[rng.integers(n)]
+        if rng.random() < (1.0 - a_plan) * self.p_nav:
+            return NAVIGATE, target, True
+        self.at = target
+        self.stage = INSPECTING
+        return NAVIGATE, target, False
+
+    def _inspect(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
+        """Look for the object here: false negatives and false positives (the verifier's)."""
+        a_ver = guidance.verifier_alpha(u)
+        if self.at == self.true_region:
+            if rng.random() < (1.0 - a_ver) * self.p_fn:
+                self._rule_out(self.at)  # missed it: invisible to the robot
+                self.stage = SEARCH
+            else:
+                self.holding_real = True
+                self.stage = PICKING
+        elif rng.random() < (1.0 - a_ver) * self.p_fp:
+            self.holding_real = False  # a false positive: the wrong object
+            self.stage = PICKING
+        else:
+            self._rule_out(self.at)
+            self.stage = SEARCH
+        self.progress = 0.25 if self.stage == SEARCH else 0.5
+        return INSPECT, self.at, False
+
+    def _pick(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
+        """Grasp the object: a failed grasp is retried, unless it broke the object."""
+        a_ver = guidance.verifier_alpha(u)
+        if rng.random() < (1.0 - a_ver) * self.p_manip:
+            if rng.random() < self.p_break:
+                self.done = True  # dropped or damaged for good
+            return PICK, self.at, True
+        self.stage = DELIVERING
+        self.progress = 0.75
+        return PICK, self.at, False
+
+    def _deliver(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
+        """Carry it to the target zone; a wrong object comes to light here."""
         a_plan = guidance.planner_alpha(u)
         if rng.random() < (1.0 - a_plan) * self.p_nav:
             return DELIVER, 0, True
@@ -135,7 +150,6 @@ class DeliveryTask(Task):
             self.success = True
             self.progress = 1.0
             return DELIVER, 0, False
-        # Delivered the wrong object: the false positive comes to light now.
         if self.wrong_delivery_fails:
             self.done = True
             return DELIVER, 0, True

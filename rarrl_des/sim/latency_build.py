@@ -1,0 +1,219 @@
+"""A latency model from a scenario's fields (``make_latency_model``): defaults, the spread
+from a 95th percentile, and the optional heavy tail and token-linear form.
+
+The (mean, p95) -> spread conversions of the gamma and Weibull models (root finding on
+their CDFs) live here too; they run once per world config, never per call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from .latency import (
+    DISTRIBUTIONS,
+    PAPER_MEAN_S,
+    PAPER_P95_S,
+    PAPER_STD_S,
+    EmpiricalLatency,
+    ExponentialLatency,
+    GammaLatency,
+    HeavyTailMixture,
+    LatencyModel,
+    LognormalLatency,
+    TokenLinearLatency,
+    WeibullLatency,
+    check_positive,
+    weibull_cv,
+)
+
+
+def make_latency_model(
+    dist: str,
+    *,
+    mean_s: float | None = None,
+    p95_s: float | None = None,
+    std_s: float | None = None,
+    samples: Sequence[float] | None = None,
+    inflation: float = 1.0,
+    cv_scale: float = 1.0,
+    heavy_tail: dict | None = None,
+    token_linear: dict | None = None,
+) -> LatencyModel:
+    """Build a latency model from scenario fields.
+
+    ``mean_s`` defaults to 0.82 s (``PAPER_MEAN_S``) for the parametric models. The spread
+    comes from ``p95_s`` or ``std_s`` (at most one); with neither, the paper's spread is used
+    (lognormal: p95/mean = 1.34/0.82; gamma, weibull: CV = 0.27/0.82). ``empirical`` replays
+    ``samples``; a given ``mean_s`` rescales them to that mean. ``exponential`` (CV 1) admits
+    no spread fields. ``heavy_tail = {"p": .., "scale": ..}`` wraps the model in a
+    ``HeavyTailMixture``; ``token_linear = {"tpot_s": .., "mean_completion_tokens": ..}``
+    makes the model the time-to-first-token of a ``TokenLinearLatency`` whose per-token time
+    is also inflated.
+    """
+    if dist not in DISTRIBUTIONS:
+        raise ValueError(f"unknown latency dist {dist!r}; expected one of {list(DISTRIBUTIONS)}")
+    if p95_s is not None and std_s is not None:
+        raise ValueError("give p95_s or std_s for the latency spread, not both")
+    if dist != "empirical" and samples is not None:
+        raise ValueError(f"samples are only used by dist 'empirical', not {dist!r}")
+    mean = PAPER_MEAN_S if mean_s is None else check_positive("mean_s", mean_s)
+    model: LatencyModel
+    if dist == "empirical":
+        model = _empirical(samples, mean if mean_s is not None else None, p95_s, std_s,
+                           inflation, cv_scale)
+    else:
+        model = _parametric(dist, mean, p95_s, std_s, inflation, cv_scale)
+    if heavy_tail is not None:
+        unknown = set(heavy_tail) - {"p", "scale"}
+        if unknown or not {"p", "scale"} <= set(heavy_tail):
+            raise ValueError(f"heavy_tail needs exactly keys 'p' and 'scale', got {heavy_tail}")
+        model = HeavyTailMixture(model, heavy_tail["p"], heavy_tail["scale"])
+    if token_linear is not None:
+        unknown = set(token_linear) - {"tpot_s", "mean_completion_tokens"}
+        if unknown or "tpot_s" not in token_linear:
+            raise ValueError(
+                f"token_linear needs key 'tpot_s' (and optionally 'mean_completion_tokens'), "
+                f"got {token_linear}"
+            )
+        model = TokenLinearLatency(
+            model,
+            float(token_linear["tpot_s"]) * check_positive("inflation", inflation),
+            float(token_linear.get("mean_completion_tokens", 0.0)),
+        )
+    return model
+
+
+def _parametric(dist: str, mean: float, p95_s: float | None, std_s: float | None,
+                inflation: float, cv_scale: float) -> LatencyModel:
+    """A lognormal, gamma, Weibull or exponential model of this mean and spread."""
+    if dist == "lognormal":
+        if std_s is None and p95_s is None:
+            p95_s = mean * PAPER_P95_S / PAPER_MEAN_S
+        return LognormalLatency(mean, p95_s, std_s=std_s, inflation=inflation, cv_scale=cv_scale)
+    if dist in ("gamma", "weibull"):
+        if std_s is None:
+            if p95_s is None:
+                std_s = mean * PAPER_STD_S / PAPER_MEAN_S
+            elif dist == "gamma":
+                std_s = mean * gamma_cv_from_mean_p95(mean, check_positive("p95_s", p95_s))
+            else:
+                std_s = mean * weibull_cv_from_mean_p95(mean, check_positive("p95_s", p95_s))
+        cls = GammaLatency if dist == "gamma" else WeibullLatency
+        return cls(mean, std_s, inflation=inflation, cv_scale=cv_scale)
+    if std_s is not None or p95_s is not None or cv_scale != 1.0:
+        raise ValueError("exponential latency has CV 1: no p95_s, std_s or cv_scale")
+    return ExponentialLatency(mean, inflation=inflation)
+
+
+def _empirical(samples: Sequence[float] | None, mean: float | None, p95_s: float | None,
+               std_s: float | None, inflation: float, cv_scale: float) -> LatencyModel:
+    """Replayed samples, rescaled to ``mean`` when one is given."""
+    if samples is None or len(samples) == 0:
+        raise ValueError("dist 'empirical' needs a non-empty list of samples (seconds)")
+    if std_s is not None or p95_s is not None:
+        raise ValueError("dist 'empirical' takes its spread from the samples (use cv_scale)")
+    values = [float(x) for x in samples]
+    if mean is not None:
+        if not all(x > 0.0 and math.isfinite(x) for x in values):
+            raise ValueError("empirical latency samples must be positive finite seconds")
+        r = mean / (math.fsum(values) / len(values))
+        values = [x * r for x in values]
+    return EmpiricalLatency(values, inflation=inflation, cv_scale=cv_scale)
+
+
+def gamma_lower_regularized(a: float, x: float) -> float:
+    """P(a, x), the gamma CDF (series or continued fraction; construction time only)."""
+    if x <= 0.0:
+        return 0.0
+    lg = math.lgamma(a)
+    if x < a + 1.0:
+        term = 1.0 / a
+        total = term
+        n = a
+        for _ in range(10_000):
+            n += 1.0
+            term *= x / n
+            total += term
+            if abs(term) < abs(total) * 1e-15:
+                break
+        return total * math.exp(-x + a * math.log(x) - lg)
+    # Lentz continued fraction for Q(a, x).
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 10_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-15:
+            break
+    return 1.0 - math.exp(-x + a * math.log(x) - lg) * h
+
+
+def gamma_cv_from_mean_p95(mean: float, p95: float) -> float:
+    """CV of the gamma with this mean and p95 (bisection on the shape)."""
+    ratio = p95 / mean
+    if ratio <= 1.0:
+        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
+
+    def p95_ratio(shape: float) -> float:  # p95 / mean for a gamma of this shape
+        lo, hi = 0.0, 1.0
+        while gamma_lower_regularized(shape, hi * shape) < 0.95:
+            hi *= 2.0
+        for _ in range(100):
+            mid = 0.5 * (lo + hi)
+            if gamma_lower_regularized(shape, mid * shape) < 0.95:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    # p95/mean decreases in the shape on [0.1, 1e4] (CV 3.2 to 0.01); search log-shape.
+    lo, hi = math.log(0.1), math.log(1e4)
+    if not p95_ratio(math.exp(hi)) < ratio < p95_ratio(math.exp(lo)):
+        raise ValueError(
+            f"no gamma with shape in [0.1, 1e4] has mean {mean} and p95 {p95} "
+            f"(p95/mean must be in about (1.017, 5.8))"
+        )
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if p95_ratio(math.exp(mid)) > ratio:
+            lo = mid
+        else:
+            hi = mid
+    return 1.0 / math.sqrt(math.exp(0.5 * (lo + hi)))
+
+
+def weibull_cv_from_mean_p95(mean: float, p95: float) -> float:
+    """CV of the Weibull with this mean and p95: ``p95/mean = ln(20)^(1/k) / G(1 + 1/k)``."""
+    ratio = p95 / mean
+    if ratio <= 1.0:
+        raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
+    ln20 = math.log(20.0)
+
+    def r(k: float) -> float:
+        return math.exp(math.log(ln20) / k - math.lgamma(1.0 + 1.0 / k))
+
+    # p95/mean decreases in k on [0.5, 500] (from 4.49 to 1.003); search log-k.
+    lo, hi = math.log(0.5), math.log(500.0)
+    if not r(math.exp(hi)) < ratio < r(math.exp(lo)):
+        raise ValueError(
+            f"no Weibull with shape in [0.5, 500] has mean {mean} and p95 {p95} "
+            f"(p95/mean must be in about (1.004, 4.48))"
+        )
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if r(math.exp(mid)) > ratio:
+            lo = mid
+        else:
+            hi = mid
+    return weibull_cv(math.exp(0.5 * (lo + hi)))
