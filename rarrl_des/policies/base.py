@@ -10,9 +10,10 @@ from ..sim.agent import DecisionContext
 class Decider(Protocol):
     """Chooses ACT (0) or THINK(roles, level) (1-6) at each decision step.
 
-    ``decide`` returns an action index, or a ``simpy.Event`` that an external agent (the
-    step-level adapter) will succeed with the index. It may only use what ``ctx`` exposes:
-    observable state, never the latent difficulty or the true object location.
+    ``decide`` returns an action index, or a ``simpy.Event`` that an external agent will
+    succeed with the index (``sim.driver.ExternalDecider``, behind the adapter, batched
+    evaluation and the fleet trainer). It may only use what ``ctx`` exposes: observable
+    state, never the latent difficulty or the true object location.
     """
 
     name: str

@@ -52,26 +52,19 @@ generator for action sampling (``RolloutSampler``).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 from gymnasium.utils import seeding
 
-from ..sim.actions import N_ACTIONS
 from ..sim.config import WorldConfig
 from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
+from .fleet_batch import FleetBatch, Transition, fleet_gae
 from .networks import HistorySpec, OrchestrationPolicy, RolloutSampler
-from .ppo import (
-    EpisodeStats,
-    PPOConfig,
-    PPOLoop,
-    _adam,
-    compute_gae,
-)
+from .ppo import EpisodeStats, PPOConfig, PPOLoop, _adam
 
 __all__ = ["FleetPPOTrainer", "FleetBatch", "fleet_gae", "episode_seed_for"]
 
@@ -80,92 +73,6 @@ def episode_seed_for(split_id: int, seed: int) -> np.random.SeedSequence:
     """The episode seed ``OrchestrationEnv.reset(seed=seed)`` uses (gymnasium seeding)."""
     rng, _ = seeding.np_random(int(seed))
     return np.random.SeedSequence([split_id, int(rng.integers(0, 2**63))])
-
-
-def fleet_gae(
-    robot: np.ndarray,
-    rewards: np.ndarray,
-    values: np.ndarray,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
-    final_values: np.ndarray,
-    last_values: np.ndarray,
-    gammas: np.ndarray | float,
-    lam: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """GAE over a flat batch of transitions of several robots, each robot on its own.
-
-    ``robot[j]`` is the robot (trajectory) of transition ``j``; a robot's transitions appear in
-    the batch in its chronological order, interleaved with other robots' in any way.
-    ``last_values[g]`` = V(robot g's next observation at the rollout cut) (ignored when its last
-    transition ended an episode). Everything else as in ``compute_gae``. Returns
-    ``(advantages, returns)``, flat, in the batch order.
-    """
-    robot = np.asarray(robot)
-    rewards = np.asarray(rewards)
-    n = len(rewards)
-    gam = np.broadcast_to(np.asarray(gammas, dtype=np.float64), (n,))
-    adv = np.zeros(n, dtype=np.float64)
-    ret = np.zeros(n, dtype=np.float64)
-    for g in np.unique(robot):
-        idx = np.flatnonzero(robot == g)
-        a, r = compute_gae(
-            rewards[idx, None], np.asarray(values)[idx, None],
-            np.asarray(last_values, dtype=np.float64)[g : g + 1],
-            np.asarray(terminated)[idx, None], np.asarray(truncated)[idx, None],
-            np.asarray(final_values)[idx, None], gam[idx, None], lam,
-        )  # fmt: skip
-        adv[idx] = a[:, 0]
-        ret[idx] = r[:, 0]
-    return adv, ret
-
-
-@dataclass
-class FleetBatch:
-    """One rollout's completed transitions, flat, in decision order (torch views in ``t``)."""
-
-    obs: np.ndarray
-    masks: np.ndarray
-    actions: np.ndarray
-    logp: np.ndarray
-    values: np.ndarray
-    robot: np.ndarray  # global robot index: robots of the worlds before + robot (w * R + r)
-    rewards: np.ndarray
-    costs: np.ndarray
-    dts: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    final_values: np.ndarray
-    last_values: np.ndarray  # [num_envs * robots]
-    advantages: np.ndarray
-    returns: np.ndarray
-    t: dict[str, torch.Tensor] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.rewards)
-
-
-class _Tr:
-    """One transition while it is being collected."""
-
-    __slots__ = ("obs", "mask", "action", "logp", "value", "robot", "reward", "cost", "dt",
-                 "terminated", "truncated", "final_obs", "final_value", "done")
-
-    def __init__(self, obs, mask, robot):
-        self.obs = obs
-        self.mask = mask
-        self.robot = robot
-        self.action = 0
-        self.logp = 0.0
-        self.value = 0.0
-        self.reward = 0.0
-        self.cost = 0.0
-        self.dt = 1.0
-        self.terminated = False
-        self.truncated = False
-        self.final_obs = None
-        self.final_value = 0.0
-        self.done = False  # completed (reward known)
 
 
 class _Slot:
@@ -177,7 +84,7 @@ class _Slot:
         self.waiting = False  # its request is pending and recorded (obs, mask)
         self.obs: np.ndarray | None = None  # observation of the pending or open decision
         self.mask: np.ndarray | None = None
-        self.open: _Tr | None = None  # answered decision whose step has not completed yet
+        self.open: Transition | None = None  # answered decision whose step has not completed yet
         self.finished = False
 
 
@@ -265,7 +172,7 @@ class _FleetWorld:
             ret=float(rec.return_), length=int(rec.steps), success=float(rec.success),
             tokens=tokens, cost=tokens / COST_UNIT_TOKENS))
 
-    def _complete(self, t: _Tr, li: dict, terminated: bool, truncated: bool) -> None:
+    def _complete(self, t: Transition, li: dict, terminated: bool, truncated: bool) -> None:
         t.reward = li["reward"]
         t.cost = li["tokens"] / COST_UNIT_TOKENS
         t.dt = li["dt"]
@@ -344,8 +251,8 @@ class FleetPPOTrainer(PPOLoop):
         self.worlds_started = 0
         self.decisions = 0  # decisions answered so far (all worlds)
         self.forwards = 0  # policy forwards made for them
-        self._buf: list[_Tr] = []
-        self._finals: list[_Tr] = []
+        self._buf: list[Transition] = []
+        self._finals: list[Transition] = []
         self._finished: list[EpisodeStats] = []
 
     # -- decisions --------------------------------------------------------------------------
@@ -362,7 +269,7 @@ class FleetPPOTrainer(PPOLoop):
             self.decisions += len(group)
             for (w, waiting, slot), a, lp, v in zip(group, action.tolist(), logp.tolist(),
                                                     value.tolist(), strict=True):
-                t = _Tr(slot.obs, slot.mask, w.offset + waiting.robot)
+                t = Transition(slot.obs, slot.mask, w.offset + waiting.robot)
                 t.action, t.logp, t.value = a, lp, v
                 self._buf.append(t)
                 slot.open = t
@@ -420,35 +327,10 @@ class FleetPPOTrainer(PPOLoop):
                 last_values[[g for g, _ in nxt]] = vals
         done = [t for t in self._buf if t.done]
         self._buf = []
-        self.batch = self._make_batch(done, last_values)
+        self.batch = FleetBatch.of(done, last_values, self.obs_dim)
         self.global_step += len(done)
         self.episodes += len(self._finished)
         return self._finished
-
-    def _make_batch(self, trs: list[_Tr], last_values: np.ndarray) -> FleetBatch:
-        n = len(trs)
-        f32 = np.float32
-        b = FleetBatch(
-            obs=np.stack([t.obs for t in trs]).astype(f32, copy=False) if n
-            else np.zeros((0, self.obs_dim), f32),
-            masks=np.stack([t.mask for t in trs]) if n else np.ones((0, N_ACTIONS), bool),
-            actions=np.asarray([t.action for t in trs], dtype=np.int64),
-            logp=np.asarray([t.logp for t in trs], dtype=f32),
-            values=np.asarray([t.value for t in trs], dtype=f32),
-            robot=np.asarray([t.robot for t in trs], dtype=np.int64),
-            rewards=np.asarray([t.reward for t in trs], dtype=f32),
-            costs=np.asarray([t.cost for t in trs], dtype=f32),
-            dts=np.asarray([t.dt for t in trs], dtype=f32),
-            terminated=np.asarray([t.terminated for t in trs], dtype=bool),
-            truncated=np.asarray([t.truncated for t in trs], dtype=bool),
-            final_values=np.asarray([t.final_value for t in trs], dtype=f32),
-            last_values=last_values,
-            advantages=np.zeros(n, dtype=f32),
-            returns=np.zeros(n, dtype=f32),
-        )
-        b.t = {k: torch.from_numpy(getattr(b, k)) for k in
-               ("obs", "masks", "actions", "logp", "values", "advantages", "returns")}
-        return b
 
     def compute_advantages(self) -> None:
         """Per-robot GAE on ``r - lambda * cost`` (constrained) or ``r``, into the batch."""

@@ -11,7 +11,8 @@ from rarrl_des.policies.baselines import NeverDecider
 from rarrl_des.policies.learned import LearnedDecider
 from rarrl_des.rl import fleet as fleet_mod
 from rarrl_des.rl.env import make_env
-from rarrl_des.rl.fleet import FleetPPOTrainer, fleet_gae
+from rarrl_des.rl.fleet import FleetPPOTrainer
+from rarrl_des.rl.fleet_batch import fleet_gae
 from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, PPOTrainer, compute_gae
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.actions import ACTION_NAMES
