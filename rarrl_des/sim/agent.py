@@ -10,10 +10,11 @@ Each robot is a SimPy process::
         yield robot.execute(task.next_action(guidance))
         reward, record
 
-``RobotAgent.run`` is that loop, in three steps per decision: ``_think`` (the LLM calls and
-the guidance they leave), ``_execute`` (one executor action and its outcome) and
-``_complete_step`` (reward, history, records). It is the simulation's hot path: the order of
-its SimPy events and random draws is the model (golden tests hold it fixed).
+``RobotAgent.run`` is that loop: decide, ``_think`` (the LLM calls and the guidance they
+leave), execute (one executor action: its outcome, then its duration; four lines, inline)
+and ``_complete_step`` (reward, history, records). It is the simulation's hot path: the
+order of its SimPy events and random draws is the model (golden tests hold it fixed), and
+per-episode lookups stay in locals of ``run``.
 """
 
 from __future__ import annotations
@@ -203,7 +204,9 @@ class RobotAgent:
 
     def run(self):
         """The robot's SimPy process: one decision step per iteration until the episode ends."""
-        env = self.env
+        env, task, guidance = self.env, self.task, self.guidance
+        outcomes, durations = self.streams.outcomes, self.streams.durations
+        sample_duration = self.cfg.durations.sample
         tracing = self.steps is not None
         while True:
             t0 = env.now
@@ -221,8 +224,13 @@ class RobotAgent:
                 tokens, llm_time = yield from self._think(a, before_shock, calls)
             else:
                 tokens, llm_time = 0, 0.0
+            # Execute one action of the fixed executor under the guidance in force (its
+            # outcome drawn first, then its duration).
             t_exec = env.now
-            kind, arg, failed, u, stage_name, duration = self._execute()
+            u = self.uncertainty()
+            stage_name = task.STAGES[task.stage] if tracing else ""
+            kind, arg, failed = task.step(guidance, u, outcomes)
+            duration = sample_duration(kind, durations)
             if duration > 0:
                 yield env.timeout(duration)
             if self._complete_step(a, kind, arg, failed, before_shock, t0, t_exec, u, stage_name,
@@ -272,34 +280,25 @@ class RobotAgent:
         rec.llm_time_s += llm_time
         return tokens, llm_time
 
-    def _execute(self) -> tuple[int, int, bool, float, str, float]:
-        """One action of the fixed executor under the current guidance (outcome drawn first,
-        then its duration): ``(kind, argument, failed, u, stage name, duration)``."""
-        task = self.task
-        u = self.uncertainty()
-        stage_name = task.STAGES[task.stage] if self.steps is not None else ""
-        kind, arg, failed = task.step(self.guidance, u, self.streams.outcomes)
-        duration = self.cfg.durations.sample(kind, self.streams.durations)
-        return kind, arg, failed, u, stage_name, duration
-
     def _complete_step(self, a: int, kind: int, arg: int, failed: bool, before_shock: bool,
                        t0: float, t_exec: float, u: float, stage_name: str, tokens: int,
                        llm_time: float, calls: list | None) -> bool:
         """The step's reward, history and records (DESIGN.md 3.7); whether the episode ends."""
-        rec, rw, budget = self.rec, self.cfg.reward, self.budget
+        rec, cfg, task = self.rec, self.cfg, self.task
+        rw = cfg.reward
         self.guidance.after_step()
-        self.step_index += 1
-        rec.steps = self.step_index
+        step = self.step_index = self.step_index + 1
+        rec.steps = step
         if before_shock:
             rec.steps_before_shock += 1
         else:
             rec.steps_after_shock += 1
         now = self.env.now
         dt = now - t0
-        deadline = self.cfg.deadline_s
+        deadline = cfg.deadline_s
         late = deadline is not None and now > deadline
-        done = self.task.done
-        success = done and self.task.success and not late
+        done = task.done
+        success = done and task.success and not late
         reward = -rw.lam * dt / rw.t_ref_s
         if success:
             reward += rw.success
@@ -307,23 +306,24 @@ class RobotAgent:
             reward -= rw.mu
             rec.failures += 1
         if rw.lam_tokens:
-            reward -= rw.lam_tokens * tokens / budget.total
+            reward -= rw.lam_tokens * tokens / self.budget.total
         rec.return_ += reward
         self.repeated = kind == self.last_kind and arg == self.last_arg
         self.last_kind, self.last_arg, self.last_failed = kind, arg, failed
         self.last_thought = think = a != ACT
-        self.n_recent_fail += failed - self.recent_fail[0]  # the entry about to drop out
-        self.recent_fail.append(1 if failed else 0)
+        recent_fail = self.recent_fail
+        self.n_recent_fail += failed - recent_fail[0]  # the entry about to drop out
+        recent_fail.append(1 if failed else 0)
         self.history.append(_PAIRS[a][failed])
         if calls is not None:
             self.steps.append(StepRecord(  # type: ignore[union-attr]
-                robot=self.robot_id, step=self.step_index, t_start=t0, t_end=now,
+                robot=self.robot_id, step=step, t_start=t0, t_end=now,
                 action=ACTION_NAMES[a], executed=f"{ACTION_KINDS[kind]}({arg})",
                 failed=failed, stage=stage_name, u=u, tokens=tokens, reward=reward,
-                budget_left=budget.remaining, calls=calls, exec_start=t_exec))
+                budget_left=self.budget.remaining, calls=calls, exec_start=t_exec))
         self.last_info = {"dt": dt, "tokens": float(tokens), "llm_time_s": llm_time,
                           "reward": reward, "failed": float(failed), "think": float(think)}
-        if done or late or self.step_index >= self.cfg.horizon:
+        if done or late or step >= cfg.horizon:
             rec.terminated = done and not late
             rec.truncated = not rec.terminated
             rec.deadline_hit = late
