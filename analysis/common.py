@@ -41,7 +41,8 @@ if str(REPO) not in sys.path:  # ``python analysis/x.py``: make ``analysis.*`` i
     sys.path.insert(0, str(REPO))
 
 from rarrl_des.experiment import Results, run_scenario  # noqa: E402
-from rarrl_des.report.tables import atomic_write_text, to_markdown, write_csv  # noqa: E402
+from rarrl_des._io import atomic_write_text  # noqa: E402
+from rarrl_des.report.tables import to_markdown, write_csv  # noqa: E402
 from rarrl_des.scenario import Scenario, load_scenario, scenario_from_dict  # noqa: E402
 
 SCENARIOS = REPO / "scenarios"
