@@ -40,8 +40,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # ``python analysis/x.py``: make ``analysis.*`` importable
     sys.path.insert(0, str(REPO))
 
-from rarrl_des.experiment import Results, run_scenario  # noqa: E402
 from rarrl_des._io import atomic_write_text  # noqa: E402
+from rarrl_des.experiment import Results, run_scenario  # noqa: E402
 from rarrl_des.report.tables import to_markdown, write_csv  # noqa: E402
 from rarrl_des.scenario import Scenario, load_scenario, scenario_from_dict  # noqa: E402
 

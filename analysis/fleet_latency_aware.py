@@ -159,7 +159,7 @@ def _rows(recs_per_episode, split: str, keys: list[tuple[int, int]], labels: dic
     return rows
 
 
-def play(cfg, make_decider, split: str, seeds: range, episodes: int, **labels) -> list[dict]:
+def play(cfg, make_decider, split: str, seeds: range, episodes: int, /, **labels) -> list[dict]:
     """Episodes ``seeds x episodes`` of ``split`` (as ``run_scenario`` plays them) with inline
     deciders, one row per robot and episode."""
     from rarrl_des.sim.rng import episode_seed_sequence
@@ -175,14 +175,14 @@ def play(cfg, make_decider, split: str, seeds: range, episodes: int, **labels) -
     return _rows(recs, split, keys, labels)
 
 
-def play_policy(cfg, policy, split: str, seeds: range, episodes: int, **labels) -> list[dict]:
+def play_policy(cfg, learned, split: str, seeds: range, episodes: int, /, **labels) -> list[dict]:
     """``play`` for a learned policy deciding deterministically, answered through
     ``sim.driver`` in batches as ``run_scenario`` does (``policies.learned.run_batched``)."""
     from rarrl_des.policies.learned import run_batched
     from rarrl_des.sim.rng import episode_seed_sequence
 
     keys = [(s, e) for s in seeds for e in range(episodes)]
-    recs = run_batched(cfg, [episode_seed_sequence(split, s, e) for s, e in keys], policy)
+    recs = run_batched(cfg, [episode_seed_sequence(split, s, e) for s, e in keys], learned)
     return _rows(recs, split, keys, labels)
 
 
