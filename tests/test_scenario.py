@@ -193,9 +193,9 @@ def test_is_learned_is_true_exactly_for_the_learned_kinds():
 def test_defaults_the_simulation_defines_are_taken_from_it():
     """A default is written once: the schema's defaults equal the sim's."""
     from rarrl_des.scenario import schema as S
-    from rarrl_des.sim.endpoint import EndpointFaults
+    from rarrl_des.sim.faults import EndpointFaults
     from rarrl_des.sim.latency import PAPER_MEAN_S
-    from rarrl_des.sim.world import ObservationSpec, RewardParams, ShockSpec
+    from rarrl_des.sim.config import ObservationSpec, RewardParams, ShockSpec
 
     assert S.RewardCfg().params() == RewardParams()
     obs = S.ObservationCfg()

@@ -8,11 +8,13 @@ naming the file and the block.
 from __future__ import annotations
 
 from ..errors import DataFileError, ScenarioError
-from ..sim.endpoint import EndpointFaults, LLMEndpoint
-from ..sim.latency import LatencyModel, make_latency_model
+from ..sim.config import ObservationSpec, ShockSpec, WorldConfig
+from ..sim.endpoint import LLMEndpoint
+from ..sim.faults import EndpointFaults
+from ..sim.latency import LatencyModel
+from ..sim.latency_build import make_latency_model
 from ..sim.robot import ActionDurations
 from ..sim.tokens import TokenCostModel, TokenModel, UnitCostModel
-from ..sim.world import ObservationSpec, ShockSpec, WorldConfig
 from ..traces import load_latency_samples
 from .schema import FaultsCfg, Scenario
 

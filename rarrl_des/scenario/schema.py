@@ -15,19 +15,15 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
-from ..sim.endpoint import EndpointFaults, LLMEndpoint
-from ..sim.latency import PAPER_MEAN_S, make_latency_model
-from ..sim.reasoning import (
-    ACT,
-    ACTION_NAMES,
-    N_ACTIONS,
-    PAPER_PRESET,
-    ReasoningParams,
-    action_index,
-)
+from ..sim.actions import ACT, ACTION_NAMES, N_ACTIONS, PAPER_PRESET, action_index
+from ..sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
+from ..sim.endpoint import LLMEndpoint
+from ..sim.faults import EndpointFaults
+from ..sim.latency import PAPER_MEAN_S
+from ..sim.latency_build import make_latency_model
+from ..sim.reasoning import ReasoningParams
 from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
 from ..sim.tokens import TokenModel, UnitCostModel
-from ..sim.world import ObservationSpec, RewardParams, ShockSpec, WorldConfig
 from .fields import NonNeg, Pos, PosInt, Prob, Strict, range_pair, sim_default
 from .task_schema import (
     DecompositionCfg,
