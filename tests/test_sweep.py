@@ -17,6 +17,7 @@ from conftest import ROOT, SCENARIOS
 
 from rarrl_des import sweep as S
 from rarrl_des.errors import UserError
+from rarrl_des.sweep import run as sweep_run
 
 BASE = """\
 name: tiny
@@ -210,7 +211,7 @@ def test_outputs_and_rerun_skips_finished_cells(study, tmp_path):
     stamps = {p: p.stat().st_mtime_ns for p in (out / "cells").iterdir()}
     logs: list[str] = []
     mp = pytest.MonkeyPatch()
-    mp.setattr(S, "run_scenario", boom)
+    mp.setattr(sweep_run, "run_scenario", boom)
     try:
         again = S.run_sweep(S.load_sweep(path), out, log=logs.append)
     finally:
@@ -380,14 +381,14 @@ def test_ray_missing_is_a_user_error(study, tmp_path, monkeypatch):
 def test_a_failing_cell_loses_no_other_cell(study, tmp_path, monkeypatch):
     d, path, ref = study
     out = tmp_path / "out"
-    real = S.run_scenario
+    real = sweep_run.run_scenario  # what a cell runs (patched: serial cells run in this process)
 
     def flaky(scn, **kw):
         if scn.llm.concurrency == 2 and scn.llm.latency.inflation == 1.5:
             raise RuntimeError("boom")
         return real(scn, **kw)
 
-    monkeypatch.setattr(S, "run_scenario", flaky)
+    monkeypatch.setattr(sweep_run, "run_scenario", flaky)
     logs: list[str] = []
     df = S.run_sweep(S.load_sweep(path), out, log=logs.append, plots=False)
     assert sorted(df["cell"].unique()) == [0, 1, 2, 4, 5]
@@ -402,7 +403,7 @@ def test_a_failing_cell_loses_no_other_cell(study, tmp_path, monkeypatch):
                and "test seeds 0..1" in m for m in logs)
     assert df.attrs["failures"][0]["cell"] == 3
     # fixed: the re-run runs the failed cell only, and the result is the whole sweep
-    monkeypatch.setattr(S, "run_scenario", real)
+    monkeypatch.setattr(sweep_run, "run_scenario", real)
     logs.clear()
     df = S.run_sweep(S.load_sweep(path), out, log=logs.append, plots=False)
     assert "5 of 6 cells already finished" in logs[0]
