@@ -2,6 +2,7 @@
 
 One swept axis gives line plots (hue = policy), two give heat maps (one per policy); more are
 not drawn (a note says so). One set of figures per condition, one figure per metric.
+``report.figures`` (and so matplotlib) is imported only when a figure is drawn.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..report import figures
 from .cells import Sweep
 
 __all__ = ["PLOT_METRICS", "write_plots"]
@@ -78,6 +78,10 @@ def write_plots(frame: pd.DataFrame, sweep: Sweep, folder: Path) -> tuple[list[s
 def _plot_metric(sub: pd.DataFrame, axes: list[str], metric: tuple[str, str, float, str],
                  folder: Path, suffix: str, title: str) -> list[Path]:
     """One condition's figures of one metric: a line plot, or a heat map per policy."""
+    # Imported here: every cell worker imports this package and never draws, and matplotlib
+    # (through report.figures) would cost each one about a second of CPU at start.
+    from ..report import figures
+
     name, label, scale, fmt = metric
     if len(axes) == 1:
         x = axes[0]
