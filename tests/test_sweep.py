@@ -474,3 +474,13 @@ def test_cli_sweep_command(tmp_path):
         assert opt in r.output
     r = CliRunner().invoke(app, ["sweep", str(tmp_path / "none.yaml")])
     assert isinstance(r.exception, S.SweepError) and r.exception.exit_code == 2
+
+
+def test_cell_workers_do_not_import_matplotlib():
+    """A process-backend worker imports the sweep package to run its cells and never draws:
+    the figures' imports (matplotlib, about a second of CPU) wait until a sweep draws."""
+    code = "import sys, rarrl_des.sweep; print('matplotlib' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "False"
