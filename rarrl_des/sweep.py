@@ -55,6 +55,7 @@ from ._pool import BACKENDS, TaskFailed, imap_unordered
 from .errors import ScenarioError, SweepCellsFailed, SweepError, UserError
 from .experiment import run_scenario
 from .scenario import (
+    FileName,
     Scenario,
     condition_scenarios,
     get_path,
@@ -92,7 +93,7 @@ class SweepSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
-    name: str | None = None
+    name: FileName | None = None
     description: str = ""
     base: str
     set_: dict[str, Any] = Field(default_factory=dict, alias="set")

@@ -196,6 +196,31 @@ SCENARIO_CASES = [
      + "".join(f"{b}: &{b} [{', '.join(['*' + a] * 10)}]\n" for a, b in zip("abcdefg", "bcdefgh", strict=True))
      + "task: {kind: delivery}\npolicies: [{kind: never}]\n",
      "more than 100,000 values once YAML aliases are expanded", None),
+    # Strict YAML (issue 14 item 9): PyYAML kept the last of two keys and read yes as 1.
+    ("duplicate-key", "task: {kind: delivery}\npolicies: [{kind: never}]\ntask: {kind: navigation}\n",
+     "not valid YAML at line 3: duplicate key 'task' (first at line 1)", None),
+    ("duplicate-key-in-flow", "task: {kind: delivery, horizon: 5, horizon: 50}\npolicies: [{kind: never}]\n",
+     "not valid YAML at line 1: duplicate key 'horizon' (first at line 1)", None),
+    ("yes-as-an-integer", "task:\n  kind: delivery\n  horizon: yes\npolicies: [{kind: never}]\n",
+     "Input should be a number, not the boolean true (line 3: YAML reads 'yes' as a boolean)",
+     "task.horizon"),
+    ("on-as-a-number-in-a-list", "task: {kind: delivery}\npolicies:\n  - kind: fixed\n    k: [3, on]\n",
+     "Input should be a number, not the boolean true (line 4: YAML reads 'on' as a boolean)",
+     "policies[0].k[1]"),
+    ("true-as-a-probability", merged(task={"kind": "delivery", "p_nav": True}),
+     "Input should be a number, not the boolean true", "task.p_nav"),
+    ("nested-20000-deep", "task: {kind: delivery}\npolicies: [{kind: never}]\nx: "
+     + "[" * 20_000 + "]" * 20_000 + "\n", "not valid YAML at line 3: nested more than 64 levels deep",
+     None),
+    # Magnitudes where the model stops making sense (issue 14 item 4): each ran, then crashed.
+    ("nul-in-name", merged(name="a\x00b"),
+     "'a\\x00b' names the output folder: no path separators or control characters", "name"),
+    ("gamma-std-1e-300", merged(llm={"latency": {"dist": "gamma", "std_s": 1e-300}}),
+     "std_s (1e-300) must be between 0.001 and 100 times mean_s (0.82)", "llm.latency"),
+    ("heavy-tail-scale-1e308", merged(llm={"latency": {"heavy_tail": {"p": 0.1, "scale": 1e308}}}),
+     "less than or equal to 1000", "llm.latency.heavy_tail.scale"),
+    ("negative-train-seed", merged(policies=[{"kind": "ppo", "train_seed": -1}]),
+     "greater than or equal to 0", "policies[0].train_seed"),
 ]
 
 
@@ -222,6 +247,24 @@ SET_CASES = [
     ("task.p_nav=.nan", "after --set: task.p_nav: Input should be a finite number"),
     ("task.horizon", "expected KEY=VALUE"),
     ("task..x=1", "bad override path 'task..x'"),
+    ("task.horizon=yes", "after --set: task.horizon: Input should be a number, not the boolean true"),
+    # Magnitudes where the model stops making sense (issue 14 item 4): each ran, then crashed.
+    ("llm.latency.mean_s=1e308", "after --set: llm.latency.mean_s: Input should be less than or equal to 86400"),
+    ("robot.durations.navigate.mean_s=1e308",
+     "after --set: robot.durations.navigate.mean_s: Input should be less than or equal to 86400"),
+    ("evaluation.base_seed=9223372036854775808",
+     "after --set: evaluation.base_seed: Input should be less than or equal to 4611686018427387904"),
+    ("llm.latency.inflation=1e308", "after --set: llm.latency.inflation: Input should be less than or equal to 1000"),
+    ("robot.inflation=1e308", "after --set: robot.inflation: Input should be less than or equal to 1000"),
+    ("llm.latency.token_linear={tpot_s: 1.0e+308}",
+     "after --set: llm.latency.token_linear.tpot_s: Input should be less than or equal to 86400"),
+    ("llm.faults={backoff_base_s: 1.0e+308}",
+     "after --set: llm.faults.backoff_base_s: Input should be less than or equal to 86400"),
+    ("llm.tokens.completion_cv=1e308", "after --set: llm.tokens.completion_cv: Input should be less than or equal to 100"),
+    ("llm.tokens.completion_cv=1e-300",
+     "after --set: llm.tokens.completion_cv: Input should be greater than or equal to 0.001"),
+    ("llm.latency={dist: gamma, cv_scale: 1.0e-300}",
+     "llm.latency: these values cannot be computed (ZeroDivisionError: float division by zero)"),
 ]
 
 
@@ -243,6 +286,61 @@ def test_unreadable_scenario_files(tmp_path, monkeypatch, capsys):
     binary.write_bytes(b"\xff\xfe\x00task")
     line = one_line(*main_cli(monkeypatch, capsys, "validate", binary)[::2])
     assert str(binary) in line and "cannot read" in line
+
+
+def test_values_at_the_bounds_run_to_the_end(tmp_path, monkeypatch, capsys):
+    """Every bound is a value the model still computes: all of them at once run, and the run
+    directory (table, episodes, figures, report) is written."""
+    extremes = merged(
+        name="x" * 200,
+        llm={"latency": {"dist": "gamma", "mean_s": 864.0, "std_s": 86_400.0, "inflation": 1000.0,
+                         "cv_scale": 100.0, "heavy_tail": {"p": 0.5, "scale": 1000.0},
+                         "token_linear": {"tpot_s": 86_400.0}},
+             "tokens": {"completion_cv": 100.0},
+             "faults": {"timeout_s": 86_400.0, "p_transient": 0.5, "backoff_base_s": 86_400.0,
+                        "max_backoff_s": 86_400.0}},
+        robot={"durations": {"navigate": {"mean_s": 86_400.0, "cv": 100.0}}, "inflation": 1000.0,
+               "cv_scale": 100.0},
+        evaluation={**SMALL, "base_seed": 2**62},
+        policies=[{"kind": "never"}, {"kind": "always"}],
+    )
+    lows = merged(llm={"latency": {"dist": "gamma", "std_s": 0.00082}, "tokens": {"completion_cv": 0.001}},
+                  policies=[{"kind": "never"}, {"kind": "always"}])
+    for i, data in enumerate((extremes, lows)):
+        out = tmp_path / f"run{i}"
+        code, _, err = main_cli(monkeypatch, capsys, "run", scenario_file(tmp_path, data), "--out", out)
+        assert code == 0, err
+        assert {"summary.csv", "report.md", "timeline.png"} <= {q.name for q in out.iterdir()}
+        summary = pd.read_csv(out / "summary.csv")
+        assert summary["time_s"].map(math.isfinite).all(), summary["time_s"]
+
+
+BAD_NAMES = ["../../escaped", "a/b", "..", "a\x00b", "ABSOLUTE"]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES, ids=["dotdot-slash", "slash", "dotdot", "nul", "absolute"])
+def test_a_name_that_is_no_file_name_never_decides_where_output_goes(tmp_path, monkeypatch, capsys,
+                                                                      name):
+    """run, train and sweep name their default folder after the scenario or the sweep: a name
+    with a path separator, NUL, ``..`` (issue 14 item 8) is refused before anything is written."""
+    if name == "ABSOLUTE":
+        name = str(tmp_path / "abs" / "place")
+    work = tmp_path / "work" / "deeper"
+    bad = scenario_file(work, merged(name=name))
+    good = scenario_file(work, merged(), "good.yaml")
+    sweep_named = scenario_file(work, {"name": name, "base": "good.yaml",
+                                       "grid": {"llm.latency.inflation": [1.0]}}, "sweep_named.yaml")
+    sweep_base = scenario_file(work, {"base": "s.yaml", "grid": {"llm.latency.inflation": [1.0]}},
+                               "sweep_base.yaml")
+    monkeypatch.chdir(work)
+    for args in (["run", bad], ["train", bad, "--policy", "ppo"], ["validate", bad],
+                 ["sweep", sweep_named], ["sweep", sweep_base]):
+        line = one_line(*main_cli(monkeypatch, capsys, *args)[::2])
+        assert ": name: " in line and "names the output folder" in line, (args, line)
+    assert sorted(q.name for q in work.iterdir()) == sorted(
+        q.name for q in (bad, good, sweep_named, sweep_base))
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["work"]
+    assert sorted(q.name for q in (tmp_path / "work").iterdir()) == ["deeper"]
 
 
 def test_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
@@ -864,4 +962,6 @@ def test_the_package_never_evaluates_or_unpickles_untrusted_input():
                 if "weights_only=True" not in m.group(1):
                     hits.append(f"{path.relative_to(ROOT)}:{n}: torch.load without weights_only=True")
     assert not hits, "\n".join(hits)
-    assert "yaml.safe_load" in (ROOT / "rarrl_des" / "scenario" / "load.py").read_text()
+    from rarrl_des.scenario.strict_yaml import StrictLoader
+
+    assert issubclass(StrictLoader, yaml.SafeLoader)  # scenario files are read as safe YAML

@@ -4,12 +4,14 @@ A scenario is one YAML mapping. Unknown keys are rejected (with the closest vali
 suggested), ranges are checked, and every error names the file and the field. Paths in a
 scenario (latency traces, checkpoints) resolve relative to the scenario file.
 
-Modules, bottom first: ``fields`` (bounded value types), ``task_schema`` and ``schema`` (the
-pydantic models), ``overrides`` (the path language), ``messages`` (pydantic error -> one
-line), ``load`` (files and mappings -> ``Scenario``, conditions), ``build`` (``WorldConfig``).
+Modules, bottom first: ``strict_yaml`` (the YAML loader), ``fields`` (bounded value types),
+``task_schema`` and ``schema`` (the pydantic models), ``overrides`` (the ``--set`` path
+language), ``messages`` (pydantic error -> one line), ``load`` (files and mappings ->
+``Scenario``, conditions), ``build`` (``WorldConfig``).
 """
 
 from .build import world_config
+from .fields import FileName
 from .load import (
     MAX_VALUES,
     condition_scenarios,
@@ -21,6 +23,7 @@ from .overrides import get_path, parse_override, set_path, split_path
 from .schema import LEARNED_KINDS, PolicyCfg, Scenario
 
 __all__ = [
+    "FileName",
     "LEARNED_KINDS",
     "MAX_VALUES",
     "PolicyCfg",

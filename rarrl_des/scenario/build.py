@@ -1,8 +1,8 @@
 """Building the simulation's ``WorldConfig`` from a validated scenario.
 
 The sim's constructors check what the schema cannot (a p95/mean beyond any lognormal, a
-``cv_scale`` of 0, an empty token table): their ``ValueError`` becomes a ``ScenarioError``
-naming the file and the block.
+``cv_scale`` of 0, an empty token table): their ``ValueError`` (or an overflow or division by
+zero while a model is set up) becomes a ``ScenarioError`` naming the file and the block.
 """
 
 from __future__ import annotations
@@ -30,6 +30,14 @@ def world_config(scn: Scenario, variant: str = "full",
         return _world_config(scn, variant, include_latency)
     except ValueError as e:
         raise ScenarioError(f"{_where(scn)}: {e}") from None
+    except ArithmeticError as e:
+        raise ScenarioError(f"{_where(scn)}: {_not_computable(e)}") from None
+
+
+def _not_computable(e: ArithmeticError) -> str:
+    # The schema's bounds keep each value computable; a combination at their edges can still
+    # divide by zero or overflow while a model is set up. Say so rather than crash later.
+    return f"these values cannot be computed ({type(e).__name__}: {e})"
 
 
 def _where(scn: Scenario) -> str:
@@ -93,6 +101,8 @@ def _latency_model(scn: Scenario) -> LatencyModel:
         )
     except ValueError as e:
         raise ScenarioError(f"{_where(scn)}: llm.latency: {e}") from None
+    except ArithmeticError as e:
+        raise ScenarioError(f"{_where(scn)}: llm.latency: {_not_computable(e)}") from None
 
 
 def _token_model(scn: Scenario) -> TokenCostModel:
@@ -103,6 +113,8 @@ def _token_model(scn: Scenario) -> TokenCostModel:
         return UnitCostModel(tok.unit_ranges, tok.tokens_per_unit)
     except ValueError as e:
         raise ScenarioError(f"{_where(scn)}: llm.tokens: {e}") from None
+    except ArithmeticError as e:
+        raise ScenarioError(f"{_where(scn)}: llm.tokens: {_not_computable(e)}") from None
 
 
 def _faults(f: FaultsCfg) -> EndpointFaults:

@@ -19,6 +19,7 @@ from ..errors import ScenarioError
 from .messages import validation_message
 from .overrides import parse_override, set_path
 from .schema import Scenario
+from .strict_yaml import YamlDocument, load_yaml
 
 __all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "scenario_from_dict",
            "validate_scenario"]
@@ -28,10 +29,12 @@ __all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "scenario_from_
 MAX_VALUES = 100_000
 
 
-def validate_scenario(data: Any, source: Path | None = None, context: str = "") -> Scenario:
+def validate_scenario(data: Any, source: Path | None = None, context: str = "",
+                      document: YamlDocument | None = None) -> Scenario:
     """Validate a scenario's dict form; ``source`` (the file, resolved) is kept on the result.
 
-    ``context`` (e.g. ``"after --set"``) is put before the field in an error message.
+    ``context`` (e.g. ``"after --set"``) is put before the field in an error message;
+    ``document`` (the parsed file) lets a message name the line of a value.
     """
     where = str(source) if source else "<scenario>"
     if not isinstance(data, dict):
@@ -39,7 +42,8 @@ def validate_scenario(data: Any, source: Path | None = None, context: str = "") 
     try:
         return Scenario.model_validate(data, context={"source": source})
     except ValidationError as e:
-        raise ScenarioError(f"{where}: {validation_message(e.errors(), context)}") from None
+        scalar_at = document.scalar_at if document is not None else None
+        raise ScenarioError(f"{where}: {validation_message(e.errors(), context, scalar_at)}") from None
 
 
 def scenario_from_dict(data: dict, source: str | Path | None = None) -> Scenario:
@@ -59,15 +63,15 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{p}: cannot read: {e}") from None
     try:
-        data = yaml.safe_load(text)
+        document = load_yaml(text)  # safe YAML that refuses duplicate keys and deep nesting
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(e, "problem", None) or "invalid YAML"
         raise ScenarioError(f"{p}: not valid YAML{line}: {problem}") from None
-    _check_size(data, p)
+    _check_size(document.data, p)
     source = p.resolve()
-    scn = validate_scenario(data, source)
+    scn = validate_scenario(document.data, source, document=document)
     if overrides:
         d = scn.model_dump(mode="json")
         for item in overrides:

@@ -9,11 +9,13 @@ from __future__ import annotations
 import difflib
 import re
 import typing
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from pydantic import BaseModel
 
 from ..sim.tasks import TASKS
+from .fields import BOOL_NOT_NUMBER
 from .overrides import shown_path
 from .schema import POLICY_MODELS, Scenario
 from .task_schema import TASK_MODELS
@@ -34,9 +36,14 @@ _POLICY_KINDS = [k for m in POLICY_MODELS for k in _kinds(m)]
 _UNION_MEMBER = re.compile(r"^[a-z]+(-[a-z]+)+$|\[")
 
 
-def validation_message(errors: list[dict], context: str = "") -> str:
+#: ``(line, text as written)`` of the value at a path of the file, if it came from one.
+ScalarAt = Callable[[Sequence[str | int]], "tuple[int, str] | None"]
+
+
+def validation_message(errors: list[dict], context: str = "", scalar_at: ScalarAt | None = None) -> str:
     """One line for the errors of one validation: the most specific first error, and
-    ``(and N more)`` when other fields are wrong too."""
+    ``(and N more)`` when other fields are wrong too. ``scalar_at`` finds a value's line in
+    the file (used for a boolean where a number belongs)."""
     # A value that fits no member of a union (k: a number or a list) gives one error per
     # member: report the one that got furthest (k: [0, 5] -> "k[0] >= 1", not "k is not
     # an integer"), and count fields, not members, as "more".
@@ -45,10 +52,10 @@ def validation_message(errors: list[dict], context: str = "") -> str:
     best = max(same, key=lambda er: len(er.get("loc", ())))
     fields = {_field_key(er) for er in errors}
     more = f" (and {len(fields) - 1} more)" if len(fields) > 1 else ""
-    return f"{_format_error(best, context)}{more}"
+    return f"{_format_error(best, context, scalar_at)}{more}"
 
 
-def _format_error(err: dict, context: str) -> str:
+def _format_error(err: dict, context: str, scalar_at: ScalarAt | None = None) -> str:
     loc = tuple(err.get("loc", ()))
     # Drop discriminator tags ('delivery') and pydantic's union-member tags
     # ('constrained-float', 'tuple[...]'): they are not keys of the file.
@@ -70,6 +77,12 @@ def _format_error(err: dict, context: str) -> str:
         msg = "no 'kind' given" + (f"; expected one of {kinds}" if kinds else "")
     elif err.get("type") == "value_error" and msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
+    elif err.get("type") == BOOL_NOT_NUMBER and scalar_at is not None:
+        found = scalar_at(shown)
+        if found is not None:
+            line, text = found
+            said = "" if text.lower() in ("true", "false") else f": YAML reads {text!r} as a boolean"
+            msg += f" (line {line}{said})"
     prefix = f"{context}: " if context else ""
     return f"{prefix}{field}: {msg}" if field else f"{prefix}{msg}"
 

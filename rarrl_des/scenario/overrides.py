@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from ..errors import ScenarioError
+from .strict_yaml import load_yaml
 
 __all__ = ["get_path", "parse_override", "set_path", "shown_path", "split_path"]
 
@@ -87,7 +88,7 @@ def parse_override(item: str) -> tuple[str, Any]:
         raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. llm.latency.inflation=1.5")
     key, raw = item.split("=", 1)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = load_yaml(raw).data if raw.strip() else None
     except yaml.YAMLError:
         value = raw
     return key.strip(), value

@@ -28,7 +28,27 @@ from ..sim.reasoning import (
 from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
 from ..sim.tokens import TokenModel, UnitCostModel
 from ..sim.world import ObservationSpec, RewardParams, ShockSpec, WorldConfig
-from .fields import NonNeg, Pos, PosInt, Prob, Strict, range_pair, sim_default
+from .fields import (
+    CV,
+    MAX_CV,
+    MAX_FACTOR,
+    MIN_CV,
+    Factor,
+    FileName,
+    Float,
+    Int,
+    NonNeg,
+    NonNegInt,
+    Pos,
+    PosInt,
+    PosSeconds,
+    Prob,
+    Seconds,
+    Seed,
+    Strict,
+    range_pair,
+    sim_default,
+)
 from .task_schema import (
     DecompositionCfg,
     DeliveryCfg,
@@ -53,7 +73,7 @@ __all__ = [
 
 
 class DurationCfg(Strict):
-    mean_s: NonNeg
+    mean_s: Seconds
     cv: NonNeg = 0.3
 
 
@@ -63,8 +83,8 @@ class RobotCfg(Strict):
     durations: dict[Literal[ACTION_KINDS], DurationCfg] = {  # type: ignore[valid-type]
         k: DurationCfg(mean_s=m, cv=c) for k, (m, c) in DEFAULT_DURATIONS.items()
     }
-    inflation: Pos = sim_default(ActionDurations, "inflation")
-    cv_scale: NonNeg = sim_default(ActionDurations, "cv_scale")
+    inflation: Factor = sim_default(ActionDurations, "inflation")
+    cv_scale: Annotated[NonNeg, Field(le=MAX_CV)] = sim_default(ActionDurations, "cv_scale")
 
 
 _RP = ReasoningParams()
@@ -90,11 +110,11 @@ class ReasoningCfg(Strict):
 
 class HeavyTailCfg(Strict):
     p: Prob
-    scale: Annotated[float, Field(ge=1.0)]
+    scale: Annotated[Float, Field(ge=1.0, le=MAX_FACTOR)]
 
 
 class TokenLinearCfg(Strict):
-    tpot_s: NonNeg
+    tpot_s: Seconds
     mean_completion_tokens: Pos | None = None
 
 
@@ -102,13 +122,13 @@ class LatencyCfg(Strict):
     """Service-time model of one LLM call (see docs/scenarios.md)."""
 
     dist: Literal["lognormal", "gamma", "weibull", "empirical", "exponential"] = "lognormal"
-    mean_s: Pos | None = None
-    p95_s: Pos | None = None
-    std_s: Pos | None = None
+    mean_s: PosSeconds | None = None
+    p95_s: PosSeconds | None = None
+    std_s: PosSeconds | None = None
     path: str | None = None
     column: str | None = None
-    inflation: Pos = sim_default(make_latency_model, "inflation")
-    cv_scale: NonNeg = sim_default(make_latency_model, "cv_scale")
+    inflation: Factor = sim_default(make_latency_model, "inflation")
+    cv_scale: Annotated[NonNeg, Field(le=MAX_CV)] = sim_default(make_latency_model, "cv_scale")
     heavy_tail: HeavyTailCfg | None = None
     token_linear: TokenLinearCfg | None = None
 
@@ -126,6 +146,9 @@ class LatencyCfg(Strict):
             raise ValueError("'path' and 'column' are only for dist 'empirical'")
         if self.dist == "exponential" and (self.p95_s or self.std_s):
             raise ValueError("dist 'exponential' takes no p95_s or std_s")
+        if self.std_s is not None and not MIN_CV <= self.std_s / mean <= MAX_CV:
+            raise ValueError(f"std_s ({self.std_s}) must be between {MIN_CV:g} and {MAX_CV:g} times "
+                             f"mean_s ({mean}): no latency model computes a CV of {self.std_s / mean:.3g}")
         return self
 
 
@@ -133,10 +156,10 @@ class TokensCfg(Strict):
     """Tokens per call: real token counts, or the abstract tasks' cost units."""
 
     model: Literal["tokens", "units"] = "tokens"
-    prompt_tokens: dict[str, Annotated[int, Field(ge=0)]] = TokenModel().prompt_tokens
+    prompt_tokens: dict[str, NonNegInt] = TokenModel().prompt_tokens
     mean_total_at_512: Pos = sim_default(TokenModel, "mean_total_at_512")
-    completion_cv: Pos = sim_default(TokenModel, "completion_cv")
-    unit_ranges: dict[int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
+    completion_cv: CV = sim_default(TokenModel, "completion_cv")
+    unit_ranges: dict[Int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
     tokens_per_unit: Pos = sim_default(UnitCostModel, "tokens_per_unit")
 
 
@@ -146,14 +169,14 @@ _EF = EndpointFaults()
 class FaultsCfg(Strict):
     """Real endpoint behaviour: timeouts, transient errors, rate limits, outages."""
 
-    timeout_s: Pos | None = _EF.timeout_s
+    timeout_s: PosSeconds | None = _EF.timeout_s
     p_transient: Prob = _EF.p_transient
     rpm: Pos | None = _EF.rpm
     tpm: Pos | None = _EF.tpm
-    max_retries: Annotated[int, Field(ge=0, le=100)] = _EF.max_retries
-    backoff_base_s: NonNeg = _EF.base_s
-    backoff_factor: Annotated[float, Field(ge=1.0)] = _EF.factor
-    max_backoff_s: NonNeg = _EF.max_backoff_s
+    max_retries: Annotated[Int, Field(ge=0, le=100)] = _EF.max_retries
+    backoff_base_s: Seconds = _EF.base_s
+    backoff_factor: Annotated[Float, Field(ge=1.0)] = _EF.factor
+    max_backoff_s: Seconds = _EF.max_backoff_s
     jitter: Literal["none", "full", "equal"] = _EF.jitter  # type: ignore[assignment]
     outages: list[tuple[NonNeg, NonNeg]] = list(_EF.outages)
 
@@ -213,7 +236,7 @@ _RW = RewardParams()
 class RewardCfg(Strict):
     """``r = success*[done] - lam*dt/t_ref_s - mu*[failed] - lam_tokens*tokens/budget``."""
 
-    success: float = _RW.success
+    success: Float = _RW.success
     lam: NonNeg = _RW.lam
     mu: NonNeg = _RW.mu
     t_ref_s: Pos = _RW.t_ref_s
@@ -228,12 +251,12 @@ _OBS = ObservationSpec()
 
 
 class ObservationCfg(Strict):
-    history_k: Annotated[int, Field(ge=1, le=1000)] = _OBS.history_k
+    history_k: Annotated[Int, Field(ge=1, le=1000)] = _OBS.history_k
     include_budget: bool = _OBS.include_budget
     include_history: bool = _OBS.include_history
     include_latency: bool = _OBS.include_latency
     #: Fixed reference that normalises the latency features (a slower provider shows up).
-    latency_ref_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
+    latency_ref_s: Annotated[Float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
 
 
 # --- policies, conditions, evaluation ---------------------------------------------------
@@ -292,7 +315,7 @@ class LearnedCfg(_PolicyBase):
     variant: Variant = "full"
     checkpoint: str | None = None
     train_steps: PosInt = 60_000
-    train_seed: int = 0
+    train_seed: Seed = 0
     cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
     update_dtype: Literal["float32", "bfloat16"] = "float32"
@@ -319,13 +342,13 @@ class EvaluationCfg(Strict):
     episodes: PosInt = 200
     validation_seeds: PosInt = 2
     validation_episodes: PosInt = 100
-    base_seed: Annotated[int, Field(ge=0)] = 0
+    base_seed: Seed = 0
     reference: str | None = None  # policy for paired t-tests (default: the first policy)
     workers: PosInt = 1
 
 
 class FleetCfg(Strict):
-    robots: Annotated[int, Field(ge=1, le=1000)] = sim_default(WorldConfig, "robots")
+    robots: Annotated[Int, Field(ge=1, le=1000)] = sim_default(WorldConfig, "robots")
     priority_by_robot: bool = sim_default(WorldConfig, "priority_by_robot")
 
 
@@ -337,7 +360,7 @@ class Scenario(Strict):
     scenario file's folder.
     """
 
-    name: str = "scenario"
+    name: FileName = "scenario"
     description: str = ""
     task: TaskCfg
     robot: RobotCfg = RobotCfg()

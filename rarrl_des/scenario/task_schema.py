@@ -11,7 +11,18 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import Field, field_validator, model_validator
 
 from ..sim.tasks import TASKS
-from .fields import MAX_HORIZON, Pos, Prob, SizeInt, Strict, range_pair, sim_default
+from .fields import (
+    MAX_HORIZON,
+    Float,
+    Int,
+    NonNegInt,
+    Pos,
+    Prob,
+    SizeInt,
+    Strict,
+    range_pair,
+    sim_default,
+)
 
 
 class DifficultyCfg(Strict):
@@ -27,7 +38,7 @@ class DifficultyCfg(Strict):
 
 
 class TaskBase(Strict):
-    horizon: Annotated[int, Field(ge=1, le=MAX_HORIZON)] = 50
+    horizon: Annotated[Int, Field(ge=1, le=MAX_HORIZON)] = 50
     deadline_s: Pos | None = None
     difficulty: DifficultyCfg = DifficultyCfg()
 
@@ -66,7 +77,7 @@ class NavigationCfg(TaskBase):
     p_wrong: Prob = sim_default(_N, "p_wrong")
     p_nav: Prob = sim_default(_N, "p_nav")
     p_block: Prob = sim_default(_N, "p_block")
-    detour_steps: Annotated[int, Field(ge=0)] = sim_default(_N, "detour_steps")
+    detour_steps: NonNegInt = sim_default(_N, "detour_steps")
     u_simple: Prob = sim_default(_N, "u_simple")
     u_complex: Prob = sim_default(_N, "u_complex")
 
@@ -95,7 +106,7 @@ class InspectionCfg(TaskBase):
 class DecompositionCfg(TaskBase):
     kind: Literal["decomposition"]
     subgoals: IntRange = sim_default(_C, "subgoals")
-    choices: Annotated[int, Field(ge=2)] = sim_default(_C, "choices")
+    choices: Annotated[Int, Field(ge=2)] = sim_default(_C, "choices")
     p_ambiguous: Prob = sim_default(_C, "p_ambiguous")
     p_wrong_routine: Prob = sim_default(_C, "p_wrong_routine")
     p_wrong_ambiguous: Prob = sim_default(_C, "p_wrong_ambiguous")
@@ -112,8 +123,8 @@ class DecompositionCfg(TaskBase):
 
 class StructuredNavigationCfg(TaskBase):
     kind: Literal["structured_navigation"]
-    size: Annotated[int, Field(ge=2, le=32)] = sim_default(_S, "size")
-    obstacle_density: Annotated[float, Field(ge=0.0, le=0.6)] = sim_default(_S, "obstacle_density")
+    size: Annotated[Int, Field(ge=2, le=32)] = sim_default(_S, "size")
+    obstacle_density: Annotated[Float, Field(ge=0.0, le=0.6)] = sim_default(_S, "obstacle_density")
     p_slip: Prob = sim_default(_S, "p_slip")
     u_open: Prob = sim_default(_S, "u_open")
     u_constrained: Prob = sim_default(_S, "u_constrained")
