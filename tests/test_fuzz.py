@@ -3,11 +3,14 @@
 Each mutated scenario (keys deleted, set to random types and values or out-of-range numbers,
 unknown keys added, keys misspelt) is either rejected with a one-line ``UserError``, or it is
 accepted and runs to completion (1 seed, 2 episodes) with the invariants of DESIGN.md: the
-budget never negative, tokens within the budget, steps within the horizon, rates in [0, 1].
+budget never negative, tokens within the budget, steps within the horizon, rates in [0, 1];
+a few cases also write their run directory (summary, episodes, figures, report), since a
+value can run every episode and still break a figure or the episode table.
 Never another exception, never a hang (a per-case alarm). Learned policies are replaced by
 the baselines (no training here).
 
-``RARRL_FUZZ_EXAMPLES`` raises the number of cases (default 60; deterministic);
+``RARRL_FUZZ_EXAMPLES`` raises the number of cases (default 60; deterministic), and
+``RARRL_FUZZ_DIR_EXAMPLES`` those that also write their run directory (default 10);
 ``RARRL_FUZZ_VERBOSE=1`` (with ``pytest -s``) prints each case's mutations and outcome.
 """
 
@@ -175,11 +178,8 @@ def check_invariants(scn, res) -> None:
         assert ((vals >= 0) & (vals <= 1)).all(), (col, list(vals))
 
 
-@settings(max_examples=int(os.environ.get("RARRL_FUZZ_EXAMPLES", "60")), deadline=None,
-          derandomize=os.environ.get("RARRL_FUZZ_RANDOM") != "1", database=None, print_blob=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(mutants())
-def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
+def _check_case(case, write_run_dir: bool) -> None:
+    """Load a mutant and run it if accepted (into a run directory if ``write_run_dir``)."""
     data, mutations = case
     old = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(CASE_SECONDS)
@@ -187,6 +187,7 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "mutant.yaml"
             path.write_text(yaml.safe_dump(data, sort_keys=False))
+            out = Path(tmp) / "run" if write_run_dir else None
             try:
                 scn = load_scenario(path)
                 for _name, cs in condition_scenarios(scn):
@@ -198,7 +199,7 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
                 if scn.fleet.robots > 3:
                     limits.append("fleet.robots=3")
                 scn = load_scenario(path, limits)
-                res = run_scenario(scn)
+                res = run_scenario(scn, out)
             except UserError as e:
                 msg = str(e)
                 if VERBOSE:
@@ -208,6 +209,8 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
                     (mutations, msg)
                 return
             check_invariants(scn, res)
+            if out is not None:
+                assert {"summary.csv", "report.md"} <= {q.name for q in out.iterdir()}, mutations
             if VERBOSE:
                 print(f"ACCEPTED {mutations}: {scn.name}, {len(res.episodes)} episode rows")
     except _CaseTimeout:
@@ -215,3 +218,22 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
+
+
+_SETTINGS = dict(deadline=None, derandomize=os.environ.get("RARRL_FUZZ_RANDOM") != "1",
+                 database=None, print_blob=True,
+                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@settings(max_examples=int(os.environ.get("RARRL_FUZZ_EXAMPLES", "60")), **_SETTINGS)
+@given(mutants())
+def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
+    _check_case(case, write_run_dir=False)
+
+
+# Writing the run directory (figures, report) costs some 6 s a case: fewer cases, but an
+# accepted value must not break a figure or the episode table after every episode has run.
+@settings(max_examples=int(os.environ.get("RARRL_FUZZ_DIR_EXAMPLES", "10")), **_SETTINGS)
+@given(mutants())
+def test_accepted_mutants_write_their_run_directory(case):
+    _check_case(case, write_run_dir=True)
