@@ -5,9 +5,9 @@ suggested), ranges are checked, and every error names the file and the field. Pa
 scenario (latency traces, checkpoints) resolve relative to the scenario file.
 
 Modules, bottom first: ``strict_yaml`` (the YAML loader), ``fields`` (bounded value types),
-``task_schema`` and ``schema`` (the pydantic models), ``overrides`` (the ``--set`` path
-language), ``messages`` (pydantic error -> one line), ``load`` (files and mappings ->
-``Scenario``, conditions), ``build`` (``WorldConfig``).
+``task_schema``, ``policy_schema`` and ``schema`` (the pydantic models; ``schema`` exports
+them all), ``overrides`` (the ``--set`` path language), ``messages`` (pydantic error -> one
+line), ``load`` (files and mappings -> ``Scenario``, conditions), ``build`` (``WorldConfig``).
 """
 
 from .build import world_config

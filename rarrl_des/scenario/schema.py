@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
@@ -19,7 +19,6 @@ from ..sim.endpoint import EndpointFaults, LLMEndpoint
 from ..sim.latency import PAPER_MEAN_S, make_latency_model
 from ..sim.reasoning import (
     ACT,
-    ACTION_NAMES,
     N_ACTIONS,
     PAPER_PRESET,
     ReasoningParams,
@@ -48,6 +47,17 @@ from .fields import (
     Strict,
     range_pair,
     sim_default,
+)
+from .policy_schema import (
+    LEARNED_KINDS,
+    POLICY_MODELS,
+    AlwaysCfg,
+    FixedCfg,
+    HeuristicCfg,
+    LearnedCfg,
+    NeverCfg,
+    PolicyCfg,
+    _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (
     DecompositionCfg,
@@ -259,76 +269,7 @@ class ObservationCfg(Strict):
     latency_ref_s: Annotated[Float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
 
 
-# --- policies, conditions, evaluation ---------------------------------------------------
-
-ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
-
-
-class _PolicyBase(Strict):
-    name: str | None = None
-
-    @property
-    def label(self) -> str:
-        return self.name or self.kind  # type: ignore[attr-defined]
-
-    @property
-    def is_learned(self) -> bool:
-        """A trained policy (PPO or constrained PPO), not a fixed rule."""
-        return False
-
-
-class NeverCfg(_PolicyBase):
-    kind: Literal["never"]
-
-
-class AlwaysCfg(_PolicyBase):
-    kind: Literal["always"]
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-class FixedCfg(_PolicyBase):
-    """Think every k steps; a list of k is tuned on validation seeds."""
-
-    kind: Literal["fixed"]
-    k: PosInt | list[PosInt] = [3, 5]
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-class HeuristicCfg(_PolicyBase):
-    """Think when the uncertainty proxy >= threshold; a list is tuned on validation seeds."""
-
-    kind: Literal["heuristic"]
-    threshold: NonNeg | list[NonNeg] = [0.2, 0.4, 0.6, 0.8]
-    repeat_weight: NonNeg = 0.5
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
-#: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
-LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
-
-
-class LearnedCfg(_PolicyBase):
-    """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
-
-    kind: Literal[LEARNED_KINDS]  # type: ignore[valid-type]
-    variant: Variant = "full"
-    checkpoint: str | None = None
-    train_steps: PosInt = 60_000
-    train_seed: Seed = 0
-    cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
-    history_encoder: Literal["pool", "gru", "flat"] = "pool"
-    update_dtype: Literal["float32", "bfloat16"] = "float32"
-    deterministic: bool = True
-
-    @property
-    def is_learned(self) -> bool:
-        return True
-
-
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, LearnedCfg)
-PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]
-
+# --- conditions, evaluation, fleet ------------------------------------------------------
 
 class ConditionCfg(Strict):
     """A named variant of the scenario: dotted-path overrides applied to the base."""
