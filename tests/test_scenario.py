@@ -193,9 +193,9 @@ def test_is_learned_is_true_exactly_for_the_learned_kinds():
 def test_defaults_the_simulation_defines_are_taken_from_it():
     """A default is written once: the schema's defaults equal the sim's."""
     from rarrl_des.scenario import schema as S
+    from rarrl_des.sim.config import ObservationSpec, RewardParams, ShockSpec
     from rarrl_des.sim.faults import EndpointFaults
     from rarrl_des.sim.latency import PAPER_MEAN_S
-    from rarrl_des.sim.config import ObservationSpec, RewardParams, ShockSpec
 
     assert S.RewardCfg().params() == RewardParams()
     obs = S.ObservationCfg()
@@ -216,7 +216,7 @@ def test_the_scenario_package_imports_only_downward():
 
     import rarrl_des.scenario as pkg
 
-    order = ["fields", "task_schema", "schema", "overrides", "messages", "load", "build"]
+    order = ["strict_yaml", "fields", "task_schema", "policy_schema", "schema", "overrides", "messages", "load", "build"]
     allowed_outside = {"sim", "errors", "traces"}
     folder = Path(pkg.__file__).parent
     assert sorted(p.stem for p in folder.glob("*.py")) == sorted(order + ["__init__"])

@@ -484,3 +484,15 @@ def test_cell_workers_do_not_import_matplotlib():
                        timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "False"
+
+
+def test_a_sweep_file_with_a_duplicate_key_is_refused_naming_the_line(tmp_path):
+    """Sweep files are read with the scenario's strict YAML loader (issue 14 item 9)."""
+    from rarrl_des.errors import SweepError
+    from rarrl_des.sweep import load_sweep
+
+    f = tmp_path / "dup.yaml"
+    f.write_text(f"base: {SCENARIOS / 'runtime_delivery.yaml'}\n"
+                 "grid:\n  llm.latency.inflation: [1.0, 2.0]\n  llm.latency.inflation: [3.0]\n")
+    with pytest.raises(SweepError, match=r"line 4"):
+        load_sweep(f)

@@ -10,12 +10,12 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
-from ..sim.actions import ACT, ACTION_NAMES, N_ACTIONS, PAPER_PRESET, action_index
+from ..sim.actions import ACT, N_ACTIONS, PAPER_PRESET, action_index
 from ..sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
 from ..sim.endpoint import LLMEndpoint
 from ..sim.faults import EndpointFaults
@@ -24,7 +24,38 @@ from ..sim.latency_build import make_latency_model
 from ..sim.reasoning import ReasoningParams
 from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
 from ..sim.tokens import TokenModel, UnitCostModel
-from .fields import NonNeg, Pos, PosInt, Prob, Strict, range_pair, sim_default
+from .fields import (
+    CV,
+    MAX_CV,
+    MAX_FACTOR,
+    MIN_CV,
+    Factor,
+    FileName,
+    Float,
+    Int,
+    NonNeg,
+    NonNegInt,
+    Pos,
+    PosInt,
+    PosSeconds,
+    Prob,
+    Seconds,
+    Seed,
+    Strict,
+    range_pair,
+    sim_default,
+)
+from .policy_schema import (
+    LEARNED_KINDS,
+    POLICY_MODELS,
+    AlwaysCfg,
+    FixedCfg,
+    HeuristicCfg,
+    LearnedCfg,
+    NeverCfg,
+    PolicyCfg,
+    _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
+)
 from .task_schema import (
     DecompositionCfg,
     DeliveryCfg,
@@ -49,7 +80,7 @@ __all__ = [
 
 
 class DurationCfg(Strict):
-    mean_s: NonNeg
+    mean_s: Seconds
     cv: NonNeg = 0.3
 
 
@@ -59,8 +90,8 @@ class RobotCfg(Strict):
     durations: dict[Literal[ACTION_KINDS], DurationCfg] = {  # type: ignore[valid-type]
         k: DurationCfg(mean_s=m, cv=c) for k, (m, c) in DEFAULT_DURATIONS.items()
     }
-    inflation: Pos = sim_default(ActionDurations, "inflation")
-    cv_scale: NonNeg = sim_default(ActionDurations, "cv_scale")
+    inflation: Factor = sim_default(ActionDurations, "inflation")
+    cv_scale: Annotated[NonNeg, Field(le=MAX_CV)] = sim_default(ActionDurations, "cv_scale")
 
 
 _RP = ReasoningParams()
@@ -86,11 +117,11 @@ class ReasoningCfg(Strict):
 
 class HeavyTailCfg(Strict):
     p: Prob
-    scale: Annotated[float, Field(ge=1.0)]
+    scale: Annotated[Float, Field(ge=1.0, le=MAX_FACTOR)]
 
 
 class TokenLinearCfg(Strict):
-    tpot_s: NonNeg
+    tpot_s: Seconds
     mean_completion_tokens: Pos | None = None
 
 
@@ -98,13 +129,13 @@ class LatencyCfg(Strict):
     """Service-time model of one LLM call (see docs/scenarios.md)."""
 
     dist: Literal["lognormal", "gamma", "weibull", "empirical", "exponential"] = "lognormal"
-    mean_s: Pos | None = None
-    p95_s: Pos | None = None
-    std_s: Pos | None = None
+    mean_s: PosSeconds | None = None
+    p95_s: PosSeconds | None = None
+    std_s: PosSeconds | None = None
     path: str | None = None
     column: str | None = None
-    inflation: Pos = sim_default(make_latency_model, "inflation")
-    cv_scale: NonNeg = sim_default(make_latency_model, "cv_scale")
+    inflation: Factor = sim_default(make_latency_model, "inflation")
+    cv_scale: Annotated[NonNeg, Field(le=MAX_CV)] = sim_default(make_latency_model, "cv_scale")
     heavy_tail: HeavyTailCfg | None = None
     token_linear: TokenLinearCfg | None = None
 
@@ -122,6 +153,9 @@ class LatencyCfg(Strict):
             raise ValueError("'path' and 'column' are only for dist 'empirical'")
         if self.dist == "exponential" and (self.p95_s or self.std_s):
             raise ValueError("dist 'exponential' takes no p95_s or std_s")
+        if self.std_s is not None and not MIN_CV <= self.std_s / mean <= MAX_CV:
+            raise ValueError(f"std_s ({self.std_s}) must be between {MIN_CV:g} and {MAX_CV:g} times "
+                             f"mean_s ({mean}): no latency model computes a CV of {self.std_s / mean:.3g}")
         return self
 
 
@@ -129,10 +163,10 @@ class TokensCfg(Strict):
     """Tokens per call: real token counts, or the abstract tasks' cost units."""
 
     model: Literal["tokens", "units"] = "tokens"
-    prompt_tokens: dict[str, Annotated[int, Field(ge=0)]] = TokenModel().prompt_tokens
+    prompt_tokens: dict[str, NonNegInt] = TokenModel().prompt_tokens
     mean_total_at_512: Pos = sim_default(TokenModel, "mean_total_at_512")
-    completion_cv: Pos = sim_default(TokenModel, "completion_cv")
-    unit_ranges: dict[int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
+    completion_cv: CV = sim_default(TokenModel, "completion_cv")
+    unit_ranges: dict[Int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
     tokens_per_unit: Pos = sim_default(UnitCostModel, "tokens_per_unit")
 
 
@@ -142,14 +176,14 @@ _EF = EndpointFaults()
 class FaultsCfg(Strict):
     """Real endpoint behaviour: timeouts, transient errors, rate limits, outages."""
 
-    timeout_s: Pos | None = _EF.timeout_s
+    timeout_s: PosSeconds | None = _EF.timeout_s
     p_transient: Prob = _EF.p_transient
     rpm: Pos | None = _EF.rpm
     tpm: Pos | None = _EF.tpm
-    max_retries: Annotated[int, Field(ge=0, le=100)] = _EF.max_retries
-    backoff_base_s: NonNeg = _EF.base_s
-    backoff_factor: Annotated[float, Field(ge=1.0)] = _EF.factor
-    max_backoff_s: NonNeg = _EF.max_backoff_s
+    max_retries: Annotated[Int, Field(ge=0, le=100)] = _EF.max_retries
+    backoff_base_s: Seconds = _EF.base_s
+    backoff_factor: Annotated[Float, Field(ge=1.0)] = _EF.factor
+    max_backoff_s: Seconds = _EF.max_backoff_s
     jitter: Literal["none", "full", "equal"] = _EF.jitter  # type: ignore[assignment]
     outages: list[tuple[NonNeg, NonNeg]] = list(_EF.outages)
 
@@ -209,7 +243,7 @@ _RW = RewardParams()
 class RewardCfg(Strict):
     """``r = success*[done] - lam*dt/t_ref_s - mu*[failed] - lam_tokens*tokens/budget``."""
 
-    success: float = _RW.success
+    success: Float = _RW.success
     lam: NonNeg = _RW.lam
     mu: NonNeg = _RW.mu
     t_ref_s: Pos = _RW.t_ref_s
@@ -224,84 +258,15 @@ _OBS = ObservationSpec()
 
 
 class ObservationCfg(Strict):
-    history_k: Annotated[int, Field(ge=1, le=1000)] = _OBS.history_k
+    history_k: Annotated[Int, Field(ge=1, le=1000)] = _OBS.history_k
     include_budget: bool = _OBS.include_budget
     include_history: bool = _OBS.include_history
     include_latency: bool = _OBS.include_latency
     #: Fixed reference that normalises the latency features (a slower provider shows up).
-    latency_ref_s: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
+    latency_ref_s: Annotated[Float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
 
 
-# --- policies, conditions, evaluation ---------------------------------------------------
-
-ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
-
-
-class _PolicyBase(Strict):
-    name: str | None = None
-
-    @property
-    def label(self) -> str:
-        return self.name or self.kind  # type: ignore[attr-defined]
-
-    @property
-    def is_learned(self) -> bool:
-        """A trained policy (PPO or constrained PPO), not a fixed rule."""
-        return False
-
-
-class NeverCfg(_PolicyBase):
-    kind: Literal["never"]
-
-
-class AlwaysCfg(_PolicyBase):
-    kind: Literal["always"]
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-class FixedCfg(_PolicyBase):
-    """Think every k steps; a list of k is tuned on validation seeds."""
-
-    kind: Literal["fixed"]
-    k: PosInt | list[PosInt] = [3, 5]
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-class HeuristicCfg(_PolicyBase):
-    """Think when the uncertainty proxy >= threshold; a list is tuned on validation seeds."""
-
-    kind: Literal["heuristic"]
-    threshold: NonNeg | list[NonNeg] = [0.2, 0.4, 0.6, 0.8]
-    repeat_weight: NonNeg = 0.5
-    action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
-
-
-Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
-#: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
-LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
-
-
-class LearnedCfg(_PolicyBase):
-    """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
-
-    kind: Literal[LEARNED_KINDS]  # type: ignore[valid-type]
-    variant: Variant = "full"
-    checkpoint: str | None = None
-    train_steps: PosInt = 60_000
-    train_seed: int = 0
-    cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
-    history_encoder: Literal["pool", "gru", "flat"] = "pool"
-    update_dtype: Literal["float32", "bfloat16"] = "float32"
-    deterministic: bool = True
-
-    @property
-    def is_learned(self) -> bool:
-        return True
-
-
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, LearnedCfg)
-PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]
-
+# --- conditions, evaluation, fleet ------------------------------------------------------
 
 class ConditionCfg(Strict):
     """A named variant of the scenario: dotted-path overrides applied to the base."""
@@ -315,13 +280,13 @@ class EvaluationCfg(Strict):
     episodes: PosInt = 200
     validation_seeds: PosInt = 2
     validation_episodes: PosInt = 100
-    base_seed: Annotated[int, Field(ge=0)] = 0
+    base_seed: Seed = 0
     reference: str | None = None  # policy for paired t-tests (default: the first policy)
     workers: PosInt = 1
 
 
 class FleetCfg(Strict):
-    robots: Annotated[int, Field(ge=1, le=1000)] = sim_default(WorldConfig, "robots")
+    robots: Annotated[Int, Field(ge=1, le=1000)] = sim_default(WorldConfig, "robots")
     priority_by_robot: bool = sim_default(WorldConfig, "priority_by_robot")
 
 
@@ -333,7 +298,7 @@ class Scenario(Strict):
     scenario file's folder.
     """
 
-    name: str = "scenario"
+    name: FileName = "scenario"
     description: str = ""
     task: TaskCfg
     robot: RobotCfg = RobotCfg()

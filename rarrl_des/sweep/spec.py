@@ -11,7 +11,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import ScenarioError, SweepError
-from ..scenario import split_path
+from ..scenario import FileName, split_path
+from ..scenario.strict_yaml import load_yaml
 
 __all__ = ["SweepSpec", "read_spec"]
 
@@ -23,7 +24,7 @@ class SweepSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
-    name: str | None = None
+    name: FileName | None = None
     description: str = ""
     base: str
     set_: dict[str, Any] = Field(default_factory=dict, alias="set")
@@ -105,7 +106,7 @@ def read_spec(path: str | Path) -> tuple[Path, str, SweepSpec]:
 def _read_yaml(p: Path) -> tuple[str, Any]:
     try:
         text = p.read_text()
-        return text, yaml.safe_load(text)
+        return text, load_yaml(text).data  # safe YAML: no duplicate keys, no deep nesting
     except (OSError, UnicodeDecodeError) as e:
         raise SweepError(f"{p}: cannot read: {e}") from None
     except yaml.YAMLError as e:
