@@ -101,7 +101,7 @@ def run(opts: C.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
     w, info = worlds(opts)
-    from rarrl_des.policies.learned import checkpoint_for, ensure_trained
+    from rarrl_des.rl.cache import checkpoint_for, ensure_trained
 
     trainers = [_trainer(w[k], lab, opts) for k, lab in zip("ACR", RARRL, strict=True)]
     C.pretrain(trainers, workers=opts.workers, log=opts.say)

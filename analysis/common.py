@@ -41,7 +41,7 @@ if str(REPO) not in sys.path:  # ``python analysis/x.py``: make ``analysis.*`` i
     sys.path.insert(0, str(REPO))
 
 from rarrl_des._io import atomic_write_text  # noqa: E402
-from rarrl_des.experiment import Results, run_scenario  # noqa: E402
+from rarrl_des.api import Results, run_scenario  # noqa: E402
 from rarrl_des.report.tables import to_markdown, write_csv  # noqa: E402
 from rarrl_des.scenario import LEARNED_KINDS, Scenario, load_scenario, scenario_from_dict  # noqa: E402
 
@@ -285,7 +285,7 @@ def load(path: Path | str) -> Scenario:
 
 def _train_group(scns: list[Scenario]) -> list[str]:
     """Train (or find cached) every learned policy of these scenarios, in order."""
-    from rarrl_des.policies.learned import ensure_trained
+    from rarrl_des.rl.cache import ensure_trained
 
     paths: list[str] = []
     for scn in scns:
@@ -303,7 +303,7 @@ def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
     """
     from dataclasses import replace as dc_replace
 
-    from rarrl_des.rl.train import cached_checkpoint, spec_for
+    from rarrl_des.rl.spec import cached_checkpoint, spec_for
 
     groups: dict[str, list[Scenario]] = {}
     seen: set[str] = set()
@@ -361,7 +361,7 @@ def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Res
     if any(p.is_learned and not p.deterministic for p in scn.policies):
         import torch
 
-        from rarrl_des.policies.learned import ensure_trained, make_learned_decider
+        from rarrl_des.rl.cache import ensure_trained, make_learned_decider
 
         # Train and load every learned policy first: building a network draws from torch's
         # generator (and training reseeds it), and a policy already loaded in this process

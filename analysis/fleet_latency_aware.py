@@ -184,7 +184,8 @@ def train_mixture(scn, levels: list[float], log=None) -> Path:
 
     from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
     from rarrl_des.rl.fleet import FleetPPOTrainer
-    from rarrl_des.rl.train import cache_root, ppo_config, spec_for
+    from rarrl_des.rl.spec import cache_root, spec_for
+    from rarrl_des.rl.train import ppo_config
     from rarrl_des.scenario import condition_scenarios, world_config
 
     nominal = condition_scenarios(scn)[0][1]
@@ -389,7 +390,7 @@ def figure(tab: pd.DataFrame, path: Path) -> Path:
 
 
 def run(opts: C.StudyOpts) -> Path:
-    from rarrl_des.policies.learned import ensure_trained
+    from rarrl_des.rl.cache import ensure_trained
 
     t0 = time.perf_counter()
     out = opts.out

@@ -162,7 +162,7 @@ def write_sweep_files(opts: C.StudyOpts, checkpoints: dict[int, Path]) -> dict[i
 
 
 def _train(opts: C.StudyOpts) -> dict[int, Path]:
-    from rarrl_des.policies.learned import ensure_trained
+    from rarrl_des.rl.cache import ensure_trained
 
     scns = training_scenarios(opts)
     if not scns:

@@ -60,7 +60,7 @@ except ImportError:  # imported as benchmarks.bench_eval
 
 limit_threads()
 
-from rarrl_des.experiment import Job, run_job  # noqa: E402
+from rarrl_des.experiment import Job, make_plan, run_job  # noqa: E402
 from rarrl_des.policies.baselines import NeverDecider  # noqa: E402
 from rarrl_des.policies.learned import LearnedDecider  # noqa: E402
 
@@ -117,7 +117,7 @@ def policy_checkpoint(checkpoint: str | None, train_steps: int, kind: str = "ppo
     """The checkpoint to benchmark: given, cached for the scenario, or trained now."""
     if checkpoint:
         return Path(checkpoint)
-    from rarrl_des.policies.learned import checkpoint_for
+    from rarrl_des.rl.cache import checkpoint_for
 
     scn = load_scenario(DELIVERY)
     pcfg = next(p for p in scn.policies if p.kind == kind)
@@ -130,7 +130,7 @@ def policy_checkpoint(checkpoint: str | None, train_steps: int, kind: str = "ppo
     spec = spec_for(pcfg, scn)
     from dataclasses import replace
 
-    return train_policy(scn, replace(spec, steps=train_steps), out)
+    return train_policy(scn, replace(spec, steps=train_steps), out).checkpoint
 
 
 def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
@@ -159,10 +159,12 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
         run_batched(cfg, seeds, policy, batch)
         return episodes / (cpu_time() - t0)
 
+    plan = make_plan(scn)
+
     def job(label):
         def go():
             t0 = cpu_time()
-            run_job(scn, Job("default", label, (), "test", 0, episodes))
+            run_job(plan, Job("default", label, (), "test", 0, episodes))
             return episodes / (cpu_time() - t0)
         return go
 

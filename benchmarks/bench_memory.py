@@ -42,7 +42,7 @@ def main() -> None:
 
     import pyarrow.parquet as pq
 
-    from rarrl_des.experiment import run_scenario
+    from rarrl_des.api import run_scenario
     from rarrl_des.scenario import load_scenario
 
     scn = load_scenario(args.scenario, [BASELINES])

@@ -47,7 +47,7 @@ import torch  # noqa: E402
 
 from rarrl_des.rl.env import make_env  # noqa: E402
 from rarrl_des.rl.ppo import PPOConfig, PPOTrainer  # noqa: E402
-from rarrl_des.rl.train import DEFAULT_PPO  # noqa: E402
+from rarrl_des.rl.spec import DEFAULT_PPO  # noqa: E402
 from rarrl_des.scenario import load_scenario  # noqa: E402
 from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
 

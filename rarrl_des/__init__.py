@@ -1,25 +1,30 @@
-"""rarrl-des: when should an LLM-driven robot think? (RARRL as a discrete-event simulation)."""
+"""rarrl-des: when should an LLM-driven robot think? (RARRL as a discrete-event simulation).
+
+The public surface is ``rarrl_des.api``: ``load_scenario``, ``run_scenario``, ``make_env`` (and
+the ``Scenario`` and ``Results`` types), named here too.
+"""
 
 from __future__ import annotations
 
-from typing import Any
-
-from .scenario import Scenario, load_scenario
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-__all__ = ["Scenario", "load_scenario", "run_scenario", "make_env", "__version__"]
+__all__ = ["Results", "Scenario", "__version__", "load_scenario", "make_env", "run_scenario"]
+
+if TYPE_CHECKING:
+    from .api import Results, Scenario, load_scenario, make_env, run_scenario
 
 
-def run_scenario(scenario: Scenario, out_dir: Any = None, **kwargs: Any):
-    """Run a scenario (see ``rarrl_des.experiment.run_scenario``)."""
-    from .experiment import run_scenario as _run
+def __getattr__(name: str) -> Any:
+    # The api names are imported on first use (PEP 562): ``import rarrl_des.<module>`` (a
+    # worker process, ``rarrl-des --help``) then does not load pandas, scipy and matplotlib.
+    if name in __all__:
+        from . import api
 
-    return _run(scenario, out_dir, **kwargs)
+        return getattr(api, name)
+    raise AttributeError(f"module 'rarrl_des' has no attribute {name!r}")
 
 
-def make_env(scenario: Scenario, **kwargs: Any):
-    """The step-level Gymnasium adapter over the scenario's world (see ``rarrl_des.rl.env``)."""
-    from .rl.env import make_env as _make_env
-
-    return _make_env(scenario, **kwargs)
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

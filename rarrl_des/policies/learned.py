@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import simpy
 
 from ..sim.world import DecisionContext
-
-_LOADED: dict[tuple[str, str], Any] = {}
 
 
 class LearnedDecider:
@@ -173,82 +170,3 @@ def _fail(on_error: Any, i: int, exc: Exception) -> None:
         raise exc
     on_error(i, exc)
     raise exc
-
-
-def checkpoint_for(pcfg: Any, scn: Any) -> Path:
-    """The checkpoint a learned-policy entry uses: its own, or the cached trained one."""
-    if pcfg.checkpoint:
-        return scn.resolve_path(pcfg.checkpoint)
-    from ..rl.train import cached_checkpoint, spec_for
-
-    return cached_checkpoint(scn, spec_for(pcfg, scn))
-
-
-def make_learned_decider(pcfg: Any, scn: Any) -> LearnedDecider:
-    """A decider for a ``ppo``/``constrained_ppo`` entry (policy loaded once per process)."""
-    path = checkpoint_for(pcfg, scn)
-    key = (str(path), pcfg.variant)
-    if key not in _LOADED:
-        import torch
-
-        from ..rl.train import load_policy
-
-        torch.set_num_threads(1)
-        _LOADED[key] = load_policy(path, scn, variant=pcfg.variant)[0]
-    return LearnedDecider(_LOADED[key], pcfg.label, deterministic=pcfg.deterministic)
-
-
-def ensure_trained(scn: Any, progress_factory: Any = None) -> dict[str, Path]:
-    """Train (once, cached) every learned policy of ``scn`` that has no checkpoint yet.
-
-    Constrained PPO without an explicit ``cost_limit`` gets C_max = the episode cost RARRL
-    (the scenario's ``ppo`` entry of the same variant, trained first) reached in training.
-    """
-    from ..rl.train import cached_checkpoint, final_cost, spec_for, train_policy
-
-    out: dict[str, Path] = {}
-    learned = [p for p in scn.policies if p.is_learned]
-    learned.sort(key=lambda p: p.kind != "ppo")  # RARRL first: it sets C_max
-    rarrl_cost: dict[str, float] = {}
-    for p in learned:
-        path = checkpoint_for(p, scn)
-        if p.checkpoint:
-            if not path.exists():
-                from ..errors import CheckpointError
-
-                raise CheckpointError(f"{path}: checkpoint not found (policies[{p.label}].checkpoint)")
-            out[p.label] = path
-            continue
-        spec = spec_for(p, scn)
-        limit = spec.cost_limit
-        if p.kind == "constrained_ppo" and limit is None:
-            if p.variant not in rarrl_cost:
-                from dataclasses import replace
-
-                ppo_spec = replace(spec, kind="ppo", cost_limit=None)
-                ppo_path = cached_checkpoint(scn, ppo_spec)
-                if not ppo_path.exists():
-                    _train(scn, ppo_spec, ppo_path, progress_factory, train_policy, None)
-                rarrl_cost[p.variant] = final_cost(ppo_path)
-            limit = rarrl_cost[p.variant]
-        if not path.exists():
-            _train(scn, spec, path, progress_factory, train_policy, limit)
-        if p.kind == "ppo":
-            rarrl_cost.setdefault(p.variant, final_cost(path))
-        out[p.label] = path
-    return out
-
-
-def _train(scn, spec, path, progress_factory, train_policy, limit) -> None:
-    advance = None
-    if progress_factory is not None:
-        advance = progress_factory(f"training {spec.kind} ({spec.variant})", spec.steps)
-    last = [0]
-
-    def on_update(diag: dict[str, float]) -> None:
-        if advance is not None:
-            step = int(diag["global_step"])
-            advance(step - last[0], diag)
-            last[0] = step
-
-    train_policy(scn, spec, path.parent, progress=on_update, cost_limit=limit)

@@ -1,15 +1,24 @@
-"""Tables (markdown, CSV, console) and figures (PNG) from results; ``report.md``."""
+"""The report layer, a pure writer: tables (markdown, CSV, console), figures (PNG),
+``report.md``, one episode's files and the run directory.
 
-from rarrl_des.report.figures import (
+It writes what it is given and never runs a simulation or a training: timelines are drawn from
+episodes recorded while they ran. Imports only ``metrics``, ``_io`` and ``errors`` of the
+package.
+"""
+
+from .episode import trace_table, write_episode
+from .figures import (
     plot_heatmap,
+    plot_learning_curve,
     plot_lines,
     plot_metric_bars,
     plot_timeline,
     plot_tsr_vs_tokens,
     policy_colors,
 )
-from rarrl_des.report.markdown import write_report
-from rarrl_des.report.tables import (
+from .markdown import write_report
+from .rundir import RunContents, SeedPlan, rewrite_report, write_run_dir
+from .tables import (
     console_table,
     format_summary,
     significance_mark,
@@ -18,16 +27,23 @@ from rarrl_des.report.tables import (
 )
 
 __all__ = [
+    "RunContents",
+    "SeedPlan",
     "console_table",
     "format_summary",
     "plot_heatmap",
+    "plot_learning_curve",
     "plot_lines",
     "plot_metric_bars",
     "plot_timeline",
     "plot_tsr_vs_tokens",
     "policy_colors",
+    "rewrite_report",
     "significance_mark",
     "to_markdown",
+    "trace_table",
     "write_csv",
+    "write_episode",
     "write_report",
+    "write_run_dir",
 ]

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from importlib.metadata import version
 from pathlib import Path
 
 import pandas as pd
 
-from rarrl_des._io import atomic_write_text
-from rarrl_des.report.tables import (
+from .._io import atomic_write_text
+from .tables import (
     FLEET_COLUMNS,
     MISSING,
     SHOCK_COLUMNS,
@@ -60,45 +61,7 @@ def write_report(
     if n_info:
         parts += [n_info, ""]
     parts += [f"rarrl-des {_version()}.", ""]
-
-    parts += ["## Results", ""]
-    if summary.empty:
-        parts += ["_The summary is empty._", ""]
-    else:
-        parts += [to_markdown(format_summary(summary, spread=spread)), ""]
-        legend = table_legend(summary, spread=spread)
-        if legend:
-            parts += [legend[0].upper() + legend[1:], ""]
-
-        shock = [c for c in SHOCK_COLUMNS if c in summary.columns]
-        if shock:
-            parts += ["### Before and after the budget shock", ""]
-            parts += [
-                to_markdown(
-                    format_summary(summary, ["policy", "condition", *shock], spread=spread)
-                ),
-                "",
-            ]
-            parts += [
-                "RI counts reasoning invocations per episode in each part; the think rate "
-                "is the fraction of decision steps that thought.",
-                "",
-            ]
-        fleet = [c for c in FLEET_COLUMNS if c in summary.columns]
-        if fleet:
-            parts += ["### Fleet", ""]
-            parts += [
-                to_markdown(
-                    format_summary(summary, ["policy", "condition", *fleet], spread=spread)
-                ),
-                "",
-            ]
-
-        parts += ["## Tuned parameters", ""]
-        parts += _tuned_section(summary)
-        parts += ["## Paired tests", ""]
-        parts += _paired_section(summary)
-
+    parts += _results_section(summary, spread)
     if figures:
         parts += ["## Figures", ""]
         for spec in figures:
@@ -106,12 +69,10 @@ def write_report(
             link = _relative(Path(fig_path), out)
             caption = caption or _caption(Path(fig_path))
             parts += [f"![{caption}]({link})", "", f"*{caption}.*", ""]
-
     if notes:
         parts += ["## Notes", ""]
         parts += [f"- {n.strip()}" for n in notes if n and n.strip()]
         parts += [""]
-
     parts += ["## Definitions", ""]
     parts += [
         f"Every metric (TSR, EL, Time, LLM-Time, Tok, RF/RI, RE, the shock splits) and "
@@ -119,6 +80,37 @@ def write_report(
         "",
     ]
     return atomic_write_text(out / "report.md", "\n".join(parts))
+
+
+def _results_section(summary: pd.DataFrame, spread: str) -> list[str]:
+    """The tables (all metrics, the shock split, the fleet), tuned parameters, paired tests."""
+    parts = ["## Results", ""]
+    if summary.empty:
+        return parts + ["_The summary is empty._", ""]
+    parts += [to_markdown(format_summary(summary, spread=spread)), ""]
+    legend = table_legend(summary, spread=spread)
+    if legend:
+        parts += [legend[0].upper() + legend[1:], ""]
+    shock = [c for c in SHOCK_COLUMNS if c in summary.columns]
+    if shock:
+        parts += ["### Before and after the budget shock", ""]
+        parts += [to_markdown(format_summary(summary, ["policy", "condition", *shock],
+                                             spread=spread)), ""]
+        parts += [
+            "RI counts reasoning invocations per episode in each part; the think rate "
+            "is the fraction of decision steps that thought.",
+            "",
+        ]
+    fleet = [c for c in FLEET_COLUMNS if c in summary.columns]
+    if fleet:
+        parts += ["### Fleet", ""]
+        parts += [to_markdown(format_summary(summary, ["policy", "condition", *fleet],
+                                             spread=spread)), ""]
+    parts += ["## Tuned parameters", ""]
+    parts += _tuned_section(summary)
+    parts += ["## Paired tests", ""]
+    parts += _paired_section(summary)
+    return parts
 
 
 def _counts(summary: pd.DataFrame) -> str:
@@ -234,8 +226,6 @@ def _metrics_link(out_dir: Path) -> str:
 
 def _version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("rarrl-des")
     except Exception:  # not installed (source tree on sys.path)
         return "(version unknown)"

@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import pandas as pd
+from rich.table import Table
 
-from rarrl_des._io import atomic_write
+from .._io import atomic_write
 
 MISSING = "—"  # shown for a missing or NaN value
 
@@ -299,8 +300,6 @@ def console_table(
 ):
     """A ``rich.table.Table`` of ``format_summary(summary)`` for the CLI, with the legend as
     caption."""
-    from rich.table import Table
-
     shown = format_summary(summary, columns=columns, pct=pct, spread=spread)
     caption = table_legend(summary, spread=spread, pct=pct).replace("`", "")
     table = Table(title=title, caption=caption or None, header_style="bold")

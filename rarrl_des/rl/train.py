@@ -2,80 +2,41 @@
 
 Trains through the step-level adapter on the scenario's nominal world (its first condition),
 on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train_log.csv`` and
-a learning-curve PNG. Checkpoints are cached by a key of everything that defines them, so a
-scenario's learned policies are trained once and reused by every run and study.
+``train_spec.json`` into a folder; returns the checkpoint and the training log (the caller
+that owns the folder draws the learning curve). Which policies exist already and training the
+missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import math
-import os
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pandas as pd
 
 from .._io import commit_dir, stage_dir
-from ..scenario import condition_scenarios
+from ..scenario import Scenario, condition_scenarios, world_config
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
+from .fleet import FleetPPOTrainer
 from .ppo import PPOConfig, PPOTrainer
 
-#: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
-#: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
-DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
+# ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
+# callers that import them from this module (tests/test_golden.py).
+from .spec import DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
 
-#: Part of every cache key: bumped whenever the trainer's results change for the same seed
-#: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
-TRAINER_VERSION = 2
-
-#: Per-episode reasoning cost unit for constrained PPO: kilo-tokens (info["cost"]).
-COST_UNIT_TOKENS = 1000.0
+__all__ = ["Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config", "spec_for",
+           "train_policy"]
 
 
-def cache_root() -> Path:
-    """Where trained policies are cached (``$RARRL_DES_CACHE`` or ~/.cache/rarrl-des)."""
-    env = os.environ.get("RARRL_DES_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "rarrl-des"
+class Trained(NamedTuple):
+    """What ``train_policy`` returns: the checkpoint written and the training log."""
 
-
-@dataclass(frozen=True)
-class TrainSpec:
-    """Everything that defines a trained policy (its cache key)."""
-
-    kind: str  # "ppo" or "constrained_ppo"
-    variant: str
-    steps: int
-    seed: int
-    history_encoder: str = "pool"
-    cost_limit: float | None = None  # constrained only; None: RARRL's own cost
-    per_second_discount: bool = False
-    update_dtype: str = "float32"
-
-    def key(self, world_hash: str) -> str:
-        d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def spec_for(pcfg: Any, scn: Any) -> TrainSpec:
-    """The training spec of a scenario's learned-policy entry."""
-    return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
-                     seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
-                     cost_limit=pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None,
-                     per_second_discount=scn.reward.per_second_discount,
-                     update_dtype=pcfg.update_dtype)
-
-
-def cached_checkpoint(scn: Any, spec: TrainSpec) -> Path:
-    """Path of the cached checkpoint for ``spec`` on ``scn``'s nominal world."""
-    nominal = condition_scenarios(scn)[0][1]
-    name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
-    return cache_root() / "checkpoints" / name / "policy.pt"
+    checkpoint: Path
+    log: pd.DataFrame
 
 
 def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PPOConfig:
@@ -88,21 +49,19 @@ def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PP
 
 
 def train_policy(
-    scn: Any,
+    scn: Scenario,
     spec: TrainSpec,
     out_dir: Path,
     *,
     progress: Callable[[dict[str, float]], None] | None = None,
     cost_limit: float | None = None,
     **ppo_overrides: Any,
-) -> Path:
-    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``learning_curve.png``.
+) -> Trained:
+    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``train_spec.json``.
 
     Written into a temporary folder renamed to ``out_dir`` at the end (atomic). Returns the
-    checkpoint path.
+    checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
     """
-    from ..report.figures import plot_lines
-
     nominal = condition_scenarios(scn)[0][1]
     limit = cost_limit if cost_limit is not None else (spec.cost_limit or 0.0)
     cfg = ppo_config(spec, cost_limit=limit, **ppo_overrides)
@@ -117,9 +76,6 @@ def train_policy(
         return make_env(nominal, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
 
     if nominal.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
-        from ..scenario import world_config
-        from .fleet import FleetPPOTrainer
-
         trainer = FleetPPOTrainer(world_config(nominal, variant=spec.variant), cfg,
                                   callback=callback)
     else:
@@ -130,41 +86,34 @@ def train_policy(
                          else trainer.envs[0].feature_names)
     finally:
         trainer.close()
-    out_dir = Path(out_dir)
+    meta = CheckpointMeta.for_policy(
+        policy, obs_features=list(feature_names), policy_kind=spec.kind,
+        scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
+        seed=spec.seed, ppo_config=cfg.to_dict(),
+    )
+    log = pd.DataFrame(rows)
+    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit))
+    return Trained(path, log)
+
+
+def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,
+           spec: dict[str, Any]) -> Path:
+    """The training folder, written atomically; returns its ``policy.pt``."""
     tmp = stage_dir(out_dir, overwrite=True, what="training folder")
     try:
-        meta = CheckpointMeta.for_policy(
-            policy, obs_features=list(feature_names), policy_kind=spec.kind,
-            scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
-            seed=spec.seed, ppo_config=cfg.to_dict(),
-        )
         save_checkpoint(tmp / "policy.pt", policy, meta)
-        log = pd.DataFrame(rows)
         log.to_csv(tmp / "train_log.csv", index=False)
-        if len(log) >= 1:
-            curve = log.melt(id_vars=["global_step"], value_vars=["tsr"], var_name="metric")
-            plot_lines(curve, "global_step", "value", "metric", tmp / "learning_curve.png",
-                       "environment steps", "training TSR (%)", yscale=100.0,
-                       title=f"{spec.kind} ({spec.variant}) on {scn.name}")
-        (tmp / "train_spec.json").write_text(json.dumps(dict(spec.__dict__, cost_limit_used=limit)))
+        (tmp / "train_spec.json").write_text(json.dumps(spec))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return commit_dir(tmp, out_dir, "train", overwrite=True) / "policy.pt"
 
 
-def final_cost(checkpoint: Path) -> float:
-    """Mean episode cost (kilo-tokens) over the last quarter of a training run's log."""
-    log = pd.read_csv(Path(checkpoint).parent / "train_log.csv")
-    tail = log.tail(max(1, len(log) // 4))
-    c = float(tail["cost_mean"].mean())
-    return c if math.isfinite(c) else 0.0
-
-
-def load_policy(path: Path, scn: Any, variant: str = "full", include_latency: bool | None = None):
+def load_policy(path: Path, scn: Scenario, variant: str = "full",
+                include_latency: bool | None = None):
     """Load a checkpoint and check that it fits the scenario's observation and actions."""
-    from ..scenario import world_config  # (any fleet size: the features are per robot)
-
+    # (any fleet size: the features are per robot)
     names = world_config(condition_scenarios(scn)[0][1], variant=variant,
                          include_latency=include_latency).feature_names()
     return load_checkpoint(path, expected_obs_dim=len(names), expected_obs_features=names)

@@ -1,0 +1,5 @@
+"""``python -m rarrl_des.cli``: the ``rarrl-des`` command."""
+
+from . import main
+
+main()

@@ -1,0 +1,68 @@
+"""What the commands share: the consoles, the progress bars, the ``--set`` option, the state
+``main`` reads when a command stops (debug, what an interrupt kept, the signal)."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+console = Console(stderr=True)
+# Tables are wide: when printing to a file or pipe, do not squeeze them into 80 columns.
+out_console = Console() if sys.stdout.isatty() else Console(width=200)
+
+#: ``debug``; ``interrupted``: what a command says it kept when Ctrl-C stopped it; ``signal``.
+STATE: dict[str, Any] = {"debug": False}
+
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable).")]
+
+
+def command_line() -> str:
+    """The command as the user typed it (recorded in ``report.md``)."""
+    return "rarrl-des " + " ".join(sys.argv[1:])
+
+
+def echo(message: str) -> None:
+    """A line on stderr, as plain text (never read as rich markup)."""
+    console.print(message, markup=False, highlight=False, soft_wrap=True)
+
+
+@contextlib.contextmanager
+def progress_bars() -> Iterator:
+    """A rich progress display; yields ``factory(description, total) -> advance(n, info=None)``.
+
+    ``info`` (a training diagnostics dict) shows SPS, return, TSR and tokens beside the bar.
+    """
+    prog = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+        console=console, transient=False,
+    )
+
+    def factory(description: str, total: int):
+        task = prog.add_task(description, total=total, info="")
+
+        def advance(n: int, info: dict | None = None) -> None:
+            fields = {}
+            if info:
+                fields["info"] = (f"SPS {info.get('sps', 0):.0f}  return {info.get('return_mean', 0):+.2f}"
+                                  f"  TSR {100 * info.get('tsr', 0):.0f}%  tokens {info.get('tokens_mean', 0):.0f}")
+            prog.update(task, advance=n, **fields)
+
+        return advance
+
+    with prog:
+        yield factory

@@ -1,0 +1,64 @@
+"""``rarrl-des calibrate``, ``sweep`` and ``reproduce``: thin wrappers over their packages.
+
+Each package is imported inside its command, when it runs: ``rarrl-des --help`` does not load
+them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .common import console, echo, out_console, progress_bars
+
+
+def calibrate(
+    latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds.")],
+    column: Annotated[Optional[str], typer.Option(help="Column holding the latencies.")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <trace>_calibration/).")] = None,
+    dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, empirical).")] = None,
+) -> None:
+    """Fit lognormal, gamma and Weibull to measured LLM latencies; print a scenario block."""
+    # imported when the command runs (see the module docstring)
+    from ..calibrate import run_calibrate
+
+    run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console)
+
+
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (base scenario + grid, list or zip).")],
+    out: Annotated[Optional[Path], typer.Option(help="Sweep folder (default: runs/sweeps/<name>); re-running into it resumes.")] = None,
+    backend: Annotated[str, typer.Option(help="serial, process or ray.")] = "serial",
+    workers: Annotated[Optional[int], typer.Option(min=1, help="Parallel cells (process, ray; default 2).")] = None,
+    address: Annotated[Optional[str], typer.Option(help="Join the ray cluster at ADDR (with --backend ray).")] = None,
+    episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed in every cell.")] = None,
+    seeds: Annotated[Optional[int], typer.Option(min=1, help="Test seeds in every cell.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace a sweep folder that holds another sweep.")] = False,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw TSR, time, tokens and queue wait against the swept keys.")] = True,
+) -> None:
+    """Run a parameter sweep: one row per cell x policy x condition, plots; resumable."""
+    # imported when the command runs (see the module docstring)
+    from ..sweep import sweep_command
+
+    with progress_bars() as bars:
+        sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
+                      episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars,
+                      plots=plots, echo=echo)
+
+
+def reproduce(
+    out: Annotated[Path, typer.Option(help="Output folder for every study.")] = Path("runs/reproduce"),
+    quick: Annotated[bool, typer.Option(help="Fewer seeds, episodes and training steps (same code paths).")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+    study: Annotated[Optional[list[str]], typer.Option(help="Run only these studies (repeatable).")] = None,
+) -> None:
+    """Regenerate every table and figure of the RARRL paper on this model (docs/results.md)."""
+    # imported when the command runs (see the module docstring)
+    from ..reproduce import reproduce as run_reproduce
+
+    with progress_bars() as bars:
+        readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,
+                               log=echo)
+    console.print(f"done: {readme}")

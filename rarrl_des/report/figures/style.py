@@ -1,0 +1,113 @@
+"""What every figure shares: colours, markers, a fresh Agg figure, the atomic PNG save.
+
+A policy keeps the same colour in every figure (``policy_colors``), a condition the same
+marker (``condition_markers``). No pyplot state: each figure is its own ``Figure``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..._io import atomic_write
+
+DPI = 110
+#: Fixed colours for the policies of the paper; other names take the next free tab10 colour.
+KNOWN_POLICY_COLORS: dict[str, str] = {
+    "never": "#7f7f7f",
+    "always": "#d62728",
+    "fixed": "#ff7f0e",
+    "heuristic": "#2ca02c",
+    "ppo": "#1f77b4",
+    "rarrl": "#1f77b4",
+    "constrained_ppo": "#9467bd",
+}
+_EXTRA_COLORS = [
+    "#8c564b",
+    "#e377c2",
+    "#bcbd22",
+    "#17becf",
+    "#393b79",
+    "#637939",
+    "#8c6d31",
+    "#843c39",
+    "#7b4173",
+    "#3182bd",
+]
+MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p"]
+#: Metrics stored as fractions in [0, 1]; figures show them in percent.
+RATE_METRICS = frozenset({"tsr", "rf", "utilization", "rate_before_shock", "rate_after_shock"})
+
+
+def policy_colors(policies: Sequence[str]) -> dict[str, str]:
+    """A stable colour per policy name (known names fixed, others in order of appearance)."""
+    out: dict[str, str] = {}
+    for p in policies:
+        key = str(p)
+        base = key.split("[")[0].split(" ")[0].lower()
+        c = KNOWN_POLICY_COLORS.get(base)
+        if c is None or c in out.values():
+            unused = [f for f in _EXTRA_COLORS if f not in out.values()]
+            c = unused[0] if unused else _EXTRA_COLORS[len(out) % len(_EXTRA_COLORS)]
+        out[key] = c
+    return out
+
+
+def condition_markers(conditions: Sequence[str]) -> dict[str, str]:
+    """A marker shape per condition, in order of appearance."""
+    return {str(c): MARKERS[i % len(MARKERS)] for i, c in enumerate(conditions)}
+
+
+def new_figure(width: float, height: float) -> tuple[Figure, Any]:
+    """A figure of one axes, on the Agg canvas."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot(1, 1, 1)
+
+
+def save(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    """Lay out and write ``fig`` as a PNG, atomically."""
+    out = Path(path)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"figures are PNG files; got {out}")
+    fig.tight_layout()
+    atomic_write(out, lambda fh: fig.savefig(fh, format="png", dpi=DPI), binary=True)
+    return out
+
+
+def require(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
+    """Refuse a frame without the columns a figure needs, or an empty one."""
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise KeyError(f"{what} needs column(s) {missing}; the frame has {list(df.columns)}")
+    if df.empty:
+        raise ValueError(f"{what}: the frame is empty")
+
+
+def column(df: pd.DataFrame, name: str | None, scale: float = 1.0) -> np.ndarray | None:
+    """A numeric column times ``scale`` (NaN -> 0), or None when absent or all NaN."""
+    if name is None or name not in df.columns:
+        return None
+    v = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=float) * scale
+    return None if np.all(np.isnan(v)) else np.nan_to_num(v, nan=0.0)
+
+
+def in_order(values: pd.Series) -> list:
+    """The distinct values in order of appearance."""
+    return list(pd.unique(values))
+
+
+def is_nan(x: Any) -> bool:
+    """NaN, None or not a number."""
+    try:
+        return math.isnan(float(x))
+    except (TypeError, ValueError):
+        return True

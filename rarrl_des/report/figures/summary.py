@@ -1,0 +1,188 @@
+"""The run directory's summary figures: success against cost, and a metric by condition."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.lines import Line2D
+
+from ..tables import significance_mark
+from .style import (
+    RATE_METRICS,
+    column,
+    condition_markers,
+    in_order,
+    is_nan,
+    new_figure,
+    policy_colors,
+    require,
+    save,
+)
+
+__all__ = ["plot_metric_bars", "plot_tsr_vs_tokens"]
+
+_LABEL_OFFSETS = [((6, 5), "left"), ((6, -12), "left"), ((-6, 5), "right"), ((-6, -12), "right")]
+
+
+def plot_tsr_vs_tokens(
+    summary: pd.DataFrame,
+    path: str | os.PathLike[str],
+    *,
+    title: str | None = None,
+    annotate: bool = True,
+) -> Path:
+    """Success against cost: one marker per (policy, condition) — colour = policy, shape =
+    condition — at x = tokens per episode, y = TSR (%), with SE error bars on both axes
+    (``tokens_se``, ``tsr_se`` when present) and a policy label next to each marker."""
+    require(summary, ["policy", "tsr", "tokens"], "plot_tsr_vs_tokens")
+    df = summary.reset_index(drop=True)
+    if "condition" not in df.columns:
+        df = df.assign(condition="default")
+    policies, conditions = in_order(df["policy"]), in_order(df["condition"])
+    colors, markers = policy_colors(policies), condition_markers(conditions)
+    x, y = column(df, "tokens"), column(df, "tsr", 100.0)
+    xerr, yerr = column(df, "tokens_se"), column(df, "tsr_se", 100.0)
+
+    fig, ax = new_figure(8.0, 5.5)
+    for i, row in df.iterrows():
+        color = colors[str(row["policy"])]
+        ax.errorbar(x[i], y[i], xerr=None if xerr is None else xerr[i],
+                    yerr=None if yerr is None else yerr[i], fmt=markers[str(row["condition"])],
+                    color=color, markersize=8, markeredgecolor="black", markeredgewidth=0.6,
+                    ecolor=color, elinewidth=1.2, capsize=3, zorder=3)
+        if annotate:
+            _label_point(ax, row, (x[i], y[i]), conditions)
+    if len(conditions) > 1:  # how each policy moves from one condition to the next
+        for pol in policies:
+            idx = [i for c in conditions
+                   for i in df.index[(df["policy"] == pol) & (df["condition"] == c)][:1]]
+            if len(idx) > 1:
+                ax.plot(x[idx], y[idx], color=colors[str(pol)], lw=0.9, ls=":", zorder=2)
+    ax.set_xlabel("tokens per episode")
+    ax.set_ylabel("task success rate, TSR (%)")
+    _tsr_limits(ax, x, y, xerr, yerr)
+    ax.grid(alpha=0.3)
+    leg = ax.legend(handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
+                    title="policy", fontsize=8, title_fontsize=9, loc="lower right")
+    if len(conditions) > 1:
+        ax.add_artist(leg)
+        ax.legend(handles=[_marker_handle(markers[str(c)], "0.5", c) for c in conditions],
+                  title="condition", fontsize=8, title_fontsize=9, loc="lower center")
+    ax.set_title(title or "Task success against token use (error bars: SE over episodes)")
+    return save(fig, path)
+
+
+def _label_point(ax: Any, row: pd.Series, xy: tuple[float, float], conditions: list) -> None:
+    """The policy's name beside its marker (one offset per condition: near-coincident
+    markers stay legible)."""
+    k = conditions.index(row["condition"]) % len(_LABEL_OFFSETS)
+    (dx, dy), ha = _LABEL_OFFSETS[k]
+    label = str(row["policy"])
+    if 1 < len(conditions) <= 3:  # beyond that the marker legend says it
+        label += f" ({row['condition']})"
+    ax.annotate(label, xy, xytext=(dx, dy), textcoords="offset points", fontsize=8,
+                color="0.15", ha=ha)
+
+
+def _tsr_limits(ax: Any, x: np.ndarray, y: np.ndarray, xerr: np.ndarray | None,
+                yerr: np.ndarray | None) -> None:
+    lo = np.nanmin(y - (0 if yerr is None else yerr))
+    hi = np.nanmax(y + (0 if yerr is None else yerr))
+    pad = max(3.0, 0.08 * (hi - lo))
+    ax.set_ylim(max(-2.0, lo - pad), min(102.0, hi + pad) if hi <= 100 else hi + pad)
+    x_hi = float(np.nanmax(x + (0 if xerr is None else xerr)))
+    ax.set_xlim(
+        min(0.0, float(np.nanmin(x))) - 0.03 * max(1.0, x_hi), x_hi + 0.15 * max(1.0, x_hi)
+    )  # room for the labels on the right
+
+
+def _marker_handle(marker: str, color: str, label: Any) -> Line2D:
+    return Line2D([], [], ls="", marker=marker, markersize=8, color=color,
+                  markeredgecolor="black", markeredgewidth=0.6, label=str(label))
+
+
+def plot_metric_bars(
+    summary: pd.DataFrame,
+    metric: str,
+    path: str | os.PathLike[str],
+    ylabel: str,
+    *,
+    err: str | None = None,
+    title: str | None = None,
+    pct: bool | None = None,
+) -> Path:
+    """Grouped bars: one group per condition, one bar per policy, error bars from ``err``
+    (default ``{metric}_se``), and ``*``/``**`` above a bar when ``p_{metric}`` says the
+    difference from the reference is significant. Rates are shown in percent unless
+    ``pct=False``."""
+    require(summary, ["policy", metric], "plot_metric_bars")
+    df = summary.reset_index(drop=True)
+    if "condition" not in df.columns:
+        df = df.assign(condition="default")
+    pct = (metric in RATE_METRICS) if pct is None else pct
+    scale = 100.0 if pct else 1.0
+    err = err if err is not None else f"{metric}_se"
+    policies, conditions = in_order(df["policy"]), in_order(df["condition"])
+    colors = policy_colors(policies)
+    width = 0.8 / len(policies)
+    fig, ax = new_figure(
+        max(6.5, 1.2 + 0.55 * len(policies) * len(conditions) + 0.4 * len(conditions)), 5.0)
+    top = 0.0
+    for j, pol in enumerate(policies):
+        bars = _bars_of(df[df["policy"] == pol].set_index("condition"), conditions, metric, err,
+                        scale, j, width)
+        if bars is not None:
+            top = max(top, _draw_bars(ax, bars, width, colors[str(pol)], str(pol)))
+    ax.set_xticks(range(len(conditions)))
+    ax.set_xticklabels(
+        [str(c) for c in conditions],
+        rotation=0 if len(conditions) < 6 else 30,
+        ha="center" if len(conditions) < 6 else "right",
+    )
+    ax.set_xlabel("condition")
+    ax.set_ylabel(ylabel)
+    if top > 0:
+        ax.set_ylim(top=top * 1.12)
+    ax.grid(axis="y", alpha=0.3, zorder=0)
+    ax.legend(title="policy", fontsize=8, title_fontsize=9, loc="best")
+    note = "error bars: SE over episodes" if err.endswith("_se") else f"error bars: {err}"
+    if f"p_{metric}" in df.columns:
+        note += "; * p<0.05, ** p<0.01 vs reference"
+    ax.set_title(title or f"{ylabel} by condition and policy ({note})", fontsize=10)
+    return save(fig, path)
+
+
+def _bars_of(sub: pd.DataFrame, conditions: list, metric: str, err: str, scale: float, j: int,
+             width: float) -> tuple[list, list, list, list] | None:
+    """``(x, height, error, significance mark)`` of one policy's bars, or None if it has none."""
+    xs, hs, es, marks = [], [], [], []
+    for k, cond in enumerate(conditions):
+        if cond not in sub.index:
+            continue
+        row = sub.loc[cond]
+        if isinstance(row, pd.DataFrame):
+            row = row.iloc[0]
+        xs.append(k - 0.4 + width * (j + 0.5))
+        hs.append(float(row[metric]) * scale)
+        es.append(float(row[err]) * scale if err in sub.columns and not is_nan(row[err]) else 0.0)
+        marks.append(significance_mark(row.get(f"p_{metric}")))
+    return (xs, hs, es, marks) if xs else None
+
+
+def _draw_bars(ax: Any, bars: tuple[list, list, list, list], width: float, color: str,
+               label: str) -> float:
+    """One policy's bars and their marks; returns the highest bar top (error included)."""
+    xs, hs, es, marks = bars
+    ax.bar(xs, hs, width=width * 0.92, color=color, edgecolor="black", linewidth=0.5,
+           label=label, yerr=es, capsize=3, error_kw={"elinewidth": 1.0, "ecolor": "0.2"},
+           zorder=2)
+    top = 0.0
+    for xi, h, e, m in zip(xs, hs, es, marks, strict=True):
+        if m:
+            ax.text(xi, h + e, m, ha="center", va="bottom", fontsize=10, fontweight="bold")
+        top = max(top, h + e)
+    return top

@@ -1,0 +1,76 @@
+"""What identifies a trained policy: its ``TrainSpec``, and where its checkpoint is cached.
+
+A checkpoint is cached under a key of everything that defines it (the spec, the nominal
+world's hash, the PPO settings and ``TRAINER_VERSION``), so a scenario's learned policies are
+trained once and reused by every run and study. No torch here: a process that only needs a
+path (a worker of a baseline run, ``rarrl-des --help``) does not load it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..scenario import Scenario, condition_scenarios
+
+__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TrainSpec", "cache_root",
+           "cached_checkpoint", "spec_for"]
+
+#: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
+#: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
+DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
+
+#: Part of every cache key: bumped whenever the trainer's results change for the same seed
+#: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
+TRAINER_VERSION = 2
+
+#: Per-episode reasoning cost unit for constrained PPO: kilo-tokens (info["cost"]).
+COST_UNIT_TOKENS = 1000.0
+
+
+def cache_root() -> Path:
+    """Where trained policies are cached (``$RARRL_DES_CACHE`` or ~/.cache/rarrl-des)."""
+    env = os.environ.get("RARRL_DES_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "rarrl-des"
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Everything that defines a trained policy (its cache key)."""
+
+    kind: str  # "ppo" or "constrained_ppo"
+    variant: str
+    steps: int
+    seed: int
+    history_encoder: str = "pool"
+    cost_limit: float | None = None  # constrained only; None: RARRL's own cost
+    per_second_discount: bool = False
+    update_dtype: str = "float32"
+
+    def key(self, world_hash: str) -> str:
+        d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
+    """The training spec of a scenario's learned-policy entry."""
+    return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
+                     seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
+                     cost_limit=pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None,
+                     per_second_discount=scn.reward.per_second_discount,
+                     update_dtype=pcfg.update_dtype)
+
+
+def cached_checkpoint(scn: Scenario, spec: TrainSpec, *, nominal: Scenario | None = None) -> Path:
+    """Path of the cached checkpoint for ``spec`` on ``scn``'s nominal world.
+
+    ``nominal``: ``scn``'s first condition, when the caller has resolved it already.
+    """
+    if nominal is None:
+        nominal = condition_scenarios(scn)[0][1]
+    name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
+    return cache_root() / "checkpoints" / name / "policy.pt"
