@@ -106,8 +106,8 @@ def test_run_writes_a_run_directory_and_refuses_to_overwrite(tmp_path, monkeypat
 
 
 def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
+    from rarrl_des.api import run_scenario
     from rarrl_des.errors import UserError
-    from rarrl_des.experiment import run_scenario
 
     (tmp_path / "run").mkdir()
     started = []

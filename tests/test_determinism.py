@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from conftest import BASELINES, SCENARIOS, RandomDecider
 
-from rarrl_des.experiment import run_scenario
+from rarrl_des.api import run_scenario
 from rarrl_des.scenario import load_scenario, scenario_from_dict, world_config
 from rarrl_des.sim.rng import episode_seed_sequence
 from rarrl_des.sim.tasks import TASKS

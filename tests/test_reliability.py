@@ -58,7 +58,6 @@ def merged(**sections):
 def main_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
     """Run ``rarrl_des.cli.main`` in this process: (exit code, stdout, stderr)."""
     monkeypatch.setattr(sys, "argv", ["rarrl-des", *map(str, args)])
-    monkeypatch.setattr(cli, "_STATE", {"debug": False})
     old = signal.getsignal(signal.SIGTERM)
     code = 0
     try:
@@ -530,7 +529,7 @@ def test_overwrite_never_deletes_a_folder_this_tool_did_not_write(tmp_path, monk
 
 
 def test_a_run_directory_that_appears_during_the_run_is_not_replaced(tmp_path):
-    from rarrl_des.rundir import commit_out_dir, prepare_out_dir
+    from rarrl_des.report.rundir import commit_out_dir, prepare_out_dir
 
     out = tmp_path / "run"
     tmp = prepare_out_dir(out, overwrite=False)
@@ -543,7 +542,7 @@ def test_a_run_directory_that_appears_during_the_run_is_not_replaced(tmp_path):
 
 
 def test_stale_temporary_folders_of_dead_runs_are_removed(tmp_path):
-    from rarrl_des.experiment import run_scenario
+    from rarrl_des.api import run_scenario
     from rarrl_des.scenario import load_scenario
 
     dead = subprocess.Popen(["true"])
@@ -559,7 +558,7 @@ def test_stale_temporary_folders_of_dead_runs_are_removed(tmp_path):
 
 
 def test_a_failure_while_writing_leaves_no_run_directory(tmp_path, monkeypatch):
-    from rarrl_des.experiment import run_scenario
+    from rarrl_des.api import run_scenario
     from rarrl_des.report import figures
     from rarrl_des.scenario import load_scenario
 
@@ -577,7 +576,7 @@ def test_a_failure_while_writing_leaves_no_run_directory(tmp_path, monkeypatch):
 
 
 def test_an_exception_in_an_episode_names_where_it_happened(tmp_path, monkeypatch, capsys):
-    from rarrl_des import experiment
+    from rarrl_des.experiment import run as experiment
 
     calls = [0]
 
@@ -609,8 +608,8 @@ def test_an_exception_in_an_episode_names_where_it_happened(tmp_path, monkeypatc
 
 
 def test_user_errors_inside_an_episode_pass_through(tmp_path, monkeypatch):
-    from rarrl_des import experiment
     from rarrl_des.errors import CheckpointError
+    from rarrl_des.experiment import run as experiment
     from rarrl_des.scenario import load_scenario
 
     def refuse(*a, **k):
@@ -793,22 +792,23 @@ def test_kill_9_mid_run_then_rerun_gives_identical_results(tmp_path):
 def test_streamed_records_equal_in_memory_records(tmp_path, monkeypatch):
     """Records streamed to parquet parts (small jobs) give the same table and summary as a
     run held in memory; the summary is computed without the columns it never reads."""
-    from rarrl_des import experiment
+    from rarrl_des import api, experiment
+    from rarrl_des.experiment import plan
     from rarrl_des.scenario import load_scenario
 
     scn = load_scenario(SHOCK, [BASELINES, "evaluation.validation_episodes=4"])
     mem = experiment.run_scenario(scn, seeds=2, episodes=7)
-    monkeypatch.setattr(experiment, "MAX_JOB_EPISODES", 3)
+    monkeypatch.setattr(plan, "MAX_JOB_EPISODES", 3)
     sizes, kept = [], []
-    original = experiment._EpisodeSink.__call__
+    original = experiment.EpisodeSink.__call__
 
     def spy(self, i, rows):
         sizes.append(len(rows))
         original(self, i, rows)
         kept.append(len(self.tables))
 
-    monkeypatch.setattr(experiment._EpisodeSink, "__call__", spy)
-    disk = experiment.run_scenario(scn, tmp_path / "run", seeds=2, episodes=7)
+    monkeypatch.setattr(experiment.EpisodeSink, "__call__", spy)
+    disk = api.run_scenario(scn, tmp_path / "run", seeds=2, episodes=7)
     assert max(sizes) <= 3 and len(sizes) == 2 * 4 * 2 * 3  # conditions x policies x seeds x chunks
     assert set(kept) == {0}  # nothing held in memory: every job went to a part on disk
     assert disk.n_episodes == len(mem.episodes) and disk.n_steps == int(mem.episodes["steps"].sum())
@@ -818,18 +818,19 @@ def test_streamed_records_equal_in_memory_records(tmp_path, monkeypatch):
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "run" / "episodes.parquet"), mem.episodes)
     from rarrl_des.metrics import summarize
 
-    reduced = mem.episodes.drop(columns=list(experiment._NOT_SUMMARIZED))
+    reduced = mem.episodes.drop(columns=list(experiment.NOT_SUMMARIZED))
     pd.testing.assert_frame_equal(summarize(reduced, scn.reference_policy),
                                   summarize(mem.episodes, scn.reference_policy))
 
 
 def test_job_size_does_not_change_results(monkeypatch):
     from rarrl_des import experiment
+    from rarrl_des.experiment import plan
     from rarrl_des.scenario import load_scenario
 
     scn = load_scenario(SHOCK, [BASELINES, "evaluation.validation_episodes=5"])
     one = experiment.run_scenario(scn, seeds=1, episodes=6)
-    monkeypatch.setattr(experiment, "MAX_JOB_EPISODES", 2)
+    monkeypatch.setattr(plan, "MAX_JOB_EPISODES", 2)
     two = experiment.run_scenario(scn, seeds=1, episodes=6)
     assert one.tuned == two.tuned
     pd.testing.assert_frame_equal(one.episodes, two.episodes)

@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from .._pool import freeze_import_heap
 from .common import STATE, SetOpt, command_line, console, out_console, progress_bars
 
 
@@ -26,7 +27,6 @@ def run(
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory."""
     # imported when the command runs (see the module docstring)
-    from .._pool import freeze_import_heap
     from ..api import load_scenario, run_scenario
     from ..report.tables import console_table
 

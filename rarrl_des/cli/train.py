@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from .._io import check_replaceable, check_writable
 from ..errors import UserError
 from .common import STATE, SetOpt, console, progress_bars
 
@@ -40,7 +41,6 @@ def train(
 ) -> None:
     """Train an orchestration policy (RARRL) with PPO through the step-level adapter."""
     # imported when the command runs (see the module docstring)
-    from .._io import check_replaceable, check_writable
     from ..report.figures import plot_learning_curve
     from ..rl.spec import TrainSpec
     from ..rl.train import train_policy

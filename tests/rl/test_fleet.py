@@ -252,7 +252,7 @@ def test_short_fleet_training_beats_never():
 
 def test_train_policy_and_run_on_a_fleet_scenario(tmp_path, monkeypatch):
     from rarrl_des.experiment import run_scenario
-    from rarrl_des.policies.learned import checkpoint_for
+    from rarrl_des.rl.cache import checkpoint_for
     from rarrl_des.rl.train import load_policy
 
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
