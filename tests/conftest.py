@@ -124,3 +124,26 @@ class RandomDecider:
 @pytest.fixture(scope="session")
 def scenarios_dir() -> Path:
     return SCENARIOS
+
+
+def save_random_checkpoint(scn: Any, folder: Path, variant: str = "full") -> tuple[Path, Path]:
+    """A (random) checkpoint whose observation is ``scn``'s nominal world of ``variant``: what
+    training would write, without training. Returns ``(policy.pt, policy.json)``."""
+    import torch
+
+    from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
+    from rarrl_des.rl.env import make_env
+    from rarrl_des.rl.networks import OrchestrationPolicy
+    from rarrl_des.rl.ppo import env_history_spec
+    from rarrl_des.scenario import condition_scenarios
+
+    env = make_env(condition_scenarios(scn)[0][1], variant=variant)
+    try:
+        torch.manual_seed(0)
+        policy = OrchestrationPolicy(env.observation_space.shape[0], history=env_history_spec(env),
+                                     encoder="pool", actor_hidden=(16,), critic_hidden=(16,))
+        meta = CheckpointMeta.for_policy(policy, obs_features=list(env.feature_names),
+                                         policy_kind="ppo", scenario_hash=scn.world_hash())
+        return save_checkpoint(folder / "policy.pt", policy, meta)
+    finally:
+        env.close()

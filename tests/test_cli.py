@@ -163,3 +163,16 @@ def test_usage_error_without_click_is_exit_2_without_traceback(args):
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr and "ModuleNotFoundError" not in r.stderr
     assert "Error:" in r.stderr and "Usage: rarrl-des" in r.stderr
+
+
+def test_help_starts_without_the_heavy_libraries():
+    """``rarrl-des --help`` loads typer and rich, not pandas, scipy, matplotlib or torch (the
+    commands import them when they run): about 0.4 s of imports instead of 2-4 s."""
+    code = ("import sys, rarrl_des.cli; print(sorted(m for m in "
+            "('pandas', 'scipy', 'matplotlib', 'torch', 'pyarrow') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+    r = cli("--help")
+    assert r.returncode == 0 and "run" in r.stdout and "report" in r.stdout

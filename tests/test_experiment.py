@@ -6,11 +6,10 @@ from __future__ import annotations
 import inspect
 import pickle
 import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import BASELINES, SCENARIOS
+from conftest import BASELINES, SCENARIOS, save_random_checkpoint
 
 import rarrl_des
 from rarrl_des import api
@@ -23,36 +22,14 @@ SHOCK = SCENARIOS / "budget_shock.yaml"
 SMALL = [BASELINES, "evaluation.validation_episodes=3", "evaluation.validation_seeds=1"]
 
 
-def save_random_checkpoint(scn, folder: Path, variant: str = "full") -> Path:
-    """A random policy whose observation is ``scn``'s nominal world of ``variant``."""
-    import torch
-
-    from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
-    from rarrl_des.rl.env import make_env
-    from rarrl_des.rl.networks import OrchestrationPolicy
-    from rarrl_des.rl.ppo import env_history_spec
-    from rarrl_des.scenario import condition_scenarios
-
-    env = make_env(condition_scenarios(scn)[0][1], variant=variant)
-    try:
-        torch.manual_seed(0)
-        policy = OrchestrationPolicy(env.observation_space.shape[0], history=env_history_spec(env),
-                                     encoder="pool", actor_hidden=(16,), critic_hidden=(16,))
-        meta = CheckpointMeta.for_policy(policy, obs_features=list(env.feature_names),
-                                         policy_kind="ppo", scenario_hash=scn.world_hash())
-        return save_checkpoint(folder / "policy.pt", policy, meta)[0]
-    finally:
-        env.close()
-
-
 @pytest.fixture(scope="module")
 def learned_shock(tmp_path_factory):
     """budget_shock (2 conditions) with its baselines and two learned policies of different
     variants (random checkpoints): one batched (deterministic), one sampled."""
     folder = tmp_path_factory.mktemp("learned")
     base = load_scenario(SHOCK, SMALL)
-    full = save_random_checkpoint(base, folder / "full")
-    nb = save_random_checkpoint(base, folder / "nb", variant="no_budget")
+    full = save_random_checkpoint(base, folder / "full")[0]
+    nb = save_random_checkpoint(base, folder / "nb", variant="no_budget")[0]
     policies = (BASELINES[:-1] + f", {{kind: ppo, name: rl, checkpoint: {full}}}"
                 f", {{kind: ppo, name: rl_nb, variant: no_budget, deterministic: false,"
                 f" checkpoint: {nb}}}]")

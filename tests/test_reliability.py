@@ -22,7 +22,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
-from conftest import BASELINES, ROOT, SCENARIOS
+from conftest import BASELINES, ROOT, SCENARIOS, save_random_checkpoint
 
 from rarrl_des import cli
 from rarrl_des.errors import EpisodeError, UserError
@@ -316,24 +316,7 @@ def test_missing_trace_and_trace_paths_relative_to_the_scenario(tmp_path, monkey
 
 def save_fitting_checkpoint(scn, folder: Path):
     """A (random) checkpoint whose observation spec is ``scn``'s: what training would write."""
-    import torch
-
-    from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
-    from rarrl_des.rl.env import make_env
-    from rarrl_des.rl.networks import OrchestrationPolicy
-    from rarrl_des.rl.ppo import env_history_spec
-    from rarrl_des.scenario import condition_scenarios
-
-    env = make_env(condition_scenarios(scn)[0][1])
-    try:
-        torch.manual_seed(0)
-        policy = OrchestrationPolicy(env.observation_space.shape[0], history=env_history_spec(env),
-                                     encoder="pool", actor_hidden=(16,), critic_hidden=(16,))
-        meta = CheckpointMeta.for_policy(policy, obs_features=list(env.feature_names),
-                                         policy_kind="ppo", scenario_hash=scn.world_hash())
-        return save_checkpoint(folder / "policy.pt", policy, meta)
-    finally:
-        env.close()
+    return save_random_checkpoint(scn, folder)
 
 
 def ppo_scenario(folder: Path, **sections) -> Path:

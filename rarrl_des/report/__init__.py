@@ -18,32 +18,11 @@ from .figures import (
 )
 from .markdown import write_report
 from .rundir import RunContents, SeedPlan, rewrite_report, write_run_dir
-from .tables import (
-    console_table,
-    format_summary,
-    significance_mark,
-    to_markdown,
-    write_csv,
-)
+from .tables import console_table, format_summary, significance_mark, to_markdown, write_csv
 
-__all__ = [
-    "RunContents",
-    "SeedPlan",
-    "console_table",
-    "format_summary",
-    "plot_heatmap",
-    "plot_learning_curve",
-    "plot_lines",
-    "plot_metric_bars",
-    "plot_timeline",
-    "plot_tsr_vs_tokens",
-    "policy_colors",
-    "rewrite_report",
-    "significance_mark",
-    "to_markdown",
-    "trace_table",
-    "write_csv",
-    "write_episode",
-    "write_report",
-    "write_run_dir",
-]
+__all__ = ["RunContents", "SeedPlan", "console_table", "format_summary", "rewrite_report",
+           "significance_mark", "to_markdown", "trace_table", "write_csv", "write_episode",
+           "write_report", "write_run_dir",
+           # figures
+           "plot_heatmap", "plot_learning_curve", "plot_lines", "plot_metric_bars",
+           "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]

@@ -11,13 +11,5 @@ from .style import condition_markers, policy_colors
 from .summary import plot_metric_bars, plot_tsr_vs_tokens
 from .timeline import plot_timeline
 
-__all__ = [
-    "condition_markers",
-    "plot_heatmap",
-    "plot_learning_curve",
-    "plot_lines",
-    "plot_metric_bars",
-    "plot_timeline",
-    "plot_tsr_vs_tokens",
-    "policy_colors",
-]
+__all__ = ["condition_markers", "plot_heatmap", "plot_learning_curve", "plot_lines",
+           "plot_metric_bars", "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]
