@@ -1,33 +1,28 @@
-"""Tables (markdown, CSV, console) and figures (PNG) from results; ``report.md``."""
+"""The report layer, a pure writer: tables (markdown, CSV, console), figures (PNG),
+``report.md``, one episode's files and the run directory.
 
-from rarrl_des.report.figures import (
+It writes what it is given and never runs a simulation or a training: timelines are drawn from
+episodes recorded while they ran. Imports only ``metrics``, ``_io`` and ``errors`` of the
+package.
+"""
+
+from .episode import trace_table, write_episode
+from .figures import (
     plot_heatmap,
+    plot_learning_curve,
     plot_lines,
     plot_metric_bars,
     plot_timeline,
     plot_tsr_vs_tokens,
     policy_colors,
 )
-from rarrl_des.report.markdown import write_report
-from rarrl_des.report.tables import (
-    console_table,
-    format_summary,
-    significance_mark,
-    to_markdown,
-    write_csv,
-)
+from .markdown import write_report
+from .rundir import RunContents, SeedPlan, rewrite_report, write_run_dir
+from .tables import console_table, format_summary, significance_mark, to_markdown, write_csv
 
-__all__ = [
-    "console_table",
-    "format_summary",
-    "plot_heatmap",
-    "plot_lines",
-    "plot_metric_bars",
-    "plot_timeline",
-    "plot_tsr_vs_tokens",
-    "policy_colors",
-    "significance_mark",
-    "to_markdown",
-    "write_csv",
-    "write_report",
-]
+__all__ = ["RunContents", "SeedPlan", "console_table", "format_summary", "rewrite_report",
+           "significance_mark", "to_markdown", "trace_table", "write_csv", "write_episode",
+           "write_report", "write_run_dir",
+           # figures
+           "plot_heatmap", "plot_learning_curve", "plot_lines", "plot_metric_bars",
+           "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]
