@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+from ._version import __version__
 from .errors import UserError
 
 #: Marker file of a folder written by rarrl-des (JSON: what kind of folder, which version).
@@ -95,8 +96,6 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
 
 def write_marker(folder: Path, kind: str, **fields: Any) -> None:
     """Mark ``folder`` as written by rarrl-des (``kind``: run, train, sweep, study, ...)."""
-    from . import __version__
-
     record = {"kind": kind, "version": __version__, **fields}
     atomic_write_text(Path(folder) / MARKER, json.dumps(record, sort_keys=True) + "\n")
 
