@@ -1,4 +1,4 @@
-"""Training: our PPO (``rl.ppo.PPOTrainer``) vs Stable-Baselines3 PPO, the same env and network.
+"""Training: our PPO (``rl.trainer.PPOTrainer``) vs Stable-Baselines3 PPO, the same env and network.
 
     python benchmarks/bench_training.py [--steps 16384] [--repeats 2] [--eval-episodes 300]
 
@@ -46,8 +46,9 @@ limit_threads()
 import torch  # noqa: E402
 
 from rarrl_des.rl.env import make_env  # noqa: E402
-from rarrl_des.rl.ppo import PPOConfig, PPOTrainer  # noqa: E402
+from rarrl_des.rl.ppo import PPOConfig  # noqa: E402
 from rarrl_des.rl.spec import DEFAULT_PPO  # noqa: E402
+from rarrl_des.rl.trainer import PPOTrainer  # noqa: E402
 from rarrl_des.scenario import load_scenario  # noqa: E402
 from rarrl_des.sim.rng import episode_seed_sequence  # noqa: E402
 

@@ -134,7 +134,7 @@ def save_random_checkpoint(scn: Any, folder: Path, variant: str = "full") -> tup
     from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
     from rarrl_des.rl.env import make_env
     from rarrl_des.rl.networks import OrchestrationPolicy
-    from rarrl_des.rl.ppo import env_history_spec
+    from rarrl_des.rl.rollout import env_history_spec
     from rarrl_des.scenario import condition_scenarios
 
     env = make_env(condition_scenarios(scn)[0][1], variant=variant)

@@ -30,8 +30,8 @@ from conftest import BASELINES, SCENARIOS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rarrl_des.errors import UserError
 from rarrl_des.api import run_scenario
+from rarrl_des.errors import UserError
 from rarrl_des.scenario import LEARNED_KINDS, condition_scenarios, load_scenario, world_config
 
 VERBOSE = os.environ.get("RARRL_FUZZ_VERBOSE") == "1"

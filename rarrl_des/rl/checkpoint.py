@@ -212,59 +212,40 @@ def read_checkpoint_meta(path: str | os.PathLike) -> CheckpointMeta:
         ) from e
 
 
-def load_checkpoint(
-    path: str | os.PathLike,
-    expected_obs_dim: int | None = None,
-    expected_scenario_hash: str | None = None,
-    expected_obs_features: list[str] | tuple[str, ...] | None = None,
-    expected_history: HistorySpec | Any | None = None,
-) -> tuple[OrchestrationPolicy, CheckpointMeta]:
-    """Rebuild the policy (eval mode, CPU) and check it fits what the caller expects."""
-    pt, sidecar = checkpoint_paths(path)
-    if not pt.is_file():
-        raise CheckpointError(f"checkpoint {pt}: file not found")
-    meta = read_checkpoint_meta(path)
-
-    def misfit(what: str) -> CheckpointError:
-        return CheckpointError(f"checkpoint {pt}: {what}")
-
+def _check_fit(meta: CheckpointMeta, misfit: Any, obs_dim: int | None, scenario_hash: str | None,
+               obs_features: list[str] | tuple[str, ...] | None, history: Any | None) -> None:
+    """Raise ``misfit(reason)`` if the checkpoint was trained for another action set, other
+    observations, another history layout or another scenario than the caller expects."""
     if meta.action_n != N_ACTIONS or list(meta.action_names) != list(ACTION_NAMES):
         raise misfit(
             f"trained for actions {meta.action_names}, this rarrl-des uses {list(ACTION_NAMES)}"
         )
-    if expected_obs_dim is not None and meta.obs_dim != expected_obs_dim:
+    if obs_dim is not None and meta.obs_dim != obs_dim:
         raise misfit(
-            f"trained on observations of {meta.obs_dim} features, this scenario gives "
-            f"{expected_obs_dim}"
+            f"trained on observations of {meta.obs_dim} features, this scenario gives {obs_dim}"
         )
-    if expected_obs_features is not None and meta.obs_features:
-        expected = list(expected_obs_features)
+    if obs_features is not None and meta.obs_features:
+        expected = list(obs_features)
         if meta.obs_features != expected:
-            diff = next(
-                (
-                    i
-                    for i, (a, b) in enumerate(zip(meta.obs_features, expected, strict=False))
-                    if a != b
-                ),
-                min(len(meta.obs_features), len(expected)),
-            )
+            diff = next((i for i, (a, b) in enumerate(zip(meta.obs_features, expected,
+                                                          strict=False)) if a != b),
+                        min(len(meta.obs_features), len(expected)))
             got = meta.obs_features[diff] if diff < len(meta.obs_features) else "<end>"
             want = expected[diff] if diff < len(expected) else "<end>"
             raise misfit(f"observation feature {diff} is {got!r}, this scenario has {want!r}")
-    if expected_history is not None:
-        have_h, want_h = meta.network_config().history, HistorySpec.coerce(expected_history)
+    if history is not None:
+        have_h, want_h = meta.network_config().history, HistorySpec.coerce(history)
         if have_h != want_h:
             raise misfit(f"history layout {_fmt(have_h)}, this scenario has {_fmt(want_h)}")
-    if (
-        expected_scenario_hash is not None
-        and meta.scenario_hash is not None
-        and meta.scenario_hash != expected_scenario_hash
-    ):
-        raise misfit(
-            f"trained on scenario hash {meta.scenario_hash}, this scenario is "
-            f"{expected_scenario_hash}"
-        )
+    if (scenario_hash is not None and meta.scenario_hash is not None
+            and meta.scenario_hash != scenario_hash):
+        raise misfit(f"trained on scenario hash {meta.scenario_hash}, this scenario is "
+                     f"{scenario_hash}")
 
+
+def _read_state(pt: Path, sidecar: Path, meta: CheckpointMeta, misfit: Any) -> dict:
+    """The weights-only state_dict in ``pt``, checked against the sidecar's SHA-256; never
+    unpickles anything but tensors."""
     try:
         data = pt.read_bytes()
     except OSError as e:
@@ -290,6 +271,28 @@ def load_checkpoint(
         isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
     ):
         raise misfit("does not hold a state_dict (a mapping of names to tensors)")
+    return state
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    expected_obs_dim: int | None = None,
+    expected_scenario_hash: str | None = None,
+    expected_obs_features: list[str] | tuple[str, ...] | None = None,
+    expected_history: HistorySpec | Any | None = None,
+) -> tuple[OrchestrationPolicy, CheckpointMeta]:
+    """Rebuild the policy (eval mode, CPU) and check it fits what the caller expects."""
+    pt, sidecar = checkpoint_paths(path)
+    if not pt.is_file():
+        raise CheckpointError(f"checkpoint {pt}: file not found")
+    meta = read_checkpoint_meta(path)
+
+    def misfit(what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint {pt}: {what}")
+
+    _check_fit(meta, misfit, expected_obs_dim, expected_scenario_hash, expected_obs_features,
+               expected_history)
+    state = _read_state(pt, sidecar, meta, misfit)
     try:
         policy = OrchestrationPolicy.from_config(meta.network_config())
         policy.load_state_dict(state, strict=True)

@@ -62,9 +62,12 @@ from ..sim.config import WorldConfig
 from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
+from .fast import RolloutSampler
 from .fleet_batch import FleetBatch, Transition, fleet_gae
-from .networks import HistorySpec, OrchestrationPolicy, RolloutSampler
-from .ppo import EpisodeStats, PPOConfig, PPOLoop, _adam
+from .networks import HistorySpec, OrchestrationPolicy
+from .ppo import PPOConfig, make_optimizer
+from .rollout import EpisodeStats
+from .trainer import PPOLoop
 
 __all__ = ["FleetPPOTrainer", "FleetBatch", "fleet_gae", "episode_seed_for"]
 
@@ -244,7 +247,7 @@ class FleetPPOTrainer(PPOLoop):
         if policy.config.obs_dim != self.obs_dim:
             raise ValueError(f"policy expects obs_dim {policy.config.obs_dim}, world gives {self.obs_dim}")
         self.policy = policy
-        self.optimizer = _adam(policy, cfg)
+        self.optimizer = make_optimizer(policy, cfg)
         self.worlds = [_FleetWorld(self, i) for i in range(cfg.num_envs)]
         self.batch: FleetBatch | None = None
         self._init_loop()

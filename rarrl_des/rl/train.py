@@ -22,11 +22,12 @@ from ..scenario import Scenario, condition_scenarios, world_config
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .fleet import FleetPPOTrainer
-from .ppo import PPOConfig, PPOTrainer
+from .ppo import PPOConfig
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
 # callers that import them from this module (tests/test_golden.py).
 from .spec import DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
+from .trainer import PPOTrainer
 
 __all__ = ["Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config", "spec_for",
            "train_policy"]

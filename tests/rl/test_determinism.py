@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from rarrl_des.rl.ppo import PPOTrainer
+from rarrl_des.rl.trainer import PPOTrainer
 
 from .probe_envs import CostlyThinkingEnv, ObsDependentRewardEnv, small_config
 

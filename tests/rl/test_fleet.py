@@ -13,7 +13,8 @@ from rarrl_des.rl import fleet as fleet_mod
 from rarrl_des.rl.env import make_env
 from rarrl_des.rl.fleet import FleetPPOTrainer
 from rarrl_des.rl.fleet_batch import fleet_gae
-from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, PPOTrainer, compute_gae
+from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, compute_gae
+from rarrl_des.rl.trainer import PPOTrainer
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.actions import ACTION_NAMES
 from rarrl_des.sim.rng import episode_seed_sequence

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rarrl_des.rl.ppo import PPOTrainer, compute_gae, lagrange_update
+from rarrl_des.rl.ppo import compute_gae, lagrange_update
+from rarrl_des.rl.trainer import PPOTrainer
 
 from .probe_envs import CostlyThinkingEnv, TruncatedEnv, small_config
 

@@ -10,14 +10,9 @@ import pytest
 import torch
 
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
-from rarrl_des.rl.ppo import (
-    DIAGNOSTICS,
-    PPOConfig,
-    PPOTrainer,
-    compute_gae,
-    env_history_spec,
-    ppo_loss,
-)
+from rarrl_des.rl.ppo import DIAGNOSTICS, PPOConfig, compute_gae, ppo_loss
+from rarrl_des.rl.rollout import env_history_spec
+from rarrl_des.rl.trainer import PPOTrainer
 
 from .probe_envs import (
     ActionDependentRewardEnv,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rarrl_des.rl.ppo import PPOTrainer
+from rarrl_des.rl.trainer import PPOTrainer
 
 from .probe_envs import (
     ALL_PROBES,
