@@ -375,6 +375,42 @@ def test_ray_missing_is_a_user_error(study, tmp_path, monkeypatch):
         S.run_sweep(S.load_sweep(path), tmp_path / "x", backend="ray")
 
 
+def _cli(*args: str, block_ray: bool = False) -> subprocess.CompletedProcess:
+    """``rarrl-des ARGS`` in a subprocess (``import ray`` failing with ``block_ray``)."""
+    code = ("import sys; sys.argv = ['rarrl-des', *sys.argv[1:]]; "
+            + ("sys.modules['ray'] = None; " if block_ray else "")
+            + "from rarrl_des.cli import main; main()")
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=300)
+
+
+def test_a_damaged_cell_is_run_again_with_a_note(study, tmp_path):
+    """Issue 14 item 6: an unreadable cell file (empty, truncated) is recomputed, not an
+    ArrowInvalid traceback on every resume."""
+    import shutil
+
+    d, path, ref = study
+    out = tmp_path / "copy"
+    shutil.copytree(d / "reference", out)
+    cells = sorted((out / "cells").glob("*.parquet"))
+    cells[0].write_bytes(b"")
+    cells[1].write_bytes(cells[1].read_bytes()[:40])
+    r = _cli("sweep", str(path), "--out", str(out), "--no-plots")
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    assert r.stderr.count("could not be read") == 2, r.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "sweep.parquet"), ref)
+
+
+def test_ray_backend_without_ray_is_one_line_and_writes_no_folder(study, tmp_path):
+    """Issue 14 item 11: no empty sweep folder is left behind."""
+    _, path, _ = study
+    r = _cli("sweep", str(path), "--out", str(tmp_path / "x"), "--backend", "ray", block_ray=True)
+    assert r.returncode == 2 and "pip install 'rarrl-des[ray]'" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "x").exists()
+
+
 # --- failing cells ----------------------------------------------------------------------
 
 

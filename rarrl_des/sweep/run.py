@@ -7,6 +7,7 @@ results are assembled in cell order, so neither the backend nor an interruption 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import traceback
 from collections.abc import Callable
@@ -61,6 +62,10 @@ def run_sweep(
     out = Path(out_dir).expanduser().resolve()
     store = SweepStore(out)
     store.open(sweep, cells, {"episodes": episodes, "seeds": seeds}, overwrite)
+    for c in store.drop_damaged(cells):
+        if log:
+            log(f"cell {c.index} ({c.label}): its stored result could not be read (a damaged "
+                "file); running it again")
     failures = _run_missing(sweep, cells, store, backend, workers, address, progress, log)
 
     frame = store.collect(cells, sweep.keys)
@@ -82,6 +87,8 @@ def _check_backend(backend: str, workers: int | None, address: str | None) -> in
         raise UserError("--address joins a ray cluster: use it with --backend ray")
     if workers is not None and workers < 1:
         raise UserError(f"--workers {workers}: must be at least 1")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:  # before any folder is made
+        raise UserError("--backend ray needs ray, an optional extra: pip install 'rarrl-des[ray]'")
     return 1 if backend == "serial" else (workers or 2)
 
 

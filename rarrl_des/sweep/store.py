@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from .._io import atomic_write_path, atomic_write_text
 from ..errors import SweepError
@@ -45,6 +47,22 @@ class SweepStore:
 
     def has(self, cell_id: str) -> bool:
         return self.cell_path(cell_id).is_file()
+
+    def drop_damaged(self, cells: list[Cell]) -> list[Cell]:
+        """Remove stored cell files that cannot be read (a power cut before the rename's data
+        reached the disk, a file truncated by hand): those cells run again. Returns them."""
+        damaged = []
+        for c in cells:
+            p = self.cell_path(c.cell_id)
+            if not p.is_file():
+                continue
+            try:
+                pq.read_metadata(p)
+            except (OSError, ValueError, pa.ArrowException):
+                with contextlib.suppress(OSError):
+                    p.unlink()
+                damaged.append(c)
+        return damaged
 
     def open(self, sweep: Sweep, cells: list[Cell], settings: dict, overwrite: bool) -> None:
         """Claim the folder for this sweep (keeping the cells of an earlier run of the same
