@@ -949,3 +949,21 @@ def test_the_package_never_evaluates_or_unpickles_untrusted_input():
     from rarrl_des.scenario.strict_yaml import StrictLoader
 
     assert issubclass(StrictLoader, yaml.SafeLoader)  # scenario files are read as safe YAML
+
+
+def test_the_resolved_scenario_of_a_run_works_from_any_folder(tmp_path, monkeypatch, capsys):
+    """Issue 14 item 11: a relative trace path is written absolute in scenario.resolved.yaml,
+    so the run can be re-run from its run directory (or anywhere else)."""
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "lat.csv").write_text("latency_s\n" + "\n".join(f"{0.5 + i / 100:.2f}" for i in range(40)))
+    p = scenario_file(study, merged(llm={"latency": {"dist": "empirical", "path": "lat.csv"}}))
+    out = tmp_path / "run"
+    code, _o, err = main_cli(monkeypatch, capsys, "run", p, "--out", out)
+    assert code == 0, err
+    resolved = out / "scenario.resolved.yaml"
+    assert str((study / "lat.csv").resolve()) in resolved.read_text()
+    monkeypatch.chdir(out)
+    code, _o, err = main_cli(monkeypatch, capsys, "run", "scenario.resolved.yaml", "--out", "again")
+    assert code == 0, err
+    assert (out / "again" / "summary.csv").read_text() == (out / "summary.csv").read_text()

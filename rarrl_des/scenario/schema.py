@@ -366,4 +366,14 @@ class Scenario(Strict):
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+        """The scenario with every default filled in. Paths it names (a latency trace, a
+        checkpoint) are written absolute, so the file works from any folder (a run directory's
+        ``scenario.resolved.yaml`` reproduces the run wherever it is moved to be read)."""
+        d = self.model_dump(mode="json")
+        lat = d["llm"]["latency"]
+        if lat.get("path"):
+            lat["path"] = str(self.resolve_path(lat["path"]).resolve())
+        for p in d["policies"]:
+            if p.get("checkpoint"):
+                p["checkpoint"] = str(self.resolve_path(p["checkpoint"]).resolve())
+        return yaml.safe_dump(d, sort_keys=False)
