@@ -4,19 +4,16 @@
 
 Trained policies are cached in ``$RARRL_DES_CACHE`` if set, else in ``DIR/cache`` (reused by a
 later run into the same folder). ``--quick`` is a smoke test (same code paths, tiny sizes;
-the numbers mean nothing). See ``rarrl_des/reproduce.py`` and docs/results.md.
+the numbers mean nothing). See ``rarrl_des/studies/reproduce.py`` and docs/results.md; the
+same is ``rarrl-des reproduce``.
 """
 
-from __future__ import annotations
-
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _cli import guard
 
-from rarrl_des.errors import UserError  # noqa: E402
-from rarrl_des.reproduce import STUDIES, reproduce  # noqa: E402
+from rarrl_des.studies.reproduce import STUDIES, reproduce
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,14 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="+", choices=STUDIES, default=None, help="run only these studies")
     args = ap.parse_args(argv)
     out = args.out or Path("runs") / ("reproduce-quick" if args.quick else "reproduce-full")
-    try:
-        readme = reproduce(out, quick=args.quick, workers=args.workers, studies=args.only)
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(readme)
+    print(reproduce(out, quick=args.quick, workers=args.workers, studies=args.only))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    guard(main)

@@ -1,150 +1,19 @@
 """Runtime evaluation with calibrated latency (paper Table "ALFRED runtime").
 
-Navigation, inspection and delivery with the calibrated GPT-4o-mini latency model: Full
-Reasoning, Heuristic, Constrained PPO and RARRL (every other policy of the scenario is run
-too and kept in the CSV); TSR, Time, LLM-Time, Tok as mean ± SE over episodes (the paper: 50
-episodes per task, our default: 1 test seed x 50 episodes), with paired t-tests against
-Constrained PPO (``evaluation.reference``), marked * (p<0.05) and ** (p<0.01).
+The study is ``rarrl_des.studies.runtime_table``; this is its command line:
 
     python analysis/runtime_table.py [SCENARIO ...] [--out DIR] [--quick]
 """
 
-from __future__ import annotations
+from _cli import guard, parser, run_study
 
-import argparse
-import sys
-import time
-from dataclasses import replace
-from pathlib import Path
-
-import pandas as pd
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from analysis import common as C  # noqa: E402
-from rarrl_des.report.tables import significance_mark  # noqa: E402
-
-DEFAULTS = [C.SCENARIOS / f"runtime_{t}.yaml" for t in ("navigation", "inspection", "delivery")]
-TASK_NAMES = {"navigation": "Navigation", "inspection": "Inspection", "delivery": "Delivery (Pick-Place)"}
-REFERENCE = "constrained_ppo"
-ROWS = ["always", "heuristic", "constrained_ppo", "constrained_ppo_sampled", "ppo", "ppo_sampled"]  # the paper's rows
-#: Default size: the paper's 50 episodes per task.
-SEEDS, EPISODES = 1, 50
-
-#: The paper's Table "ALFRED runtime" (mean ± SE over 50 episodes; marks vs Constrained PPO).
-PAPER = {
-    "navigation": {
-        "Full Reasoning": ("84.0±1.8", "42.3±2.1", "31.5±1.9", "4100±180"),
-        "Heuristic": ("72.4±2.1", "27.6±1.6", "15.8±1.2", "1700±140"),
-        "Constrained PPO": ("79.3±1.9", "30.8±1.7", "18.4±1.3", "1950±150"),
-        "RARRL": ("82.7±1.7*", "25.1±1.4**", "12.3±1.0**", "980±90**"),
-    },
-    "inspection": {
-        "Full Reasoning": ("78.5±2.0", "48.7±2.4", "36.8±2.1", "4300±200"),
-        "Heuristic": ("66.3±2.4", "31.4±1.8", "18.1±1.3", "1850±150"),
-        "Constrained PPO": ("73.1±2.2", "34.6±1.9", "20.7±1.4", "2150±160"),
-        "RARRL": ("76.4±1.9*", "29.8±1.6**", "14.1±1.1**", "1100±100**"),
-    },
-    "delivery": {
-        "Full Reasoning": ("71.2±2.3", "55.1±2.7", "40.4±2.4", "4500±220"),
-        "Heuristic": ("60.5±2.6", "36.9±2.0", "21.7±1.5", "2100±170"),
-        "Constrained PPO": ("65.8±2.5", "39.2±2.1", "23.9±1.6", "2400±180"),
-        "RARRL": ("69.5±2.1*", "33.7±1.8**", "16.8±1.3**", "1350±120**"),
-    },
-}
-
-
-def prepared(opts: C.StudyOpts) -> list:
-    out = []
-    for path in C.scenario_paths(opts, DEFAULTS):
-        scn = C.with_sampled(C.ensure_policies(C.load(path), [{"kind": "constrained_ppo"}, {"kind": "ppo"}]))
-        sized = opts
-        if not opts.quick:  # the paper's protocol unless asked otherwise
-            sized = replace(opts, seeds=SEEDS if opts.seeds is None else opts.seeds,
-                            episodes=EPISODES if opts.episodes is None else opts.episodes)
-        out.append(C.prepare(scn, sized, evaluation={"reference": REFERENCE}))
-    return out
-
-
-def plan(opts: C.StudyOpts) -> list:
-    return prepared(opts)
-
-
-def _cell(r: pd.Series, m: str, scale: float = 1.0, decimals: int = 1) -> str:
-    return C.pm(r[m], r[f"{m}_se"], scale=scale, decimals=decimals,
-                mark="" if r["policy"] == r["reference"] else significance_mark(r.get(f"p_{m}")))
-
-
-def run(opts: C.StudyOpts) -> Path:
-    t0 = time.perf_counter()
-    out = opts.out
-    runs, frames, sections = [], [], []
-    for scn in prepared(opts):
-        rel = f"runs/{scn.name}"
-        res = C.run(scn, out / rel, opts)
-        runs.append((rel, scn))
-        s = res.summary.copy()
-        s.insert(0, "task", scn.task.kind)
-        frames.append(s)
-        order = [p for p in ROWS if p in set(s["policy"])] + [p for p in s["policy"] if p not in ROWS]
-        paper = PAPER.get(scn.task.kind, {})
-        shown = []
-        for pol in order:
-            r = s[s["policy"] == pol].iloc[0]
-            name = C.paper_name(pol)
-            p = paper.get(C.paper_key(pol), ("—",) * 4)
-            shown.append({
-                "Method": name + (f" ({r['params']})" if r["params"] else "")
-                + (" (ref)" if pol == r["reference"] else ""),
-                "TSR (%)": _cell(r, "tsr", 100),
-                "Time (s)": _cell(r, "time_s"),
-                "LLM-Time (s)": _cell(r, "llm_time_s"),
-                "Tok": _cell(r, "tokens", decimals=0),
-                "RI": C.pm(r["ri"], r["ri_se"], decimals=2),
-                "paper TSR": p[0], "paper Time": p[1], "paper LLM-Time": p[2], "paper Tok": p[3],
-            })
-        n = int(s["n_episodes"].iloc[0])
-        sections.append(C.write_table(
-            s, out, f"runtime_{scn.task.kind}", shown=pd.DataFrame(shown),
-            title=f"{TASK_NAMES.get(scn.task.kind, scn.task.kind)} ({scn.name})",
-            legend=(f"Mean ± SE over {n} test episodes. `*` p < 0.05, `**` p < 0.01: paired t-test "
-                    f"on common random numbers against Constrained PPO (ref). Rows below the "
-                    f"paper's four are extra baselines of the scenario. `paper`: the paper's Table "
-                    f"\"ALFRED runtime\" (real GPT-4o-mini in AI2-THOR; ours: the calibrated model). "
-                    f"Learned policies: greedy (most probable action) and sampled.")))
-    df = pd.concat(frames, ignore_index=True)
-    C.write_csv(df, out / "runtime_table.csv")
-
-    # Figure: TSR and LLM time per task and policy (bars, SE, marks vs Constrained PPO).
-    from rarrl_des.report.figures import plot_metric_bars
-
-    fig_df = df[df["policy"].isin(ROWS)].copy()
-    fig_df["condition"] = fig_df["task"].map(lambda t: TASK_NAMES.get(t, t))
-    fig_df["policy"] = fig_df["policy"].map(C.paper_name)
-    figs = []
-    for m, lab in (("tsr", "TSR (%)"), ("llm_time_s", "LLM time per episode (s)"),
-                   ("tokens", "tokens per episode")):
-        fn = f"runtime_{m}.png"
-        plot_metric_bars(fig_df, m, out / fn, lab,
-                         title=f"Runtime tasks: {lab} (error bars: SE over episodes; * p<0.05, "
-                               f"** p<0.01 vs Constrained PPO)")
-        figs.append((fn, f"{lab} per task and method"))
-    cmd = C.command_line("runtime_table.py", opts, opts.scenarios)
-    C.write_study_report(out, "Runtime evaluation with calibrated latency",
-                         "Paper Table \"ALFRED runtime\": with the calibrated LLM latency in the "
-                         "loop, how much success does each strategy buy per second and per token?",
-                         cmd, sections, figs, runs, elapsed_s=C.elapsed(t0))
-    return out
+from rarrl_des.studies import runtime_table as study
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    C.add_common_args(ap, DEFAULTS, "runs/runtime_table")
-    opts = C.opts_from_args(ap.parse_args(argv))
-    run(opts)
-    print(opts.out / "report.md")
-    return 0
+    ap = parser(__doc__, study.DEFAULTS, "runs/runtime_table")
+    return run_study(study.run, ap.parse_args(argv))
 
 
 if __name__ == "__main__":
-    C.main_guard(main)
+    guard(main)

@@ -1,8 +1,15 @@
-"""Metrics of DESIGN.md 6 from episode records (docs/metrics.md defines each exactly)."""
+"""Metrics of DESIGN.md 6 from episode records (docs/metrics.md defines each exactly).
+
+``summarize`` gives a run's summary rows (statistics over episodes, paired t-tests against the
+reference); ``per_seed`` and ``paired_diff`` are what the studies report besides: spreads over
+seeds, and paired differences between any two selections of the same episodes.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from typing import Union
 
 import numpy as np
 import pandas as pd
@@ -24,17 +31,33 @@ def paired_pvalue(a: np.ndarray, b: np.ndarray) -> float:
     return float(stats.ttest_rel(a, b).pvalue)
 
 
+def episode_re(episodes: pd.DataFrame) -> np.ndarray:
+    """Per-episode resource efficiency (docs/metrics.md): success / (1 + tokens / budget)."""
+    success = episodes["success"].to_numpy(dtype=float)
+    tokens = episodes["tokens"].to_numpy(dtype=float)
+    budget = episodes["budget_total"].to_numpy(dtype=float)
+    return success / (1.0 + tokens / budget)
+
+
+def paired_difference(b: np.ndarray, a: np.ndarray) -> dict[str, float]:
+    """``mean(b - a)`` of paired values, its standard error and the paired t-test p-value
+    (NaN where there are too few pairs), and the number of pairs ``n``."""
+    b, a = np.asarray(b, dtype=float), np.asarray(a, dtype=float)
+    d = b - a
+    return {"diff": float(d.mean()) if len(d) else math.nan, "diff_se": _se(d),
+            "p": paired_pvalue(b, a), "n": len(d)}
+
+
 def summarize_group(g: pd.DataFrame) -> dict:
     """Summary statistics of one (policy, condition) group of episodes."""
     success = g["success"].to_numpy(dtype=float)
-    per_seed = g.groupby("seed")["success"].mean().to_numpy(dtype=float)
-    tokens = g["tokens"].to_numpy(dtype=float)
+    seed_tsr = g.groupby("seed")["success"].mean().to_numpy(dtype=float)
     steps = g["steps"].to_numpy(dtype=float)
     row = {
         "n_episodes": len(g),
         "n_seeds": int(g["seed"].nunique()),
         "tsr": float(success.mean()),
-        "tsr_std": float(per_seed.std(ddof=1)) if len(per_seed) > 1 else 0.0,
+        "tsr_std": float(seed_tsr.std(ddof=1)) if len(seed_tsr) > 1 else 0.0,
         "tsr_se": _se(success),
     }
     for col, src in (("el", "steps"), ("time_s", "time_s"), ("llm_time_s", "llm_time_s"),
@@ -43,8 +66,7 @@ def summarize_group(g: pd.DataFrame) -> dict:
         row[col] = float(x.mean())
         row[f"{col}_se"] = _se(x)
     row["rf"] = float(g["ri"].sum() / max(1.0, steps.sum()))
-    budget = g["budget_total"].to_numpy(dtype=float)
-    row["re"] = float(np.mean(success / (1.0 + tokens / budget)))
+    row["re"] = float(np.mean(episode_re(g)))
     row["return"] = float(g["return_"].mean())
     if "fleet_robots" in g and g["fleet_robots"].max() > 1:
         # Fleet figures, per episode then averaged: an episode is one world of N robots.
@@ -93,3 +115,63 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
             row["reference"] = reference
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics the studies report besides the summary
+
+#: A per-episode quantity: an episode column, or a function of the episodes frame.
+EpisodeMetric = Union[str, Callable[[pd.DataFrame], np.ndarray]]
+
+#: What ``per_seed`` aggregates by default: name -> episode column (or function).
+SEED_METRICS: dict[str, EpisodeMetric] = {
+    "tsr": "success", "el": "steps", "re": episode_re, "ri": "ri", "tokens": "tokens",
+    "time_s": "time_s", "llm_time_s": "llm_time_s",
+}
+
+
+def per_seed(episodes: pd.DataFrame, by: Sequence[str] = ("policy", "condition"),
+             metrics: dict[str, EpisodeMetric] | None = None) -> pd.DataFrame:
+    """Mean and std over seeds of each metric's per-seed mean: columns ``m`` and ``m_std``
+    (std 0 for one seed), and ``n_seeds``, one row per ``by`` group in order of appearance.
+
+    ``rf`` is the pooled per-step reasoning rate of each seed (``sum ri / sum steps``).
+    """
+    metrics = metrics or SEED_METRICS
+    ep = episodes.copy()
+    cols = {}
+    for name, src in metrics.items():
+        ep[f"_{name}"] = src(ep) if callable(src) else ep[src].astype(float)
+        cols[name] = f"_{name}"
+    g = ep.groupby(list(by) + ["seed"], sort=False)
+    seed_df = g[list(cols.values())].mean()
+    seed_df["_rf"] = g["ri"].sum() / g["steps"].sum().clip(lower=1)
+    seed_df = seed_df.reset_index()
+    out = []
+    for key, sub in seed_df.groupby(list(by), sort=False):
+        key = key if isinstance(key, tuple) else (key,)
+        row = dict(zip(by, key, strict=True))
+        row["n_seeds"] = len(sub)
+        for name in list(metrics) + ["rf"]:
+            x = sub[f"_{name}"].to_numpy(dtype=float)
+            row[name] = float(x.mean())
+            row[f"{name}_std"] = float(x.std(ddof=1)) if len(x) > 1 else 0.0
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def paired_diff(episodes: pd.DataFrame, col: str, a: dict[str, str], b: dict[str, str]) -> dict[str, float]:
+    """``paired_difference`` of ``col`` between the episodes selected by ``b`` and by ``a``
+    (each a mapping column -> value), on the episodes both have (same seed, episode and robot:
+    common random numbers)."""
+    key = ["seed", "episode", "robot"]
+
+    def pick(sel: dict[str, str]) -> pd.Series:
+        m = np.ones(len(episodes), dtype=bool)
+        for k, v in sel.items():
+            m &= (episodes[k] == v).to_numpy()
+        return episodes[m].set_index(key)[col].astype(float)
+
+    xa, xb = pick(a), pick(b)
+    common = xa.index.intersection(xb.index)
+    return paired_difference(xb.loc[common].to_numpy(), xa.loc[common].to_numpy())

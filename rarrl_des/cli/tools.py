@@ -56,7 +56,7 @@ def reproduce(
 ) -> None:
     """Regenerate every table and figure of the RARRL paper on this model (docs/results.md)."""
     # imported when the command runs (see the module docstring)
-    from ..reproduce import reproduce as run_reproduce
+    from ..studies.reproduce import reproduce as run_reproduce
 
     with progress_bars() as bars:
         readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,

@@ -18,11 +18,20 @@ from .figures import (
 )
 from .markdown import write_report
 from .rundir import RunContents, SeedPlan, rewrite_report, write_run_dir
-from .tables import console_table, format_summary, significance_mark, to_markdown, write_csv
+from .tables import (
+    console_table,
+    format_num,
+    format_pm,
+    format_summary,
+    significance_mark,
+    to_markdown,
+    write_csv,
+    write_table,
+)
 
-__all__ = ["RunContents", "SeedPlan", "console_table", "format_summary", "rewrite_report",
-           "significance_mark", "to_markdown", "trace_table", "write_csv", "write_episode",
-           "write_report", "write_run_dir",
+__all__ = ["RunContents", "SeedPlan", "console_table", "format_num", "format_pm",
+           "format_summary", "rewrite_report", "significance_mark", "to_markdown", "trace_table",
+           "write_csv", "write_episode", "write_report", "write_run_dir", "write_table",
            # figures
            "plot_heatmap", "plot_learning_curve", "plot_lines", "plot_metric_bars",
            "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]

@@ -1,5 +1,5 @@
 """``report.md`` for a run directory: the question, how the numbers were made, the tables,
-the paired tests in words, and the figures."""
+the paired tests in words, and the figures; and the ``report.md`` page of a study."""
 
 from __future__ import annotations
 
@@ -229,3 +229,27 @@ def _version() -> str:
         return version("rarrl-des")
     except Exception:  # not installed (source tree on sys.path)
         return "(version unknown)"
+
+
+def study_markdown(title: str, question: str, command: str, sections: Sequence[str],
+                   figures: Sequence[tuple[str, str]], runs: Sequence[tuple[str, str]],
+                   notes: Sequence[str] = (), elapsed_s: float | None = None) -> str:
+    """A study's ``report.md``: the question, the command, each run directory (its relative
+    path and its seeds in words), notes, the tables' Markdown blocks, figures with captions."""
+    parts = [f"# {title}", "", question.strip(), "", "## Command", "", "```", command, "```", ""]
+    parts += ["## Runs and seeds", ""]
+    for run_rel, seeds in runs:
+        parts.append(f"- [`{run_rel}`]({run_rel}/report.md) (`{run_rel}/scenario.resolved.yaml`): {seeds}")
+    parts.append("")
+    if notes:
+        parts += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    parts += ["## Tables", ""]
+    for s in sections:
+        parts += [s, ""]
+    if figures:
+        parts += ["## Figures", ""]
+        for fn, cap in figures:
+            parts += [f"![{cap}]({fn})", "", f"*{cap}*", ""]
+    if elapsed_s is not None:
+        parts += [f"_Wall-clock time of this study: {elapsed_s:.0f} s._", ""]
+    return "\n".join(parts)

@@ -17,9 +17,10 @@ from typing import Any, Literal
 import pandas as pd
 from rich.table import Table
 
-from .._io import atomic_write
+from .._io import atomic_write, atomic_write_text
 
 MISSING = "—"  # shown for a missing or NaN value
+
 
 def write_csv(df: pd.DataFrame, path: str | os.PathLike[str], *, index: bool = False) -> Path:
     """Write ``df`` as CSV atomically (e.g. ``summary.csv``)."""
@@ -149,6 +150,34 @@ def format_value(
     if spread is not None and not _isnan(spread):
         cell += f" ± {_number(spread, spec, pct)}"
     return cell + significance_mark(p)
+
+
+def _finite(x: Any) -> bool:
+    return x is not None and math.isfinite(x)
+
+
+def format_pm(x: float | None, s: float | None = None, *, scale: float = 1.0, decimals: int = 1,
+              mark: str = "") -> str:
+    """``x ± s`` with thousands separators and ``decimals`` after scaling, then ``mark``
+    (``MISSING`` for NaN; no ``± s`` for a NaN or missing ``s``): a study's table cell."""
+    if not _finite(x):
+        return MISSING
+    cell = f"{x * scale:,.{decimals}f}"
+    if _finite(s):
+        cell += f" ± {s * scale:,.{decimals}f}"
+    return cell + mark
+
+
+def format_num(x: float | None, *, scale: float = 1.0, decimals: int = 1, signed: bool = False) -> str:
+    """One number as ``format_pm`` shows it, with its sign when ``signed``."""
+    if not _finite(x):
+        return MISSING
+    return f"{x * scale:+,.{decimals}f}" if signed else f"{x * scale:,.{decimals}f}"
+
+
+def format_change(x: float) -> str:
+    """A relative change in percent with its sign and two decimals (``+1.25%``)."""
+    return f"{100 * x:+.2f}%"
 
 
 def _header(name: str, pct: bool) -> str:
@@ -288,6 +317,32 @@ def to_markdown(df: pd.DataFrame, *, index: bool = False) -> str:
         + " |"
     )
     return "\n".join([line(headers), sep, *(line(r, aligns) for r in rows)])
+
+
+def pipe_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A plain GitHub pipe table (no padding, no alignment row markers): floats with four
+    significant digits, from 10,000 on as integers with thousands separators."""
+    def fmt(x: Any) -> str:
+        if isinstance(x, float):
+            return f"{x:.4g}" if abs(x) < 1e4 else f"{x:,.0f}"
+        return str(x)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(fmt(x) for x in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def write_table(df: pd.DataFrame, out_dir: str | os.PathLike[str], name: str, *,
+                shown: pd.DataFrame | None = None, title: str = "", legend: str = "") -> str:
+    """``name.csv`` (the numbers, ``df``) and ``name.md`` (``shown``, the display strings, or
+    ``df``) in ``out_dir``; returns the Markdown block (bold title, table, legend)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(df, out / f"{name}.csv")
+    md = to_markdown(shown if shown is not None else df)
+    block = "\n\n".join(x for x in (f"**{title}**" if title else "", md, legend) if x)
+    atomic_write_text(out / f"{name}.md", block + "\n")
+    return block
 
 
 def console_table(

@@ -73,12 +73,21 @@ def new_figure(width: float, height: float) -> tuple[Figure, Any]:
     return fig, fig.add_subplot(1, 1, 1)
 
 
-def save(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Lay out and write ``fig`` as a PNG, atomically."""
+def new_grid(width: float, height: float, ncols: int = 1, nrows: int = 1) -> tuple[Figure, Any]:
+    """A figure of ``nrows x ncols`` axes (always a 2-D array: ``axes[row][col]``), on Agg."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+def save(fig: Figure, path: str | os.PathLike[str],
+         rect: Sequence[float] | None = None) -> Path:
+    """Lay out (within ``rect`` of the figure, default all of it: room for a figure legend)
+    and write ``fig`` as a PNG, atomically."""
     out = Path(path)
     if out.suffix.lower() != ".png":
         raise ValueError(f"figures are PNG files; got {out}")
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     atomic_write(out, lambda fh: fig.savefig(fh, format="png", dpi=DPI), binary=True)
     return out
 
