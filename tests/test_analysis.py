@@ -1,13 +1,16 @@
-"""The analysis studies (analysis/*.py) and ``rarrl_des.reproduce``.
+"""The studies (``rarrl_des.studies``), their command lines (``analysis/*.py``) and
+``reproduce``.
 
-Fast unit tests of the shared helpers and of each study's scenario construction, and one
-slow smoke test that runs ``reproduce(quick=True)`` end to end and checks that every table and
-figure exists and is not empty.
+Fast unit tests of the statistics and formatting the studies use (``metrics``, ``report``), of
+the shared module (``studies.study``) and of each study's scenario construction, the scripts'
+command lines, and one slow smoke test that runs ``reproduce(quick=True)`` end to end and
+checks that every table and figure exists and is not empty.
 """
 
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -15,13 +18,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from rarrl_des.errors import UserError
+from rarrl_des.metrics import paired_diff, per_seed, summarize
+from rarrl_des.report import format_num, format_pm, write_table
+from rarrl_des.report.markdown import study_markdown
+from rarrl_des.report.tables import format_change, pipe_table
+from rarrl_des.scenario import condition_scenarios, load_scenario, world_config
+from rarrl_des.studies import ablation, budget_shock, ceiling, main_results, runtime_table
+from rarrl_des.studies import calibration_transfer as T
+from rarrl_des.studies import latency_robustness as L
+from rarrl_des.studies import study as S
+from rarrl_des.studies.reproduce import STUDIES, reproduce
+
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from analysis import common as C  # noqa: E402
-from rarrl_des.scenario import condition_scenarios  # noqa: E402
-
 SCN = REPO / "scenarios"
 
 
@@ -39,11 +48,11 @@ def _episodes() -> pd.DataFrame:
 
 
 # --------------------------------------------------------------------------------------------
-# common
+# statistics, formatting and the shared module
 
 
 def test_per_seed_means_and_std():
-    st = C.per_seed(_episodes()).set_index("policy")
+    st = per_seed(_episodes()).set_index("policy")
     assert st.loc["a", "tsr"] == pytest.approx(0.5)
     assert st.loc["a", "tsr_std"] == pytest.approx(0.0)
     assert st.loc["b", "re"] == pytest.approx(0.5)  # success / (1 + tokens / budget)
@@ -53,89 +62,108 @@ def test_per_seed_means_and_std():
     assert st.loc["b", "n_seeds"] == 2
 
 
+def test_per_seed_re_is_the_summary_re():
+    """One RE definition: per_seed's (one seed) equals summarize's."""
+    ep = _episodes().assign(return_=0.0, llm_wait_s=0.0, shock_time_s=np.nan)
+    one = ep[ep["seed"] == 0]
+    summ = summarize(one, reference="a").set_index("policy")
+    st = per_seed(one).set_index("policy")
+    assert st.loc["b", "re"] == summ.loc["b", "re"] and st.loc["a", "re"] == summ.loc["a", "re"]
+
+
 def test_paired_diff_on_common_episodes():
     ep = _episodes()
-    d = C.paired_diff(ep, "success", {"policy": "a"}, {"policy": "b"})
+    d = paired_diff(ep, "success", {"policy": "a"}, {"policy": "b"})
     assert d["n"] == 8
     assert d["diff"] == pytest.approx(0.5)
     assert d["diff_se"] == pytest.approx(np.std([0, 1] * 4, ddof=1) / math.sqrt(8))
     assert 0 < d["p"] < 0.05
-    same = C.paired_diff(ep, "success", {"policy": "b"}, {"policy": "b"})
+    same = paired_diff(ep, "success", {"policy": "b"}, {"policy": "b"})
     assert same["diff"] == 0 and math.isnan(same["p"])
 
 
 def test_formatting():
-    assert C.pm(0.825, 0.0123, scale=100) == "82.5 ± 1.2"
-    assert C.pm(float("nan")) == "—"
-    assert C.pm(1234.4, None, decimals=0, mark="**") == "1,234**"
-    assert C.num(-0.0251, scale=100, signed=True) == "-2.5"
-    assert C.paper_name("ppo") == "RARRL" and C.paper_name("custom") == "custom"
+    assert format_pm(0.825, 0.0123, scale=100) == "82.5 ± 1.2"
+    assert format_pm(float("nan")) == "—"
+    assert format_pm(1234.4, None, decimals=0, mark="**") == "1,234**"
+    assert format_pm(1.0, float("nan")) == "1.0"
+    assert format_num(-0.0251, scale=100, signed=True) == "-2.5"
+    assert S.paper_name("ppo") == "RARRL" and S.paper_name("custom") == "custom"
 
 
 def test_sizing_overrides_quick_and_explicit(tmp_path):
-    scn = C.load(SCN / "runtime_delivery.yaml")
-    quick = C.sizing_overrides(scn, C.StudyOpts(out=tmp_path, quick=True))
-    assert f"evaluation.seeds={C.QUICK['seeds']}" in quick
-    assert f"evaluation.episodes={C.QUICK['episodes']}" in quick
-    learned = C.learned_indices(scn)
-    assert learned and all(f"policies[{i}].train_steps={C.QUICK['train_steps']}" in quick for i in learned)
-    assert C.sizing_overrides(scn, C.StudyOpts(out=tmp_path)) == []
-    opts = C.StudyOpts(out=tmp_path, seeds=3, train_steps=4096, train_seed=2, overrides=["task.p_nav=0.2"])
-    s = C.prepare(scn, opts)
+    scn = load_scenario(SCN / "runtime_delivery.yaml")
+    quick = S.sizing_overrides(scn, S.StudyOpts(out=tmp_path, quick=True))
+    assert f"evaluation.seeds={S.QUICK['seeds']}" in quick
+    assert f"evaluation.episodes={S.QUICK['episodes']}" in quick
+    learned = [i for i, p in enumerate(scn.policies) if p.is_learned]
+    assert learned and all(f"policies[{i}].train_steps={S.QUICK['train_steps']}" in quick for i in learned)
+    assert S.sizing_overrides(scn, S.StudyOpts(out=tmp_path)) == []
+    opts = S.StudyOpts(out=tmp_path, seeds=3, train_steps=4096, train_seed=2, overrides=["task.p_nav=0.2"])
+    s = S.prepare(scn, opts)
     assert s.evaluation.seeds == 3 and s.task.p_nav == 0.2
     assert all(s.policies[i].train_steps == 4096 and s.policies[i].train_seed == 2 for i in learned)
 
 
 def test_ensure_and_set_policies_keep_the_source():
-    scn = C.load(SCN / "abstract_decomposition.yaml")
-    with_ppo = C.ensure_policies(scn, [{"kind": "ppo"}])
+    scn = load_scenario(SCN / "abstract_decomposition.yaml")
+    with_ppo = S.ensure_policies(scn, [{"kind": "ppo"}])
     assert [p.label for p in with_ppo.policies][-1] == "ppo"
-    assert C.ensure_policies(with_ppo, [{"kind": "ppo"}]).policies == with_ppo.policies
+    assert S.ensure_policies(with_ppo, [{"kind": "ppo"}]).policies == with_ppo.policies
     assert with_ppo.source == scn.source
-    only = C.set_policies(scn, [{"kind": "never"}, {"kind": "heuristic", "threshold": 0.4}], "never")
+    only = S.set_policies(scn, [{"kind": "never"}, {"kind": "heuristic", "threshold": 0.4}], "never")
     assert [p.label for p in only.policies] == ["never", "heuristic"]
     assert only.reference_policy == "never"
 
 
 def test_with_sampled_adds_one_sampled_copy_per_learned_policy():
-    scn = C.with_sampled(C.load(SCN / "runtime_delivery.yaml"))
+    scn = S.with_sampled(load_scenario(SCN / "runtime_delivery.yaml"))
     labels = [p.label for p in scn.policies]
     assert labels[-4:] == ["constrained_ppo", "constrained_ppo_sampled", "ppo", "ppo_sampled"]
     sampled = {p.label: p for p in scn.policies}["ppo_sampled"]
     assert sampled.kind == "ppo" and not sampled.deterministic
-    assert C.with_sampled(scn).policies == scn.policies
-    assert C.paper_name("ppo_sampled") == "RARRL (sampled)" and C.paper_key("ppo_sampled") == "RARRL"
-    assert len(C.training_groups([scn])) == 1  # no extra training
+    assert S.with_sampled(scn).policies == scn.policies
+    assert S.paper_name("ppo_sampled") == "RARRL (sampled)" and S.paper_key("ppo_sampled") == "RARRL"
+    assert len(S.training_groups([scn])) == 1  # no extra training
 
 
 def test_training_groups_pair_constrained_with_rarrl_and_deduplicate():
-    scn = C.load(SCN / "runtime_delivery.yaml")  # constrained_ppo and ppo
-    groups = C.training_groups([scn, scn])
+    scn = load_scenario(SCN / "runtime_delivery.yaml")  # constrained_ppo and ppo
+    groups = S.training_groups([scn, scn])
     assert len(groups) == 1
     assert [s.policies[0].kind for s in groups[0]] == ["ppo", "constrained_ppo"]
-    other = C.load(SCN / "runtime_navigation.yaml")
-    assert len(C.training_groups([scn, other])) == 2
-    ckpt = C.set_policies(scn, [{"kind": "ppo", "checkpoint": "/nonexistent/policy.pt"}])
-    assert C.training_groups([ckpt]) == []
+    other = load_scenario(SCN / "runtime_navigation.yaml")
+    assert len(S.training_groups([scn, other])) == 2
+    ckpt = S.set_policies(scn, [{"kind": "ppo", "checkpoint": "/nonexistent/policy.pt"}])
+    assert S.training_groups([ckpt]) == []
 
 
 def test_write_table_and_report(tmp_path):
     df = pd.DataFrame({"policy": ["a"], "tsr": [0.5]})
-    block = C.write_table(df, tmp_path, "t", shown=pd.DataFrame({"Policy": ["a"], "TSR (%)": ["50.0"]}),
+    block = write_table(df, tmp_path, "t", shown=pd.DataFrame({"Policy": ["a"], "TSR (%)": ["50.0"]}),
                           title="Title", legend="Legend.")
     assert (tmp_path / "t.csv").read_text().startswith("policy,tsr")
     md = (tmp_path / "t.md").read_text()
     assert "**Title**" in md and "| Policy" in md and "Legend." in md and block in md
-    scn = C.load(SCN / "budget_shock.yaml")
-    C.write_study_report(tmp_path, "T", "Q?", "python x", [block], [("f.png", "cap")], [("runs/x", scn)])
+    scn = load_scenario(SCN / "budget_shock.yaml")
+    S.write_study_report(tmp_path, "T", "Q?", "python x", [block], [("f.png", "cap")], [("runs/x", scn)])
     rep = (tmp_path / "report.md").read_text()
     assert "test seeds 0..4 x 200 episodes" in rep and "![cap](f.png)" in rep
     assert "runs/x" in (tmp_path / "seeds.json").read_text()
 
 
+def test_plain_tables_and_the_study_page():
+    assert pipe_table(["a", "b"], [[0.123456, 12345.6], ["x", 3]]) == (
+        "| a | b |\n|---|---|\n| 0.1235 | 12,346 |\n| x | 3 |")
+    assert format_change(0.01234) == "+1.23%" and format_change(-0.5) == "-50.00%"
+    page = study_markdown("T", "Q?", "cmd", ["table"], [], [("runs/a", "seeds")], notes=["n"])
+    assert page.startswith("# T\n\nQ?\n") and "- [`runs/a`](runs/a/report.md)" in page
+    assert "## Notes\n\n- n" in page and "## Figures" not in page
+
+
 def test_command_line(tmp_path):
-    opts = C.StudyOpts(out=REPO / "runs" / "x", quick=True, overrides=["llm.latency.inflation=1.5"])
-    cmd = C.command_line("budget_shock.py", opts, [SCN / "budget_shock.yaml"])
+    opts = S.StudyOpts(out=REPO / "runs" / "x", quick=True, overrides=["llm.latency.inflation=1.5"])
+    cmd = S.command_line("budget_shock.py", opts, [SCN / "budget_shock.yaml"])
     assert cmd == ("python analysis/budget_shock.py scenarios/budget_shock.yaml --out runs/x --quick "
                    "--set llm.latency.inflation=1.5")
 
@@ -145,18 +173,14 @@ def test_command_line(tmp_path):
 
 
 def test_main_results_adds_rarrl(tmp_path):
-    from analysis import main_results
-
-    scns = main_results.plan(C.StudyOpts(out=tmp_path))
+    scns = main_results.plan(S.StudyOpts(out=tmp_path))
     assert [s.task.kind for s in scns] == ["decomposition", "structured_navigation"]
     assert all(s.policies[-1].kind == "ppo" for s in scns)
     assert all(s.evaluation.seeds == 5 and s.evaluation.episodes == 200 for s in scns)
 
 
 def test_runtime_table_reference_and_size(tmp_path):
-    from analysis import runtime_table
-
-    scns = runtime_table.plan(C.StudyOpts(out=tmp_path))
+    scns = runtime_table.plan(S.StudyOpts(out=tmp_path))
     assert [s.task.kind for s in scns] == ["navigation", "inspection", "delivery"]
     for s in scns:
         assert s.reference_policy == "constrained_ppo"
@@ -164,9 +188,7 @@ def test_runtime_table_reference_and_size(tmp_path):
 
 
 def test_budget_shock_sham_condition(tmp_path):
-    from analysis import budget_shock
-
-    (scn,) = budget_shock.plan(C.StudyOpts(out=tmp_path))
+    (scn,) = budget_shock.plan(S.StudyOpts(out=tmp_path))
     conds = dict(condition_scenarios(scn))
     assert list(conds) == ["no_shock", "shock", budget_shock.SHAM]
     assert [s.fraction for s in conds[budget_shock.SHAM].budget.shocks] == [0.0]
@@ -175,9 +197,7 @@ def test_budget_shock_sham_condition(tmp_path):
 
 
 def test_latency_conditions(tmp_path):
-    from analysis import latency_robustness as L
-
-    scns = L.plan(C.StudyOpts(out=tmp_path, extra={"cv": [1, 2.5]}))
+    scns = L.plan(S.StudyOpts(out=tmp_path, extra={"cv": [1, 2.5]}))
     var = scns[0]
     conds = dict(condition_scenarios(var))
     assert list(conds) == ["cv_x1", "cv_x2.5"]
@@ -187,11 +207,9 @@ def test_latency_conditions(tmp_path):
 
 
 def test_ceiling_cells(tmp_path):
-    from analysis import ceiling
-
-    cells = ceiling.prepared(C.StudyOpts(out=tmp_path, extra={"exec_scale": [2.0], "eta": [0.5]}))
+    cells = ceiling.prepared(S.StudyOpts(out=tmp_path, extra={"exec_scale": [2.0], "eta": [0.5]}))
     ((f, eta, scn),) = cells
-    base = C.load(SCN / "abstract_decomposition.yaml")
+    base = load_scenario(SCN / "abstract_decomposition.yaml")
     assert scn.task.difficulty.low == pytest.approx(2 * base.task.difficulty.low)
     assert scn.task.difficulty.high == pytest.approx(2 * base.task.difficulty.high)
     assert scn.reasoning.eta_planner == scn.reasoning.eta_verifier == 0.5
@@ -200,20 +218,16 @@ def test_ceiling_cells(tmp_path):
 
 
 def test_ablation_variants(tmp_path):
-    from analysis import ablation
-
-    (scn,) = ablation.plan(C.StudyOpts(out=tmp_path, extra={"train_seeds": 2}))
+    (scn,) = ablation.plan(S.StudyOpts(out=tmp_path, extra={"train_seeds": 2}))
     assert len(scn.policies) == 2 * 2 * len(ablation.VARIANTS)  # seeds x (greedy, sampled)
     assert {(p.variant, p.train_seed, p.deterministic) for p in scn.policies} == {
         (v, s, d) for v in ablation.VARIANTS for s in (0, 1) for d in (True, False)}
-    assert len(C.training_groups([scn])) == 2 * len(ablation.VARIANTS)  # sampled: same checkpoints
+    assert len(S.training_groups([scn])) == 2 * len(ablation.VARIANTS)  # sampled: same checkpoints
     assert scn.reference_policy == "full_s0"
 
 
 def test_calibration_maps_units_to_tokens(tmp_path):
-    from analysis import calibration_transfer as T
-
-    w, info = T.worlds(C.StudyOpts(out=tmp_path))
+    w, info = T.worlds(S.StudyOpts(out=tmp_path))
     # default unit ranges at 512 tokens: planner [10, 20], verifier [8, 15]: 13.25 units on average
     assert info["mean_units_level2"] == pytest.approx(13.25)
     assert info["tokens_per_unit"] == pytest.approx(380 / 13.25)
@@ -222,18 +236,43 @@ def test_calibration_maps_units_to_tokens(tmp_path):
     assert (cal.llm.latency.mean_s, cal.llm.latency.std_s) == (0.82, 0.27)
     assert cal.budget.tokens == w["R"].budget.tokens
     # the observation is the same in all three worlds (checkpoints transfer)
-    from rarrl_des.scenario import world_config
-
     names = {k: world_config(s).feature_names() for k, s in w.items()}
     assert names["A"] == names["C"] == names["R"]
 
 
 def test_reproduce_rejects_unknown_study(tmp_path):
-    from rarrl_des.errors import UserError
-    from rarrl_des.reproduce import reproduce
-
     with pytest.raises(UserError, match="unknown study"):
         reproduce(tmp_path, quick=True, studies=["nope"])
+
+
+# --------------------------------------------------------------------------------------------
+# the command lines (analysis/*.py)
+
+SCRIPTS = sorted(p.name for p in (REPO / "analysis").glob("[a-z]*.py"))
+
+
+def test_every_study_has_a_script():
+    modules = {p.stem for p in (REPO / "rarrl_des" / "studies").glob("[a-z]*.py")}
+    helpers = {"study", "reproduce", "fleet_latency_tables", "validate_queueing", "validate_faults"}
+    assert {s[:-3] for s in SCRIPTS} == (modules - helpers) | {"reproduce_all"}
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_script_help(script, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(REPO / "analysis"))
+    ns: dict = {}
+    exec(compile((REPO / "analysis" / script).read_text(), script, "exec"), ns)
+    with pytest.raises(SystemExit) as e:
+        ns["main"](["--help"])
+    assert e.value.code == 0 and "usage:" in capsys.readouterr().out
+
+
+def test_script_user_error_is_one_line_and_status_2(tmp_path):
+    r = subprocess.run([sys.executable, str(REPO / "analysis" / "budget_shock.py"),
+                        str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1 and "missing.yaml" in r.stderr
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,8 +297,6 @@ EXPECTED = {
 
 @pytest.mark.slow
 def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
-    from rarrl_des.reproduce import STUDIES, reproduce
-
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "out"
     readme = reproduce(out, quick=True, workers=2, log=lambda m: None)
