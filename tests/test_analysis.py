@@ -21,6 +21,7 @@ import pytest
 from rarrl_des.errors import UserError
 from rarrl_des.metrics import paired_diff, per_seed, summarize
 from rarrl_des.report import format_num, format_pm, write_table
+from rarrl_des.report.labels import paper_key, paper_name
 from rarrl_des.report.markdown import study_markdown
 from rarrl_des.report.tables import format_change, pipe_table
 from rarrl_des.scenario import condition_scenarios, load_scenario, world_config
@@ -88,7 +89,7 @@ def test_formatting():
     assert format_pm(1234.4, None, decimals=0, mark="**") == "1,234**"
     assert format_pm(1.0, float("nan")) == "1.0"
     assert format_num(-0.0251, scale=100, signed=True) == "-2.5"
-    assert S.paper_name("ppo") == "RARRL" and S.paper_name("custom") == "custom"
+    assert paper_name("ppo") == "RARRL" and paper_name("custom") == "custom"
 
 
 def test_sizing_overrides_quick_and_explicit(tmp_path):
@@ -123,7 +124,7 @@ def test_with_sampled_adds_one_sampled_copy_per_learned_policy():
     sampled = {p.label: p for p in scn.policies}["ppo_sampled"]
     assert sampled.kind == "ppo" and not sampled.deterministic
     assert S.with_sampled(scn).policies == scn.policies
-    assert S.paper_name("ppo_sampled") == "RARRL (sampled)" and S.paper_key("ppo_sampled") == "RARRL"
+    assert paper_name("ppo_sampled") == "RARRL (sampled)" and paper_key("ppo_sampled") == "RARRL"
     assert len(S.training_groups([scn])) == 1  # no extra training
 
 
@@ -146,10 +147,11 @@ def test_write_table_and_report(tmp_path):
     md = (tmp_path / "t.md").read_text()
     assert "**Title**" in md and "| Policy" in md and "Legend." in md and block in md
     scn = load_scenario(SCN / "budget_shock.yaml")
-    S.write_study_report(tmp_path, "T", "Q?", "python x", [block], [("f.png", "cap")], [("runs/x", scn)])
+    S.write_study_report(tmp_path, "T", "Q?", "python x", [block], [("f.png", "cap")], [scn], t0=0.0)
     rep = (tmp_path / "report.md").read_text()
     assert "test seeds 0..4 x 200 episodes" in rep and "![cap](f.png)" in rep
-    assert "runs/x" in (tmp_path / "seeds.json").read_text()
+    assert f"[`runs/{scn.name}`](runs/{scn.name}/report.md)" in rep and "Wall-clock time" in rep
+    assert f"runs/{scn.name}" in (tmp_path / "seeds.json").read_text()
 
 
 def test_plain_tables_and_the_study_page():
@@ -166,6 +168,11 @@ def test_command_line(tmp_path):
     cmd = S.command_line("budget_shock.py", opts, [SCN / "budget_shock.yaml"])
     assert cmd == ("python analysis/budget_shock.py scenarios/budget_shock.yaml --out runs/x --quick "
                    "--set llm.latency.inflation=1.5")
+    opts = S.StudyOpts(out=tmp_path, extra={"cv": [1.0, 2.5], "inflation": SCN / "x.yaml", "no_ppo": True,
+                                            "mix": [], "backend": None, "off": False})
+    cmd = S.command_line("y.py", opts, (), {"--cv": "cv", "--inflation": "inflation", "--no-ppo": "no_ppo",
+                                            "--mix": "mix", "--backend": "backend", "--off": "off"})
+    assert cmd.endswith("--cv 1 2.5 --inflation scenarios/x.yaml --no-ppo --mix")
 
 
 # --------------------------------------------------------------------------------------------

@@ -23,7 +23,8 @@ import pandas as pd
 
 from ..metrics import paired_diff
 from ..report import format_num, format_pm, significance_mark, write_csv, write_table
-from ..report.figures.style import new_grid, save
+from ..report.figures.style import label_bars, new_grid, save
+from ..report.labels import SAMPLED, base_label
 from ..scenario import Scenario, load_scenario
 from . import study as S
 
@@ -51,7 +52,7 @@ def prepared(opts: S.StudyOpts) -> Scenario:
     seeds = _train_seeds(opts)
     pols = [{"kind": "ppo", "variant": v, "name": f"{v}_s{s}{suffix}", "train_seed": s,
              "deterministic": not suffix}
-            for suffix in ("", S.SAMPLED) for v in VARIANTS for s in seeds]
+            for suffix in ("", SAMPLED) for v in VARIANTS for s in seeds]
 
     def fn(d: dict) -> None:
         d["name"] = f"{d['name']}_ablation"
@@ -74,7 +75,7 @@ def _mean_sd(x: pd.Series) -> tuple[float, float]:
 
 def _split_label(labels: pd.Series) -> tuple[pd.Series, pd.Series]:
     """``<variant>_s<train seed>[_sampled]`` -> (variant, train seed as text)."""
-    parts = labels.map(S.base_label).str.rsplit("_s", n=1)
+    parts = labels.map(base_label).str.rsplit("_s", n=1)
     return parts.str[0], parts.str[1]
 
 
@@ -83,7 +84,7 @@ def _vs_full(res: S.Results, cond: str, mode: str, v: str) -> dict[str, float]:
     if v == "full":
         return {"diff": 0.0, "diff_se": np.nan, "p": np.nan}
     eps = res.episodes[res.episodes["condition"] == cond].copy()
-    eps = eps[eps["policy"].str.endswith(S.SAMPLED) == (mode == "sampled")]
+    eps = eps[eps["policy"].str.endswith(SAMPLED) == (mode == "sampled")]
     eps["variant"], eps["ts"] = _split_label(eps["policy"])
     eps["robot"] = eps["robot"].astype(str) + "_" + eps["ts"]
     return paired_diff(eps, "success", {"variant": "full"}, {"variant": v})
@@ -92,7 +93,7 @@ def _vs_full(res: S.Results, cond: str, mode: str, v: str) -> dict[str, float]:
 def variant_rows(res: S.Results) -> list[dict]:
     """Per evaluation mode, condition and variant: means over training seeds."""
     s = res.summary.copy()
-    s["mode"] = np.where(s["policy"].str.endswith(S.SAMPLED), "sampled", "greedy")
+    s["mode"] = np.where(s["policy"].str.endswith(SAMPLED), "sampled", "greedy")
     s["variant"], seed = _split_label(s["policy"])
     s["train_seed"] = seed.astype(int)
     rows = []
@@ -150,11 +151,7 @@ def _figure(df: pd.DataFrame, path: Path) -> None:
                    edgecolor="black", linewidth=0.5, hatch="//" if mode == "sampled" else None)
             ax.set_ylabel(lab)
     for ax in axes[0]:
-        ax.set_xticks(x)
-        ax.set_xticklabels([SHORT[v] for v in VARIANTS], fontsize=8)
-        ax.set_xlabel("variant")
-        ax.grid(axis="y", alpha=0.3)
-        ax.legend(title="condition, evaluation", fontsize=7, title_fontsize=8)
+        label_bars(ax, x, [SHORT[v] for v in VARIANTS], "variant", "condition, evaluation", 7)
     axes[0][0].set_title("TSR (error bars: std over training seeds)", fontsize=10)
     axes[0][1].set_title("normalized token cost (error bars: std over training seeds)", fontsize=10)
     save(fig, path)
@@ -164,9 +161,7 @@ def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
     scn = prepared(opts)
-    run_rel = f"runs/{scn.name}"
-    res = S.run(scn, out / run_rel, opts)
-    df = pd.DataFrame(variant_rows(res))
+    df = pd.DataFrame(variant_rows(S.run(scn, opts)))
     sections = []
     n_ts = len(_train_seeds(opts))
     for (mode, cond), g in df.groupby(["mode", "condition"], sort=False):
@@ -181,10 +176,9 @@ def run(opts: S.StudyOpts) -> Path:
     write_csv(df, out / "ablation.csv")
     fn = "ablation.png"
     _figure(df, out / fn)
-    extra = ["--train-seeds", str(opts.extra["train_seeds"])] if opts.extra.get("train_seeds") else []
-    cmd = S.command_line("ablation.py", opts, opts.scenarios, extra)
+    cmd = S.command_line("ablation.py", opts, opts.scenarios, {"--train-seeds": "train_seeds"})
     return S.write_study_report(
         out, "Ablations", "Paper Table \"Ablation study\": which parts of the "
         "orchestration policy matter (budget state, history, roles, level choice)?",
         cmd, sections, [(fn, "TSR and normalized cost per ablation variant")],
-        [(run_rel, scn)], elapsed_s=S.elapsed(t0))
+        [scn], t0=t0)

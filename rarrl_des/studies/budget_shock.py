@@ -32,7 +32,8 @@ from ..report import (
     write_table,
 )
 from ..report.figures.style import new_grid, save
-from ..scenario import Scenario, load_scenario
+from ..report.labels import paper_key, paper_name
+from ..scenario import Scenario
 from . import study as S
 
 DEFAULTS = [S.SCENARIOS / "budget_shock.yaml"]
@@ -81,11 +82,9 @@ def with_sham(scn: Scenario) -> Scenario:
 
 
 def prepared(opts: S.StudyOpts) -> list[Scenario]:
-    out = []
-    for path in S.scenario_paths(opts, DEFAULTS):
-        scn = S.with_sampled(S.ensure_policies(load_scenario(path), [{"kind": "heuristic"}, {"kind": "ppo"}]))
-        out.append(S.prepare(with_sham(scn), opts))
-    return out
+    wanted = [{"kind": "heuristic"}, {"kind": "ppo"}]
+    return [S.prepare(with_sham(S.with_learned(path, wanted)), opts)
+            for path in S.scenario_paths(opts, DEFAULTS)]
 
 
 def plan(opts: S.StudyOpts) -> list[Scenario]:
@@ -136,9 +135,9 @@ def shock_table(res: S.Results, scn: Scenario) -> pd.DataFrame:
 def _shown(df: pd.DataFrame) -> pd.DataFrame:
     shown = []
     for _, r in df.iterrows():
-        p = PAPER.get(S.paper_key(r["policy"]))
+        p = PAPER.get(paper_key(r["policy"]))
         shown.append({
-            "Method": S.paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
+            "Method": paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
             "TSR no shock (%)": format_pm(r["tsr_no_shock"], r["tsr_no_shock_std"], scale=100),
             "RI no shock": format_num(r["ri_no_shock"], decimals=2),
             "TSR shock (%)": format_pm(r["tsr_shock"], r["tsr_shock_std"], scale=100),
@@ -168,7 +167,7 @@ def _rates_figure(df: pd.DataFrame, path: Path) -> None:
         for j, (_, r) in enumerate(df.iterrows()):
             ax.bar(x - 0.4 + w * (j + 0.5), [100 * r[f"{which}_rate_before"], 100 * r[f"{which}_rate_after"]],
                    width=w * 0.92, color=cols[r["policy"]], edgecolor="black", linewidth=0.5,
-                   label=S.paper_name(r["policy"]))
+                   label=paper_name(r["policy"]))
         ax.set_xticks(x)
         ax.set_xticklabels(["before the shock time", "after the shock time"])
         ax.set_ylabel("THINK decisions per step (%)")
@@ -183,7 +182,7 @@ def _figures(df: pd.DataFrame, res: S.Results, out: Path) -> list[tuple[str, str
     fn_rates, fn_tsr = "budget_shock_rates.png", "budget_shock_tsr.png"
     _rates_figure(df, out / fn_rates)
     s = res.summary[res.summary["condition"] != SHAM].copy()
-    s["policy"] = s["policy"].map(S.paper_name)
+    s["policy"] = s["policy"].map(paper_name)
     plot_metric_bars(s, "tsr", out / fn_tsr, "TSR (%)", err="tsr_std", pct=True,
                      title="TSR without and with the budget shock (error bars: std over seeds)")
     return [(fn_rates, "Reasoning rate (THINKs per step, %) before and after the shock time"),
@@ -193,15 +192,13 @@ def _figures(df: pd.DataFrame, res: S.Results, out: Path) -> list[tuple[str, str
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
-    runs, sections, figs = [], [], []
-    for scn in prepared(opts):
-        run_rel = f"runs/{scn.name}"
-        res = S.run(scn, out / run_rel, opts)
-        runs.append((run_rel, scn))
+    scns = prepared(opts)
+    sections, figs = [], []
+    for k, (scn, res) in enumerate(S.run_each(scns, opts)):
         df = shock_table(res, scn)
         n = int(df["n_episodes"].iloc[0])
         sections.append(write_table(
-            df, out, f"budget_shock_{scn.name}" if len(runs) > 1 else "budget_shock",
+            df, out, f"budget_shock_{scn.name}" if k > 0 else "budget_shock",
             shown=_shown(df), title=f"Budget shock ({scn.name}, {n} test episodes per condition)",
             legend=LEGEND))
         figs += _figures(df, res, out)
@@ -210,6 +207,6 @@ def run(opts: S.StudyOpts) -> Path:
         out, "Robustness to a budget shock",
         "Paper Table \"Robustness to budget shock\": the remaining budget is cut "
         "mid-episode; which strategy shifts toward acting and keeps its success?",
-        cmd, sections, figs, runs, elapsed_s=S.elapsed(t0),
+        cmd, sections, figs, scns, t0=t0,
         notes=[f"Condition `{SHAM}`: the first shock condition with fraction 0, "
                "added by the study (same shock time, nothing cut)."])

@@ -38,7 +38,8 @@ import pandas as pd
 
 from ..metrics import per_seed
 from ..report import format_num, format_pm, write_table
-from ..report.figures.style import new_grid, save
+from ..report.figures.style import label_bars, new_grid, save
+from ..report.labels import SAMPLED, base_label, paper_name
 from ..rl.cache import checkpoint_for, ensure_trained
 from ..scenario import Scenario, load_scenario
 from ..sim.tokens import DEFAULT_UNIT_RANGES
@@ -116,11 +117,11 @@ def _checkpoints(opts: S.StudyOpts) -> dict[str, str]:
 
 
 def evaluate_worlds(w: dict[str, Scenario], ckpt: dict[str, str], opts: S.StudyOpts
-                    ) -> tuple[list[tuple[str, Scenario]], dict[str, S.Results]]:
+                    ) -> tuple[list[Scenario], dict[str, S.Results]]:
     """Every policy in A, C and R on the same test episodes (baselines tuned in A only)."""
     base_policies = [p.model_dump(mode="json") for p in w["A"].policies if not p.is_learned]
     learned = [{"kind": "ppo", "name": lab + suffix, "checkpoint": ckpt[lab], "deterministic": not suffix}
-               for suffix in ("", S.SAMPLED) for lab in RARRL]
+               for suffix in ("", SAMPLED) for lab in RARRL]
     runs, res = [], {}
     tuned: dict[str, dict] = {}
     ev = w["A"].evaluation.model_dump(mode="json")
@@ -138,9 +139,8 @@ def evaluate_worlds(w: dict[str, Scenario], ckpt: dict[str, str], opts: S.StudyO
             d["evaluation"] = {**ev, "reference": None}  # the same test episodes in every world
 
         scn = S.prepare(S.modify(scn, fn), opts)
-        run_rel = f"runs/{scn.name}"
-        res[key] = S.run(scn, opts.out / run_rel, opts)
-        runs.append((run_rel, scn))
+        res[key] = S.run(scn, opts)
+        runs.append(scn)
         if key == "A":
             tuned = res[key].tuned
     return runs, res
@@ -169,7 +169,7 @@ def transfer_table(res: dict[str, S.Results]) -> pd.DataFrame:
 
 def write_transfer(df: pd.DataFrame, ev: Any, out: Path) -> str:
     shown = pd.DataFrame([{
-        "Policy": S.paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
+        "Policy": paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
         "TSR A (%)": format_pm(r["tsr_A"], r["tsr_A_std"], scale=100),
         "TSR C (%)": format_pm(r["tsr_C"], r["tsr_C_std"], scale=100),
         "TSR R (%)": format_pm(r["tsr_R"], r["tsr_R_std"], scale=100),
@@ -203,7 +203,7 @@ def summary_numbers(df: pd.DataFrame, A: Scenario, info: dict[str, Any]) -> dict
         "mean_token_error_A_pct": float(100 * thinking["tok_err_A"].mean()),
         "mean_token_error_C_pct": float(100 * thinking["tok_err_C"].mean()),
     }
-    for lab in RARRL + [x + S.SAMPLED for x in RARRL]:
+    for lab in RARRL + [x + SAMPLED for x in RARRL]:
         summ[f"{lab}_tsr_R"] = float(df[df["policy"] == lab].iloc[0]["tsr_R"])
     return summ
 
@@ -211,10 +211,10 @@ def summary_numbers(df: pd.DataFrame, A: Scenario, info: dict[str, Any]) -> dict
 def _summary_shown(df: pd.DataFrame) -> pd.DataFrame:
     own = {"rarrl_abstract": "A", "rarrl_calibrated": "C"}
     srows = []
-    for lab, k in [(lab + sfx, k) for sfx in ("", S.SAMPLED) for lab, k in own.items()]:
+    for lab, k in [(lab + sfx, k) for sfx in ("", SAMPLED) for lab, k in own.items()]:
         r = df[df["policy"] == lab].iloc[0]
-        native = S.base_label(lab).replace("abstract", "runtime").replace("calibrated", "runtime") + (
-            S.SAMPLED if lab.endswith(S.SAMPLED) else "")
+        native = base_label(lab).replace("abstract", "runtime").replace("calibrated", "runtime") + (
+            SAMPLED if lab.endswith(SAMPLED) else "")
         srows.append({
             "policy": lab, "trained in": WORLDS[k],
             "TSR in its training world (%)": format_pm(r[f"tsr_{k}"], r[f"tsr_{k}_std"], scale=100),
@@ -260,27 +260,17 @@ def figure(df: pd.DataFrame, path: Path) -> None:
         axes[0][1].bar(x - wdt + j * wdt, df[f"tokens_{k}"], width=wdt * 0.95, color=cols[k],
                        edgecolor="black", linewidth=0.5, label=f"{k}: {WORLDS[k]}")
     for ax, lab in ((axes[0][0], "TSR (%)"), (axes[0][1], "tokens per episode")):
-        ax.set_xticks(x)
-        ax.set_xticklabels([S.paper_name(p) for p in df["policy"]], rotation=25, ha="right", fontsize=8)
         ax.set_ylabel(lab)
-        ax.set_xlabel("policy")
-        ax.grid(axis="y", alpha=0.3)
-        ax.legend(title="world", fontsize=7.5, title_fontsize=8)
+        label_bars(ax, x, [paper_name(p) for p in df["policy"]], "policy", "world", 7.5,
+                   rotation=25, ha="right")
     axes[0][0].set_title("TSR per world (error bars: std over seeds)", fontsize=10)
     axes[0][1].set_title("tokens per episode per world", fontsize=10)
     save(fig, path)
 
 
-def _extra_args(opts: S.StudyOpts) -> list[str]:
-    extra = []
-    for flag, key in (("--abstract", "abstract"), ("--runtime", "runtime")):
-        if opts.extra.get(key):
-            extra += [flag, str(S.rel(opts.extra[key]))]
-    for flag, key in (("--latency-mean", "latency_mean"), ("--latency-std", "latency_std"),
-                      ("--tokens-per-call", "tokens_per_call")):
-        if opts.extra.get(key):
-            extra += [flag, f"{opts.extra[key]:g}"]
-    return extra
+#: The study's own options, as flags of its command line.
+FLAGS = {"--abstract": "abstract", "--runtime": "runtime", "--latency-mean": "latency_mean",
+         "--latency-std": "latency_std", "--tokens-per-call": "tokens_per_call"}
 
 
 def run(opts: S.StudyOpts) -> Path:
@@ -291,17 +281,17 @@ def run(opts: S.StudyOpts) -> Path:
     runs, res = evaluate_worlds(w, ckpt, opts)
     m = measured(opts)
     df = transfer_table(res)
-    sections = [write_transfer(df, runs[0][1].evaluation, out),
+    sections = [write_transfer(df, runs[0].evaluation, out),
                 write_summary(df, w["A"], info, m, out)]
     fn = "calibration_transfer.png"
     figure(df, out / fn)
-    cmd = S.command_line("calibration_transfer.py", opts, (), _extra_args(opts))
+    cmd = S.command_line("calibration_transfer.py", opts, (), FLAGS)
     return S.write_study_report(
         out, "Calibration and transfer", "Paper appendix \"Calibration and Distribution Shift "
         "Analysis\": a policy trained on an abstract cost model, before and after calibrating the "
         "model to runtime measurements, deployed without fine-tuning in the wall-clock world.",
         cmd, sections, [(fn, "TSR and tokens of every policy in the abstract, calibrated and runtime worlds")],
-        runs, elapsed_s=S.elapsed(t0),
+        runs, t0=t0,
         notes=[f"Calibrated world C: {info['tokens_per_unit']:.3f} tokens per unit "
                f"(= {m['tokens_per_call']:g} tokens per 512-token call / "
                f"{info['mean_units_level2']:g} units per level-2 call), budget {info['budget_tokens']} "

@@ -182,27 +182,12 @@ def _figures(df: pd.DataFrame, opts: S.StudyOpts, out: Path) -> list[tuple[str, 
     return figs
 
 
-def _extra_args(opts: S.StudyOpts) -> list[str]:
-    extra = []
-    if opts.extra.get("exec_scale"):
-        extra += ["--exec-scale"] + [f"{x:g}" for x in opts.extra["exec_scale"]]
-    if opts.extra.get("eta"):
-        extra += ["--eta"] + [f"{x:g}" for x in opts.extra["eta"]]
-    return extra
-
-
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
     cells = prepared(opts)
     S.pretrain([s for _f, _e, s in cells], workers=opts.workers, log=opts.say)
-    runs, rows = [], []
-    for f, eta, scn in cells:
-        run_rel = f"runs/{scn.name}"
-        res = S.run(scn, out / run_rel, opts)
-        runs.append((run_rel, scn))
-        rows.append(cell_row(f, eta, scn, res))
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame([cell_row(f, eta, scn, S.run(scn, opts)) for f, eta, scn in cells])
     n_seeds = int(cells[0][2].evaluation.seeds)
     sections = [write_table(
         df, out, "ceiling", shown=_shown(df),
@@ -211,11 +196,11 @@ def run(opts: S.StudyOpts) -> Path:
                 "budget in the same cell. RARRL − Heuristic: paired difference on the same episodes "
                 "(± SE; `*` p < 0.05, `**` p < 0.01). Heuristic tuned and RARRL trained per cell."))]
     figs = _figures(df, opts, out)
-    cmd = S.command_line("ceiling.py", opts, opts.scenarios, _extra_args(opts))
+    cmd = S.command_line("ceiling.py", opts, opts.scenarios, {"--exec-scale": "exec_scale", "--eta": "eta"})
     return S.write_study_report(
         out, "Performance ceiling", "Paper Figure \"Performance ceiling analysis\": how do execution "
         "and reasoning strength bound the attainable success, and how close does orchestration get?",
-        cmd, sections, figs, runs, elapsed_s=S.elapsed(t0),
+        cmd, sections, figs, [s for _f, _e, s in cells], t0=t0,
         notes=["Execution strength 1/f: every difficulty-scaled failure probability times f "
                "(difficulty range times f). Reasoning strength eta for both roles.",
                "Ceiling: Full Reasoning with an unlimited budget (condition `unlimited_budget`)."])

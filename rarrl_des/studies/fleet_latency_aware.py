@@ -292,20 +292,6 @@ def evaluate_setting(opts: S.StudyOpts, st: Setting, scns: dict, checkpoints: di
     return out
 
 
-def _extra_args(opts: S.StudyOpts) -> list[str]:
-    x = opts.extra
-    args: list[str] = []
-    if x.get("settings"):
-        args += ["--settings", *x["settings"]]
-    if x.get("train_seeds"):
-        args += ["--train-seeds", *map(str, x["train_seeds"])]
-    if x.get("inflation") is not None:
-        args += ["--inflation", f"{x['inflation']:g}"]
-    if x.get("mix") is not None:
-        args += ["--mix", *(f"{v:g}" for v in x["mix"])]
-    return args
-
-
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
@@ -330,10 +316,11 @@ def run(opts: S.StudyOpts) -> Path:
              "train_seeds": _train_seeds(opts)}
     sections, tab = T.write_tables(ep, sizes, out)
     T.figure(tab, out / "latency_aware.png")
-    cmd = S.command_line("fleet_latency_aware.py", opts, S.scenario_paths(opts, [DEFAULT]), _extra_args(opts))
+    cmd = S.command_line("fleet_latency_aware.py", opts, S.scenario_paths(opts, [DEFAULT]), {
+        "--settings": "settings", "--train-seeds": "train_seeds", "--inflation": "inflation", "--mix": "mix"})
     return S.write_study_report(
         out, "Latency-aware orchestration under contention",
         "Under endpoint contention, does observing the recent LLM latency and queue wait help a "
         "fleet's shared policy decide when to think?",
         cmd, sections, [("latency_aware.png", "TSR, queue wait and throughput per method, setting and condition")],
-        runs=[], notes=T.notes(opts.quick), elapsed_s=S.elapsed(t0))
+        runs=[], notes=T.notes(opts.quick), t0=t0)

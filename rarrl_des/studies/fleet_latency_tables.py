@@ -15,7 +15,7 @@ import pandas as pd
 from ..metrics import paired_difference, summarize_group
 from ..report import format_pm, significance_mark, write_table
 from ..report.figures.style import new_grid, save
-from . import study as S
+from ..report.labels import paper_name
 
 PAPER = "RARRL"
 AWARE = "RARRL+lat"
@@ -82,7 +82,7 @@ def _summary_shown(tab: pd.DataFrame) -> pd.DataFrame:
 
     return pd.DataFrame([{
         "setting": r["setting"], "condition": r["condition"],
-        "Method": S.paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
+        "Method": paper_name(r["policy"]) + (f" ({r['params']})" if r["params"] else ""),
         "TSR (%)": pmc(r, "tsr", 100), "Time (s)": pmc(r, "time_s"), "Tokens": pmc(r, "tokens", dec=0),
         "Queue wait (s)": pmc(r, "llm_wait_s", dec=2), "Wait p95 (s)": pmc(r, "wait_p95_s", dec=2),
         "Throughput (/h)": pmc(r, "throughput_per_h", dec=0), "Return": pmc(r, "return", dec=3),
@@ -164,7 +164,7 @@ def figure(tab: pd.DataFrame, path: Path) -> Path:
                 e = r.get(f"{m}_std", np.nan)
                 e = float(e) * scale if np.isfinite(e) else None
                 ax.bar(gi + (k - (len(present) - 1) / 2) * width, v, width, yerr=e, capsize=2,
-                       color=colors[pol], label=None if pol in seen else S.paper_name(pol))
+                       color=colors[pol], label=None if pol in seen else paper_name(pol))
                 seen.add(pol)
         ax.set_xticks(range(len(groups)))
         ax.set_xticklabels([f"{sg.replace(' robots / ', ' r / ').replace(' slots', ' s').replace(' slot', ' s')}"

@@ -30,7 +30,8 @@ from ..report import (
     significance_mark,
     write_table,
 )
-from ..scenario import Scenario, load_scenario
+from ..report.labels import paper_name
+from ..scenario import Scenario
 from . import study as S
 
 VARIANCE = [S.SCENARIOS / "latency_variance.yaml", S.SCENARIOS / "studies" / "latency_variance_tight.yaml"]
@@ -53,10 +54,10 @@ def prepared(opts: S.StudyOpts) -> tuple[list[Scenario], Scenario]:
     conds = cv_conditions(_scales(opts))
     variance = []
     for path in opts.extra.get("variance") or VARIANCE:
-        var = S.with_sampled(S.ensure_policies(load_scenario(path), [{"kind": "ppo"}]))
+        var = S.with_learned(path, [{"kind": "ppo"}])
         var = S.modify(var, lambda d: d.__setitem__("conditions", conds))
         variance.append(S.prepare(var, opts))
-    inf = S.with_sampled(S.ensure_policies(load_scenario(opts.extra.get("inflation") or INFLATION), [{"kind": "ppo"}]))
+    inf = S.with_learned(opts.extra.get("inflation") or INFLATION, [{"kind": "ppo"}])
     return variance, S.prepare(inf, opts)
 
 
@@ -76,7 +77,7 @@ def variance_stats(res: S.Results, scales: list[float]) -> pd.DataFrame:
     dl = per_seed(res.episodes.assign(success=res.episodes["deadline_hit"]),
                   metrics={"deadline_hit": "success"})
     stats["deadline_hit"] = dl["deadline_hit"].to_numpy()
-    stats["policy_name"] = stats["policy"].map(S.paper_name)
+    stats["policy_name"] = stats["policy"].map(paper_name)
     return stats
 
 
@@ -84,7 +85,7 @@ def _variance_shown(stats: pd.DataFrame, params: dict[str, str]) -> pd.DataFrame
     wide_rows = []
     for pol, g in stats.groupby("policy", sort=False):
         g = g.sort_values("cv_scale")
-        row = {"Method": S.paper_name(pol) + (f" ({params[pol]})" if params.get(pol) else "")}
+        row = {"Method": paper_name(pol) + (f" ({params[pol]})" if params.get(pol) else "")}
         for _, r in g.iterrows():
             row[f"TSR (%) at CV x{r['cv_scale']:g}"] = format_pm(r["tsr"], r["tsr_std"], scale=100)
         first, last = g.iloc[0], g.iloc[-1]
@@ -150,7 +151,7 @@ def _inflation_rows(res: S.Results) -> tuple[list[dict], list[dict], str]:
                              n_episodes=int(b["n_episodes"])))
             rel_ri = (b["ri"] / a["ri"] - 1.0) if a["ri"] > 0 else np.nan
             shown.append({
-                "Method": S.paper_name(pol) + (f" ({a['params']})" if a["params"] else ""),
+                "Method": paper_name(pol) + (f" ({a['params']})" if a["params"] else ""),
                 "condition": cond,
                 f"TSR {nominal} (%)": format_pm(a["tsr"], a["tsr_std"], scale=100),
                 f"TSR {cond} (%)": format_pm(b["tsr"], b["tsr_std"], scale=100),
@@ -174,7 +175,7 @@ def _inflation(inf: Scenario, res: S.Results, out: Path) -> tuple[str, list]:
                 "Paper appendix: under 1.5x inflation TSR falls by less than 2.5 points while the "
                 "policy reduces its reasoning frequency."))
     si = res.summary.copy()
-    si["policy"] = si["policy"].map(S.paper_name)
+    si["policy"] = si["policy"].map(paper_name)
     fn_tsr, fn_ri = "latency_inflation_tsr.png", "latency_inflation_ri.png"
     plot_metric_bars(si, "tsr", out / fn_tsr, "TSR (%)", err="tsr_std",
                      title="TSR at nominal and inflated LLM latency (error bars: std over seeds)")
@@ -184,36 +185,23 @@ def _inflation(inf: Scenario, res: S.Results, out: Path) -> tuple[str, list]:
                      (fn_ri, "THINKs per episode at 1.0x and 1.5x LLM latency")]
 
 
-def _extra_args(opts: S.StudyOpts) -> list[str]:
-    extra = []
-    if opts.extra.get("variance"):
-        extra += ["--variance"] + [str(S.rel(v)) for v in opts.extra["variance"]]
-    if opts.extra.get("inflation"):
-        extra += ["--inflation", str(S.rel(opts.extra["inflation"]))]
-    if opts.extra.get("cv"):
-        extra += ["--cv"] + [f"{s:g}" for s in opts.extra["cv"]]
-    return extra
-
-
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
     variance, inf = prepared(opts)
     scales = _scales(opts)
-    sections, figs, runs = [], [], []
-    for scn in [*variance, inf]:
-        run_rel = f"runs/{scn.name}"
-        res = S.run(scn, out / run_rel, opts)
-        runs.append((run_rel, scn))
+    sections, figs = [], []
+    for scn, res in S.run_each([*variance, inf], opts):
         section, scn_figs = _inflation(scn, res, out) if scn is inf else _variance(scn, res, scales, out)
         sections.append(section)
         figs += scn_figs
-    cmd = S.command_line("latency_robustness.py", opts, (), _extra_args(opts))
+    cmd = S.command_line("latency_robustness.py", opts, (),
+                         {"--variance": "variance", "--inflation": "inflation", "--cv": "cv"})
     return S.write_study_report(
         out, "Robustness to latency uncertainty and inflation",
         "Paper Figure \"Robustness to latency uncertainty\" and the appendix's shift "
         "robustness: as latency gets more variable, or 1.5x slower, how much success "
         "does each strategy lose, and does it reason less?",
-        cmd, sections, figs, runs, elapsed_s=S.elapsed(t0),
+        cmd, sections, figs, [*variance, inf], t0=t0,
         notes=[f"Variance conditions: CV x {', '.join(f'{s:g}' for s in scales)} "
                "(replacing the scenario's own conditions)."])

@@ -16,29 +16,25 @@ import pandas as pd
 from ..metrics import per_seed
 from ..report import format_pm, policy_colors, write_csv, write_table
 from ..report.figures.style import new_grid, save
-from ..scenario import Scenario, load_scenario
+from ..report.labels import paper_key, paper_name
+from ..scenario import Scenario
 from . import study as S
 
 DEFAULTS = [S.SCENARIOS / "abstract_decomposition.yaml", S.SCENARIOS / "abstract_navigation.yaml"]
 TASK_NAMES = {"decomposition": "Task Decomposition", "structured_navigation": "Structured Navigation"}
 
-#: The paper's Table "Main results" (mean over 5 seeds; TSR ± std).
-PAPER = {
-    "decomposition": {
-        "No Reasoning": dict(tsr=45.2, tsr_std=2.1, el=12.3, re=0.92, rf=0.0, tok=0),
-        "Full Reasoning": dict(tsr=85.4, tsr_std=1.5, el=45.6, re=0.75, rf=50.0, tok=4200),
-        "Fixed": dict(tsr=68.7, tsr_std=1.9, el=28.4, re=0.85, rf=16.7, tok=1450),
-        "Heuristic": dict(tsr=72.1, tsr_std=1.6, el=25.7, re=0.89, rf=13.2, tok=1120),
-        "RARRL": dict(tsr=82.3, tsr_std=1.2, el=18.5, re=0.95, rf=7.4, tok=620),
-    },
-    "structured_navigation": {
-        "No Reasoning": dict(tsr=52.1, tsr_std=1.8, el=15.4, re=1.05, rf=0.0, tok=0),
-        "Full Reasoning": dict(tsr=88.3, tsr_std=1.3, el=48.2, re=0.78, rf=50.0, tok=4100),
-        "Fixed": dict(tsr=72.5, tsr_std=2.0, el=30.1, re=0.88, rf=16.7, tok=1380),
-        "Heuristic": dict(tsr=75.4, tsr_std=1.4, el=27.3, re=0.91, rf=13.5, tok=1090),
-        "RARRL": dict(tsr=84.6, tsr_std=1.1, el=20.2, re=0.97, rf=6.9, tok=580),
-    },
+#: The paper's Table "Main results" (mean over 5 seeds; TSR ± std): per method, the values of
+#: ``PAPER_COLUMNS`` for Task Decomposition, then for Structured Navigation.
+PAPER_COLUMNS = ("tsr", "tsr_std", "el", "re", "rf", "tok")
+_PAPER_ROWS = {
+    "No Reasoning": ((45.2, 2.1, 12.3, 0.92, 0.0, 0), (52.1, 1.8, 15.4, 1.05, 0.0, 0)),
+    "Full Reasoning": ((85.4, 1.5, 45.6, 0.75, 50.0, 4200), (88.3, 1.3, 48.2, 0.78, 50.0, 4100)),
+    "Fixed": ((68.7, 1.9, 28.4, 0.85, 16.7, 1450), (72.5, 2.0, 30.1, 0.88, 16.7, 1380)),
+    "Heuristic": ((72.1, 1.6, 25.7, 0.89, 13.2, 1120), (75.4, 1.4, 27.3, 0.91, 13.5, 1090)),
+    "RARRL": ((82.3, 1.2, 18.5, 0.95, 7.4, 620), (84.6, 1.1, 20.2, 0.97, 6.9, 580)),
 }
+PAPER = {task: {name: dict(zip(PAPER_COLUMNS, rows[i], strict=True)) for name, rows in _PAPER_ROWS.items()}
+         for i, task in enumerate(("decomposition", "structured_navigation"))}
 ROW_ORDER = ["never", "always", "fixed", "heuristic", "ppo", "ppo_sampled"]
 LEGEND = ("RF is reasoning invocations per episode "
           "(the paper's RF, our `ri`); RE = mean of success / (1 + tokens / budget); "
@@ -49,11 +45,8 @@ LEGEND = ("RF is reasoning invocations per episode "
 
 
 def prepared(opts: S.StudyOpts) -> list[Scenario]:
-    out = []
-    for path in S.scenario_paths(opts, DEFAULTS):
-        scn = S.with_sampled(S.ensure_policies(load_scenario(path), [{"kind": "ppo"}]))
-        out.append(S.prepare(scn, opts))
-    return out
+    return [S.prepare(S.with_learned(path, [{"kind": "ppo"}]), opts)
+            for path in S.scenario_paths(opts, DEFAULTS)]
 
 
 def plan(opts: S.StudyOpts) -> list[Scenario]:
@@ -61,7 +54,7 @@ def plan(opts: S.StudyOpts) -> list[Scenario]:
 
 
 def _label(pol: str, params: str) -> str:
-    name = S.paper_name(pol)
+    name = paper_name(pol)
     return f"{name} ({params})" if params else name
 
 
@@ -85,7 +78,7 @@ def _ordered(df: pd.DataFrame) -> pd.DataFrame:
 def _shown(g: pd.DataFrame, paper: dict) -> pd.DataFrame:
     shown = []
     for _, r in g.iterrows():
-        p = paper.get(S.paper_key(r["policy"]))
+        p = paper.get(paper_key(r["policy"]))
         shown.append({
             "Method": _label(r["policy"], r["params"]),
             "TSR (%)": format_pm(r["tsr"], r["tsr_std"], scale=100),
@@ -112,8 +105,8 @@ def _figure(summ: pd.DataFrame, path: Path) -> None:
         for _, r in g.iterrows():
             ax.errorbar(r["tokens"], 100 * r["tsr"], xerr=r["tokens_se"], yerr=100 * r["tsr_se"],
                         fmt="o", color=colors[r["policy"]], markersize=8, markeredgecolor="black",
-                        markeredgewidth=0.6, capsize=3, label=S.paper_name(r["policy"]))
-            ax.annotate(S.paper_name(r["policy"]), (r["tokens"], 100 * r["tsr"]), xytext=(6, 4),
+                        markeredgewidth=0.6, capsize=3, label=paper_name(r["policy"]))
+            ax.annotate(paper_name(r["policy"]), (r["tokens"], 100 * r["tsr"]), xytext=(6, 4),
                         textcoords="offset points", fontsize=7, color="0.25")
         ax.set_xlabel("tokens per episode")
         ax.set_ylabel("task success rate, TSR (%)")
@@ -129,16 +122,11 @@ def _figure(summ: pd.DataFrame, path: Path) -> None:
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
-    runs, rows, summaries = [], [], []
-    for scn in prepared(opts):
-        run_rel = f"runs/{scn.name}"
-        res = S.run(scn, out / run_rel, opts)
-        runs.append((run_rel, scn))
-        rows += _rows(scn, res)
-        s = res.summary.copy()
-        s["condition"] = TASK_NAMES.get(scn.task.kind, scn.name)
-        summaries.append(s)
-    df = _ordered(pd.DataFrame(rows))
+    scns = prepared(opts)
+    ran = list(S.run_each(scns, opts))
+    df = _ordered(pd.DataFrame([row for scn, res in ran for row in _rows(scn, res)]))
+    summ = pd.concat([res.summary.assign(condition=TASK_NAMES.get(scn.task.kind, scn.name))
+                      for scn, res in ran], ignore_index=True)
     sections = []
     for task, g in df.groupby("task", sort=False):
         title = f"{TASK_NAMES.get(task, task)} ({g['scenario'].iloc[0]})"
@@ -148,11 +136,11 @@ def run(opts: S.StudyOpts) -> Path:
                                  f"({int(g['n_seeds'].iloc[0])} seeds). " + LEGEND)))
     write_csv(df, out / "main_results.csv")
     fig = "main_results_tsr_vs_tokens.png"
-    _figure(pd.concat(summaries, ignore_index=True), out / fig)
+    _figure(summ, out / fig)
     cmd = S.command_line("main_results.py", opts, opts.scenarios)
     return S.write_study_report(
         out, "Main results on the abstract tasks",
         "Paper Table \"Main results\": how close to Full Reasoning's success does "
         "each strategy get on the abstract tasks, and at what reasoning cost?",
         cmd, sections, [(fig, "TSR (%) against tokens per episode, one panel per task")],
-        runs, elapsed_s=S.elapsed(t0))
+        scns, t0=t0)

@@ -16,7 +16,8 @@ from pathlib import Path
 import pandas as pd
 
 from ..report import format_pm, plot_metric_bars, significance_mark, write_csv, write_table
-from ..scenario import Scenario, load_scenario
+from ..report.labels import paper_key, paper_name
+from ..scenario import Scenario
 from . import study as S
 
 DEFAULTS = [S.SCENARIOS / f"runtime_{t}.yaml" for t in ("navigation", "inspection", "delivery")]
@@ -57,7 +58,7 @@ LEGEND = ("`*` p < 0.05, `**` p < 0.01: paired t-test "
 def prepared(opts: S.StudyOpts) -> list[Scenario]:
     out = []
     for path in S.scenario_paths(opts, DEFAULTS):
-        scn = S.with_sampled(S.ensure_policies(load_scenario(path), [{"kind": "constrained_ppo"}, {"kind": "ppo"}]))
+        scn = S.with_learned(path, [{"kind": "constrained_ppo"}, {"kind": "ppo"}])
         sized = opts
         if not opts.quick:  # the paper's protocol unless asked otherwise
             sized = replace(opts, seeds=SEEDS if opts.seeds is None else opts.seeds,
@@ -80,9 +81,9 @@ def _shown(s: pd.DataFrame, paper: dict) -> pd.DataFrame:
     shown = []
     for pol in order:
         r = s[s["policy"] == pol].iloc[0]
-        p = paper.get(S.paper_key(pol), ("—",) * 4)
+        p = paper.get(paper_key(pol), ("—",) * 4)
         shown.append({
-            "Method": S.paper_name(pol) + (f" ({r['params']})" if r["params"] else "")
+            "Method": paper_name(pol) + (f" ({r['params']})" if r["params"] else "")
             + (" (ref)" if pol == r["reference"] else ""),
             "TSR (%)": _cell(r, "tsr", 100),
             "Time (s)": _cell(r, "time_s"),
@@ -98,7 +99,7 @@ def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
     """TSR, LLM time and tokens per task and policy (bars, SE, marks vs Constrained PPO)."""
     fig_df = df[df["policy"].isin(ROWS)].copy()
     fig_df["condition"] = fig_df["task"].map(lambda t: TASK_NAMES.get(t, t))
-    fig_df["policy"] = fig_df["policy"].map(S.paper_name)
+    fig_df["policy"] = fig_df["policy"].map(paper_name)
     figs = []
     for m, lab in (("tsr", "TSR (%)"), ("llm_time_s", "LLM time per episode (s)"),
                    ("tokens", "tokens per episode")):
@@ -113,11 +114,9 @@ def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
-    runs, frames, sections = [], [], []
-    for scn in prepared(opts):
-        run_rel = f"runs/{scn.name}"
-        res = S.run(scn, out / run_rel, opts)
-        runs.append((run_rel, scn))
+    scns = prepared(opts)
+    frames, sections = [], []
+    for scn, res in S.run_each(scns, opts):
         s = res.summary.copy()
         s.insert(0, "task", scn.task.kind)
         frames.append(s)
@@ -134,4 +133,4 @@ def run(opts: S.StudyOpts) -> Path:
         out, "Runtime evaluation with calibrated latency",
         "Paper Table \"ALFRED runtime\": with the calibrated LLM latency in the "
         "loop, how much success does each strategy buy per second and per token?",
-        cmd, sections, figs, runs, elapsed_s=S.elapsed(t0))
+        cmd, sections, figs, scns, t0=t0)

@@ -1,22 +1,21 @@
-"""What every study shares: its options and run size, its scenarios, training up front, running
-a scenario, and writing the study's ``report.md``.
+"""What every study shares: its options and run size, scenario edits, training up front,
+running a scenario into ``runs/<name>``, and the study's ``report.md`` and ``seeds.json``.
 
-A study (``rarrl_des.studies.<name>``) has ``plan(opts) -> [Scenario]`` (the scenarios whose
-learned policies it needs, so that ``reproduce`` trains them all up front, in parallel) and
-``run(opts) -> Path`` (the study; returns its ``report.md``). It writes into ``opts.out``: one
-run directory per scenario (``runs/<name>/``), its tables (``<table>.csv`` and ``.md``, with
-the legend), its figures (PNG), ``report.md`` (the command, every seed, tables, figures) and
-``seeds.json``. Baselines are tuned on validation seeds and learned policies trained on train
-seeds (by ``run_scenario``); every reported number is from test seeds.
+A study (``rarrl_des.studies.<name>``) has ``plan(opts)`` (the scenarios whose learned policies
+it needs: ``reproduce`` trains them all up front, in parallel) and ``run(opts)`` (writes its run
+directories, tables, figures and report into ``opts.out``; returns the report). Baselines are
+tuned on validation seeds, learned policies trained on train seeds; every number is from test
+seeds.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
@@ -26,23 +25,23 @@ from .._io import atomic_write_text
 from .._pool import imap_unordered
 from ..api import Results, run_scenario
 from ..experiment.run import ProgressFactory
+from ..report.labels import SAMPLED
 from ..report.markdown import study_markdown
 from ..rl.cache import ensure_trained, make_learned_decider
 from ..rl.spec import cached_checkpoint, spec_for
-from ..scenario import LEARNED_KINDS, Scenario, parse_override, scenario_from_dict, set_path
+from ..scenario import (
+    LEARNED_KINDS,
+    Scenario,
+    load_scenario,
+    parse_override,
+    scenario_from_dict,
+    set_path,
+)
 
 #: The repository checkout the package lives in: the studies read its ``scenarios/``.
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "scenarios"
 
-#: The paper's names of our policy kinds (table rows).
-PAPER_NAMES: dict[str, str] = {
-    "never": "No Reasoning", "always": "Full Reasoning", "fixed": "Fixed", "heuristic": "Heuristic",
-    "ppo": "RARRL", "constrained_ppo": "Constrained PPO",
-}
-#: Label suffix of a learned policy evaluated by sampling its actions (``deterministic:
-#: false``) instead of taking the mode of its action distribution (the default, "greedy").
-SAMPLED = "_sampled"
 #: Seed of torch's generator for sampled learned policies (set before each run; with one
 #: worker process the sampled decisions are then reproducible).
 SAMPLING_SEED = 20240601
@@ -84,9 +83,17 @@ def rel(p: Path | str) -> Path:
         return p
 
 
+def _shown(v: Any) -> str:
+    if isinstance(v, os.PathLike):
+        return str(rel(v))
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
 def command_line(script: str, opts: StudyOpts, scenarios: Sequence[Path] = (),
-                 extra_args: Sequence[str] = ()) -> str:
-    """The shell command that reproduces a study (what its report shows)."""
+                 flags: dict[str, str] | None = None) -> str:
+    """The shell command that reproduces a study (what its report shows). ``flags``: the
+    study's own options, flag -> key of ``opts.extra`` (None or False: left out; True: the
+    flag alone; a list: the flag and every item)."""
     parts = ["python", f"analysis/{script}"] + [str(rel(s)) for s in scenarios]
     parts += ["--out", str(rel(opts.out))]
     if opts.quick:
@@ -101,12 +108,12 @@ def command_line(script: str, opts: StudyOpts, scenarios: Sequence[Path] = (),
         parts += ["--workers", str(opts.workers)]
     for o in opts.overrides:
         parts += ["--set", o]
-    parts += list(extra_args)
+    for flag, key in (flags or {}).items():
+        v = opts.extra.get(key)
+        if v is not None and v is not False:
+            items = v if isinstance(v, (list, tuple)) else [] if v is True else [v]
+            parts += [flag] + [_shown(x) for x in items]
     return " ".join(shlex.quote(p) for p in parts)
-
-
-def elapsed(t0: float) -> float:
-    return time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------------------------
@@ -203,6 +210,12 @@ def with_sampled(scn: Scenario) -> Scenario:
     return modify(scn, fn)
 
 
+def with_learned(path: Path | str, wanted: Sequence[dict[str, Any]]) -> Scenario:
+    """The scenario file at ``path`` with the policies of ``wanted`` it lacks
+    (``ensure_policies``), each learned one also evaluated by sampling (``with_sampled``)."""
+    return with_sampled(ensure_policies(load_scenario(path), wanted))
+
+
 def set_policies(scn: Scenario, policies: Sequence[dict[str, Any]], reference: str | None = None) -> Scenario:
     """Replace the policy list (and the reference of the paired tests)."""
     def fn(d: dict) -> None:
@@ -241,13 +254,10 @@ def _train_group(scns: list[Scenario]) -> list[str]:
 
 
 def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
-    """The trainings the scenarios need, as groups that must run in order.
-
-    Each learned policy without a checkpoint becomes a one-policy scenario; a constrained PPO
-    without a ``cost_limit`` joins the group of the RARRL policy (same world, variant, seed and
-    steps) whose cost sets its C_max. Equal trainings (same cache key) are kept once. Groups are
-    independent of each other and may train in parallel.
-    """
+    """The trainings the scenarios need, as groups that run in order (groups may run in
+    parallel): one one-policy scenario per learned policy without a checkpoint, equal trainings
+    (same cache key) once; a constrained PPO without a ``cost_limit`` joins the group of the
+    RARRL policy (same world, variant, seed and steps) whose cost sets its C_max."""
     groups: dict[str, list[Scenario]] = {}
     seen: set[str] = set()
     for scn in scns:
@@ -282,20 +292,17 @@ def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], No
         if advance:
             advance(1)
     (log or _stderr)(f"  trained/checked {sum(len(g) for g in todo)} learned policies in "
-                     f"{elapsed(t0):.0f} s")
+                     f"{time.perf_counter() - t0:.0f} s")
 
 
 # --------------------------------------------------------------------------------------------
 # Running
 
 
-def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Results:
-    """``run_scenario`` into ``run_dir`` (replaced if it exists).
-
-    With a sampled learned policy, torch's generator is seeded first (``SAMPLING_SEED`` plus
-    the scenario's base seed) and the run uses one process, so that its decisions are
-    reproducible: the jobs then run in a fixed order in this process.
-    """
+def run(scn: Scenario, opts: StudyOpts) -> Results:
+    """``run_scenario`` into the study's ``runs/<name>`` (replaced if it exists). With a sampled
+    learned policy, torch's generator is seeded first (``SAMPLING_SEED`` plus the base seed)
+    and the run uses one process (jobs in a fixed order): its decisions are reproducible."""
     workers = opts.workers
     if any(p.is_learned and not p.deterministic for p in scn.policies):
         # torch only here: a run without sampled policies never loads it (seconds)
@@ -310,30 +317,24 @@ def run(scn: Scenario, run_dir: Path, opts: StudyOpts, command: str = "") -> Res
                 make_learned_decider(p, scn)
         torch.manual_seed(SAMPLING_SEED + scn.evaluation.base_seed)
         workers = 1
-    opts.say(f"  running {scn.name} -> {rel(run_dir)}")
-    return run_scenario(scn, run_dir, workers=workers, progress=opts.progress,
-                        overwrite=True, command=command)
+    out = opts.out / run_rel(scn)
+    opts.say(f"  running {scn.name} -> {rel(out)}")
+    return run_scenario(scn, out, workers=workers, progress=opts.progress, overwrite=True)
+
+
+def run_each(scns: Iterable[Scenario], opts: StudyOpts) -> Iterator[tuple[Scenario, Results]]:
+    """``run`` each scenario in turn, with its results."""
+    for scn in scns:
+        yield scn, run(scn, opts)
+
+
+def run_rel(scn: Scenario) -> str:
+    """A scenario's run directory, relative to the study's folder."""
+    return f"runs/{scn.name}"
 
 
 # --------------------------------------------------------------------------------------------
-# Names and the study's report
-
-
-def base_label(label: str) -> str:
-    """``ppo_sampled`` -> ``ppo``: the policy a sampled entry evaluates."""
-    return label[: -len(SAMPLED)] if label.endswith(SAMPLED) else label
-
-
-def paper_key(label: str) -> str:
-    """The paper's row a policy compares with (``ppo`` and ``ppo_sampled``: ``RARRL``)."""
-    return PAPER_NAMES.get(base_label(label), base_label(label))
-
-
-def paper_name(label: str) -> str:
-    """A row label in the paper's terms: ``Heuristic``, ``RARRL`` (greedy evaluation, the
-    default), ``RARRL (sampled)``; other labels unchanged."""
-    name = paper_key(label)
-    return f"{name} (sampled)" if label.endswith(SAMPLED) else name
+# The study's report
 
 
 def seeds_text(scn: Scenario) -> str:
@@ -383,12 +384,13 @@ def write_json(path: Path, obj: Any) -> None:
 
 def write_study_report(out_dir: Path, title: str, question: str, command: str,
                        sections: Sequence[str], figures: Sequence[tuple[str, str]],
-                       runs: Sequence[tuple[str, Scenario]], notes: Sequence[str] = (),
-                       elapsed_s: float | None = None) -> Path:
-    """``report.md`` of a study (``report.markdown.study_markdown``) and ``seeds.json``, every
-    seed of every run (``runs``: each run directory, relative to ``out_dir``, and its scenario)."""
+                       runs: Sequence[Scenario], notes: Sequence[str] = (),
+                       t0: float | None = None) -> Path:
+    """``report.md`` of a study (``report.markdown.study_markdown``; ``t0``: when the study
+    started) and ``seeds.json``, every seed of every run (``runs``: the scenarios it ran)."""
     out = out_dir / "report.md"
+    elapsed_s = None if t0 is None else time.perf_counter() - t0
     atomic_write_text(out, study_markdown(title, question, command, sections, figures,
-                                          [(r, seeds_text(scn)) for r, scn in runs], notes, elapsed_s))
-    write_json(out_dir / "seeds.json", {r: seeds_record(scn) for r, scn in runs})
+                                          [(run_rel(s), seeds_text(s)) for s in runs], notes, elapsed_s))
+    write_json(out_dir / "seeds.json", {run_rel(s): seeds_record(s) for s in runs})
     return out

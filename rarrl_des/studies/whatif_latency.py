@@ -39,6 +39,7 @@ import yaml
 from .._io import atomic_write_text
 from ..errors import SweepError, UserError
 from ..report import format_num, plot_heatmap, write_csv, write_table
+from ..report.labels import paper_name
 from ..rl.cache import ensure_trained
 from ..scenario import Scenario, load_scenario, parse_override
 from ..sweep import run_sweep
@@ -165,7 +166,7 @@ def _sweeps(opts: S.StudyOpts, sweep_files: dict[int, Path]) -> pd.DataFrame:
         frames.append(f)
     frame = pd.concat(frames, ignore_index=True)
     frame = frame.rename(columns={"llm.latency.mean_s": "mean_latency_s", "llm.concurrency": "concurrency"})
-    frame["policy_name"] = frame["policy"].map(S.paper_name)
+    frame["policy_name"] = frame["policy"].map(paper_name)
     if "fleet.robots" in frame.columns:
         frame = frame.drop(columns=["fleet.robots"])
     return frame
@@ -184,7 +185,7 @@ def _heatmaps(frame: pd.DataFrame, robots: list[int], out: Path) -> list[tuple[s
             sub = frame[(frame["robots"] == n) & (frame["policy"] == pol)]
             if sub.empty:
                 continue
-            name, slug = S.paper_name(pol), pol.lower().replace(" ", "_")
+            name, slug = paper_name(pol), pol.lower().replace(" ", "_")
             fn = f"heatmaps/tsr__r{n}__{slug}.png"
             plot_heatmap(sub, *GRID[:2], "tsr", out / fn, *GRID[2:], f"TSR (%): {name}, {n} robots",
                          fmt="{:.0f}", scale=100.0, cbar_label="task success rate (%)")
@@ -246,7 +247,7 @@ def _tolerance(frame: pd.DataFrame, opts: S.StudyOpts) -> str:
     lo, hi = min(means), max(means)
     shown = pd.DataFrame({
         "robots": tol["robots"], "slots": tol["concurrency"],
-        "Method": tol["policy"].map(S.paper_name),
+        "Method": tol["policy"].map(paper_name),
         f"TSR at {lo:g} s (%)": [format_num(x, scale=100) for x in tol["tsr_at_min_latency"]],
         f"TSR at {hi:g} s (%)": [format_num(x, scale=100) for x in tol["tsr_at_max_latency"]],
         "thinking pays up to (s)": [format_num(x, decimals=2) for x in tol["max_latency_thinking_pays_s"]],
@@ -272,19 +273,6 @@ def _tolerance(frame: pd.DataFrame, opts: S.StudyOpts) -> str:
                 "latency and concurrency, deployed unchanged in every cell."))
 
 
-def _extra_args(opts: S.StudyOpts) -> list[str]:
-    x = opts.extra
-    args: list[str] = []
-    for flag, key in (("--means", "means"), ("--concurrency", "concurrency"), ("--robots", "robots")):
-        if x.get(key):
-            args += [flag] + [f"{v:g}" if isinstance(v, float) else str(v) for v in x[key]]
-    if x.get("no_ppo"):
-        args.append("--no-ppo")
-    if x.get("backend"):
-        args += ["--backend", x["backend"]]
-    return args
-
-
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
@@ -302,14 +290,16 @@ def run(opts: S.StudyOpts) -> Path:
         notes.append("RARRL checkpoints: " + "; ".join(f"{n} robots: `{p}`" for n, p in checkpoints.items()))
     if opts.quick:
         notes.append("--quick: smoke-test sizes; RARRL is barely trained, numbers are not meaningful")
-    cmd = S.command_line("whatif_latency.py", opts, [_scenario_path(opts)], _extra_args(opts))
+    cmd = S.command_line("whatif_latency.py", opts, [_scenario_path(opts)], {
+        "--means": "means", "--concurrency": "concurrency", "--robots": "robots", "--no-ppo": "no_ppo",
+        "--backend": "backend"})
     # A report of sweeps (no run directories): the common report with the sweeps as notes.
     report = S.write_study_report(
         out, "What-if: LLM latency x concurrency x fleet size",
         "How much LLM latency can a fleet tolerate before thinking stops paying, and how much do "
         "extra endpoint slots buy back? TSR and episode time per strategy over mean latency x "
         "concurrency x fleet size.",
-        cmd, sections, figures, runs=[], notes=notes, elapsed_s=S.elapsed(t0))
+        cmd, sections, figures, runs=[], notes=notes, t0=t0)
     S.write_json(out / "study.json", {"means": means, "concurrency": conc, "robots": robots,
                                       "checkpoints": {str(k): str(v) for k, v in checkpoints.items()},
                                       "sweeps": {str(k): str(v) for k, v in sweep_files.items()}})

@@ -80,6 +80,17 @@ def new_grid(width: float, height: float, ncols: int = 1, nrows: int = 1) -> tup
     return fig, fig.subplots(nrows, ncols, squeeze=False)
 
 
+def label_bars(ax: Any, x: Sequence[float], labels: Sequence[str], xlabel: str, legend_title: str,
+               legend_fontsize: float, **tick_kw: Any) -> None:
+    """The category axis of a grouped bar chart: a tick and label per group at ``x``, the axis
+    label, a horizontal grid and the legend of the bars."""
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, fontsize=8, **tick_kw)
+    ax.set_xlabel(xlabel)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8)
+
+
 def save(fig: Figure, path: str | os.PathLike[str],
          rect: Sequence[float] | None = None) -> Path:
     """Lay out (within ``rect`` of the figure, default all of it: room for a figure legend)
