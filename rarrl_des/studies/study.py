@@ -225,18 +225,11 @@ def set_policies(scn: Scenario, policies: Sequence[dict[str, Any]], reference: s
     return modify(scn, fn)
 
 
-def prepare(scn: Scenario, opts: StudyOpts, *, name: str | None = None,
-            evaluation: dict[str, Any] | None = None) -> Scenario:
-    """Final form of a study's scenario: the study's own evaluation settings, then the
+def prepare(scn: Scenario, opts: StudyOpts, *, evaluation: dict[str, Any] | None = None) -> Scenario:
+    """Final form of a study's scenario: the study's own ``evaluation`` settings, then the
     user's ``--set`` items, then the run size (seeds, episodes, training steps)."""
-    if name is not None or evaluation:
-        def fn(d: dict) -> None:
-            if name is not None:
-                d["name"] = name
-            for k, v in (evaluation or {}).items():
-                d["evaluation"][k] = v
-
-        scn = modify(scn, fn)
+    if evaluation:
+        scn = modify(scn, lambda d: d["evaluation"].update(evaluation))
     scn = apply_overrides(scn, opts.overrides)
     return apply_overrides(scn, sizing_overrides(scn, opts))
 
