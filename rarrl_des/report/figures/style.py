@@ -73,12 +73,32 @@ def new_figure(width: float, height: float) -> tuple[Figure, Any]:
     return fig, fig.add_subplot(1, 1, 1)
 
 
-def save(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Lay out and write ``fig`` as a PNG, atomically."""
+def new_grid(width: float, height: float, ncols: int = 1, nrows: int = 1) -> tuple[Figure, Any]:
+    """A figure of ``nrows x ncols`` axes (always a 2-D array: ``axes[row][col]``), on Agg."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+def label_bars(ax: Any, x: Sequence[float], labels: Sequence[str], xlabel: str, legend_title: str,
+               legend_fontsize: float, **tick_kw: Any) -> None:
+    """The category axis of a grouped bar chart: a tick and label per group at ``x``, the axis
+    label, a horizontal grid and the legend of the bars."""
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, fontsize=8, **tick_kw)
+    ax.set_xlabel(xlabel)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8)
+
+
+def save(fig: Figure, path: str | os.PathLike[str],
+         rect: Sequence[float] | None = None) -> Path:
+    """Lay out (within ``rect`` of the figure, default all of it: room for a figure legend)
+    and write ``fig`` as a PNG, atomically."""
     out = Path(path)
     if out.suffix.lower() != ".png":
         raise ValueError(f"figures are PNG files; got {out}")
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     atomic_write(out, lambda fh: fig.savefig(fh, format="png", dpi=DPI), binary=True)
     return out
 
