@@ -17,9 +17,9 @@ if TYPE_CHECKING:
 
 
 def __getattr__(name: str) -> Any:
-    # The api names are imported on first use (PEP 562): ``import rarrl_des.<module>`` (a
-    # worker process, ``rarrl-des --help``) then does not load pandas, scipy and matplotlib.
+    """The api names, imported on first use (PEP 562)."""
     if name in __all__:
+        # lazy: ``import rarrl_des.<module>`` (a worker, ``--help``) loads no pandas, scipy, mpl
         from . import api
 
         return getattr(api, name)

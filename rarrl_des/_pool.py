@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import logging
+import multiprocessing
 import os
 import signal
 import sys
@@ -23,6 +25,7 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
+from multiprocessing.connection import wait
 from typing import Any
 
 from .errors import UserError
@@ -50,15 +53,11 @@ def freeze_import_heap() -> None:
 def _exit_with_parent() -> None:
     """End this worker as soon as its parent process is gone: a pool worker waiting for jobs
     would otherwise wait forever (it holds its queue's write end)."""
-    import multiprocessing
-
     parent = multiprocessing.parent_process()
     if parent is None:  # pragma: no cover
         return
 
     def watch() -> None:
-        from multiprocessing.connection import wait
-
         wait([parent.sentinel])
         os._exit(1)
 
@@ -71,7 +70,7 @@ def limit_threads() -> None:
     torch = sys.modules.get("torch")
     if torch is None:
         with contextlib.suppress(ImportError):
-            import torch
+            import torch  # heavy: loaded by the worker that limits it, not by every importer
     if torch is not None:
         torch.set_num_threads(1)
 
@@ -199,12 +198,10 @@ def imap_unordered(
 def _ray_imap(fn: Callable[..., Any], args: Sequence[tuple], workers: int, address: str | None,
               capture_errors: bool) -> Iterator[tuple[int, Any]]:
     try:
-        import ray
+        import ray  # an optional extra, imported only for --backend ray
     except ImportError:
         raise UserError("--backend ray needs ray, an optional extra: "
                         "pip install 'rarrl-des[ray]'") from None
-    import logging
-
     started = False
     if not ray.is_initialized():
         try:

@@ -19,6 +19,7 @@ import pickle
 import platform
 import re
 from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +40,8 @@ WEIGHTS_NAME, SIDECAR_NAME = "policy.pt", "policy.json"
 def package_versions() -> dict[str, str]:
     """Versions of python, torch, numpy and rarrl_des (as recorded in a sidecar)."""
     try:
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            ours = version("rarrl-des")
-        except PackageNotFoundError:
-            ours = "unknown"
-    except ImportError:  # pragma: no cover
+        ours = version("rarrl-des")
+    except PackageNotFoundError:
         ours = "unknown"
     return {
         "python": platform.python_version(),

@@ -33,6 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ..scenario import load_scenario, world_config
 from ..sim.actions import N_ACTIONS
 from ..sim.agent import RobotAgent
 from ..sim.config import WorldConfig
@@ -86,7 +87,7 @@ class OrchestrationEnv(gym.Env):
         self.scenario_hash = scenario_hash
         self.record_steps = record_steps
         self.episode_key = episode_key
-        self._init_seed = seed
+        self._first_seed = seed  # for the first reset without a seed; None after any reset
         self.feature_names: list[str] = cfg.feature_names()
         self.history_slice: tuple[int, int, int] | None = cfg.history_slice()
         self.allowed_actions = tuple(cfg.allowed_actions)
@@ -104,8 +105,9 @@ class OrchestrationEnv(gym.Env):
     # -- gymnasium API ---------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is None and self._np_random is None:
-            seed = self._init_seed
+        if seed is None:
+            seed = self._first_seed
+        self._first_seed = None  # from now on np_random goes on, unless a seed is given
         super().reset(seed=seed)
         ss = options.get("episode_seed") if options else None
         if ss is None:
@@ -231,8 +233,6 @@ def make_env(
         if include_latency is not None:
             raise ValueError("include_latency applies to a Scenario, not to a WorldConfig")
         return OrchestrationEnv(scenario, split=split, seed=seed, variant=variant, **kw)
-    from ..scenario import load_scenario, world_config
-
     if isinstance(scenario, (str, Path)):
         scenario = load_scenario(scenario)
     cfg = world_config(scenario, variant=variant, include_latency=include_latency)
