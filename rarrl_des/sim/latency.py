@@ -15,7 +15,7 @@ model is built by ``sim.latency_build.make_latency_model``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from rarrl_des.sim.rng import BlockStream
@@ -73,13 +73,46 @@ def lognormal_params_from_mean_p95(mean: float, p95: float) -> tuple[float, floa
     return mu, sigma
 
 
-class LognormalLatency:
+class _MeanCvLatency:
+    """A model set by its mean and coefficient of variation (lognormal, gamma, Weibull).
+
+    ``_knobs`` checks the mean and both knobs and sets ``mean_s`` (the mean times
+    ``inflation``); ``_fit(cv)`` sets the distribution's own parameters and ``std_s`` from the
+    CV after ``cv_scale``. Given by mean and std unless a model says otherwise.
+    """
+
+    __slots__ = ("mean_s", "std_s", "inflation", "cv_scale")
+
+    def __init__(
+        self,
+        mean_s: float = PAPER_MEAN_S,
+        std_s: float = PAPER_STD_S,
+        *,
+        inflation: float = 1.0,
+        cv_scale: float = 1.0,
+    ) -> None:
+        base_mean = self._knobs(mean_s, inflation, cv_scale)
+        self._fit(check_positive("std_s", std_s) / base_mean * self.cv_scale)
+
+    def _knobs(self, mean_s: float, inflation: float, cv_scale: float) -> float:
+        """The mean before ``inflation`` (checked); sets both knobs and ``mean_s``."""
+        base_mean = check_positive("mean_s", mean_s)
+        self.inflation = check_positive("inflation", inflation)
+        self.cv_scale = check_positive("cv_scale", cv_scale)
+        self.mean_s = base_mean * self.inflation
+        return base_mean
+
+    def _fit(self, cv: float) -> None:
+        raise NotImplementedError
+
+
+class LognormalLatency(_MeanCvLatency):
     """Lognormal service time fitted to (mean, p95), or to (mean, std) when ``std_s`` is given.
 
     ``cv_scale`` sets ``sigma^2 = ln(1 + (cv_scale*cv)^2)`` and moves ``mu`` to keep the mean.
     """
 
-    __slots__ = ("mu", "sigma", "mean_s", "std_s", "inflation", "cv_scale")
+    __slots__ = ("mu", "sigma")
 
     def __init__(
         self,
@@ -90,9 +123,7 @@ class LognormalLatency:
         inflation: float = 1.0,
         cv_scale: float = 1.0,
     ) -> None:
-        base_mean = check_positive("mean_s", mean_s)
-        self.inflation = check_positive("inflation", inflation)
-        self.cv_scale = check_positive("cv_scale", cv_scale)
+        base_mean = self._knobs(mean_s, inflation, cv_scale)
         if std_s is not None:
             cv = check_positive("std_s", std_s) / base_mean
         elif p95_s is not None:
@@ -100,12 +131,12 @@ class LognormalLatency:
             cv = math.sqrt(math.expm1(s0 * s0))
         else:
             raise ValueError("lognormal latency needs p95_s or std_s")
-        cv *= self.cv_scale
-        mean = base_mean * self.inflation
+        self._fit(cv * self.cv_scale)
+
+    def _fit(self, cv: float) -> None:
         self.sigma = math.sqrt(math.log1p(cv * cv))
-        self.mu = math.log(mean) - 0.5 * self.sigma * self.sigma
-        self.mean_s = mean
-        self.std_s = mean * cv
+        self.mu = math.log(self.mean_s) - 0.5 * self.sigma * self.sigma
+        self.std_s = self.mean_s * cv
 
     @property
     def p95_s(self) -> float:
@@ -143,24 +174,12 @@ def _gamma_variate(stream: BlockStream, shape: float) -> float:
             return d * v * boost
 
 
-class GammaLatency:
+class GammaLatency(_MeanCvLatency):
     """Gamma service time with given mean and std (shape = 1/cv^2)."""
 
-    __slots__ = ("shape", "scale", "mean_s", "std_s", "inflation", "cv_scale")
+    __slots__ = ("shape", "scale")
 
-    def __init__(
-        self,
-        mean_s: float = PAPER_MEAN_S,
-        std_s: float = PAPER_STD_S,
-        *,
-        inflation: float = 1.0,
-        cv_scale: float = 1.0,
-    ) -> None:
-        base_mean = check_positive("mean_s", mean_s)
-        self.inflation = check_positive("inflation", inflation)
-        self.cv_scale = check_positive("cv_scale", cv_scale)
-        cv = check_positive("std_s", std_s) / base_mean * self.cv_scale
-        self.mean_s = base_mean * self.inflation
+    def _fit(self, cv: float) -> None:
         self.std_s = self.mean_s * cv
         self.shape = 1.0 / (cv * cv)
         self.scale = self.mean_s / self.shape
@@ -175,47 +194,54 @@ def weibull_cv(k: float) -> float:
     return math.sqrt(max(math.expm1(g2 - 2.0 * g1), 0.0))
 
 
-def weibull_shape_from_cv(cv: float) -> float:
-    """Weibull shape ``k`` whose CV is ``cv`` (bisection on log k; CV decreases in k)."""
-    cv = check_positive("cv", cv)
-    lo, hi = math.log(0.02), math.log(500.0)
-    if not weibull_cv(math.exp(hi)) < cv < weibull_cv(math.exp(lo)):
-        raise ValueError(f"Weibull CV {cv} is outside the supported range")
-    for _ in range(100):
+def bisection(goes_right: Callable[[float], bool], lo: float, hi: float, steps: int) -> float:
+    """The middle of ``[lo, hi]`` after ``steps`` halvings, each keeping the upper half when
+    ``goes_right(mid)`` (the root lies above ``mid``), else the lower half."""
+    for _ in range(steps):
         mid = 0.5 * (lo + hi)
-        if weibull_cv(math.exp(mid)) > cv:
+        if goes_right(mid):
             lo = mid
         else:
             hi = mid
-    return math.exp(0.5 * (lo + hi))
+    return 0.5 * (lo + hi)
 
 
-class WeibullLatency:
+def solve_decreasing_log(f: Callable[[float], float], target: float, lo: float, hi: float,
+                         steps: int, outside: str) -> float:
+    """The ``x`` in ``(lo, hi)`` where the decreasing ``f(x)`` equals ``target``, by bisection
+    on ``log x`` (shape parameters span decades); ``ValueError(outside)`` when ``target`` is
+    not between ``f(hi)`` and ``f(lo)``."""
+    a, b = math.log(lo), math.log(hi)
+    if not f(math.exp(b)) < target < f(math.exp(a)):
+        raise ValueError(outside)
+    return math.exp(bisection(lambda t: f(math.exp(t)) > target, a, b, steps))
+
+
+def weibull_shape_from_cv(cv: float) -> float:
+    """Weibull shape ``k`` whose CV is ``cv`` (CV decreases in k)."""
+    cv = check_positive("cv", cv)
+    return solve_decreasing_log(weibull_cv, cv, 0.02, 500.0, 100,
+                                f"Weibull CV {cv} is outside the supported range")
+
+
+class WeibullLatency(_MeanCvLatency):
     """Weibull service time with given mean and std (shape solved from the CV)."""
 
-    __slots__ = ("shape", "scale", "_inv_shape", "mean_s", "std_s", "inflation", "cv_scale")
+    __slots__ = ("shape", "scale", "_inv_shape")
 
-    def __init__(
-        self,
-        mean_s: float = PAPER_MEAN_S,
-        std_s: float = PAPER_STD_S,
-        *,
-        inflation: float = 1.0,
-        cv_scale: float = 1.0,
-    ) -> None:
-        base_mean = check_positive("mean_s", mean_s)
-        self.inflation = check_positive("inflation", inflation)
-        self.cv_scale = check_positive("cv_scale", cv_scale)
-        cv = check_positive("std_s", std_s) / base_mean * self.cv_scale
+    def _fit(self, cv: float) -> None:
         self.shape = weibull_shape_from_cv(cv)
         self._inv_shape = 1.0 / self.shape
-        self.mean_s = base_mean * self.inflation
         self.scale = self.mean_s / math.exp(math.lgamma(1.0 + self._inv_shape))
         self.std_s = self.mean_s * weibull_cv(self.shape)
 
     def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
         # Inverse transform: scale * E^(1/k) with E standard exponential.
         return self.scale * stream.exponential() ** self._inv_shape
+
+
+#: The models set by mean and std, by ``dist`` name (``make_latency_model``).
+MEAN_STD_MODELS: dict[str, type[_MeanCvLatency]] = {"gamma": GammaLatency, "weibull": WeibullLatency}
 
 
 class ExponentialLatency:

@@ -12,18 +12,19 @@ from collections.abc import Sequence
 
 from .latency import (
     DISTRIBUTIONS,
+    MEAN_STD_MODELS,
     PAPER_MEAN_S,
     PAPER_P95_S,
     PAPER_STD_S,
     EmpiricalLatency,
     ExponentialLatency,
-    GammaLatency,
     HeavyTailMixture,
     LatencyModel,
     LognormalLatency,
     TokenLinearLatency,
-    WeibullLatency,
+    bisection,
     check_positive,
+    solve_decreasing_log,
     weibull_cv,
 )
 
@@ -91,16 +92,12 @@ def _parametric(dist: str, mean: float, p95_s: float | None, std_s: float | None
         if std_s is None and p95_s is None:
             p95_s = mean * PAPER_P95_S / PAPER_MEAN_S
         return LognormalLatency(mean, p95_s, std_s=std_s, inflation=inflation, cv_scale=cv_scale)
-    if dist in ("gamma", "weibull"):
-        if std_s is None:
-            if p95_s is None:
-                std_s = mean * PAPER_STD_S / PAPER_MEAN_S
-            elif dist == "gamma":
-                std_s = mean * gamma_cv_from_mean_p95(mean, check_positive("p95_s", p95_s))
-            else:
-                std_s = mean * weibull_cv_from_mean_p95(mean, check_positive("p95_s", p95_s))
-        cls = GammaLatency if dist == "gamma" else WeibullLatency
-        return cls(mean, std_s, inflation=inflation, cv_scale=cv_scale)
+    if dist in MEAN_STD_MODELS:
+        if std_s is None and p95_s is None:
+            std_s = mean * PAPER_STD_S / PAPER_MEAN_S
+        elif std_s is None:
+            std_s = mean * _CV_FROM_P95[dist](mean, check_positive("p95_s", p95_s))
+        return MEAN_STD_MODELS[dist](mean, std_s, inflation=inflation, cv_scale=cv_scale)
     if std_s is not None or p95_s is not None or cv_scale != 1.0:
         raise ValueError("exponential latency has CV 1: no p95_s, std_s or cv_scale")
     return ExponentialLatency(mean, inflation=inflation)
@@ -166,31 +163,17 @@ def gamma_cv_from_mean_p95(mean: float, p95: float) -> float:
         raise ValueError(f"p95 ({p95}) must exceed the mean ({mean})")
 
     def p95_ratio(shape: float) -> float:  # p95 / mean for a gamma of this shape
-        lo, hi = 0.0, 1.0
+        hi = 1.0
         while gamma_lower_regularized(shape, hi * shape) < 0.95:
             hi *= 2.0
-        for _ in range(100):
-            mid = 0.5 * (lo + hi)
-            if gamma_lower_regularized(shape, mid * shape) < 0.95:
-                lo = mid
-            else:
-                hi = mid
-        return 0.5 * (lo + hi)
+        return bisection(lambda m: gamma_lower_regularized(shape, m * shape) < 0.95, 0.0, hi, 100)
 
-    # p95/mean decreases in the shape on [0.1, 1e4] (CV 3.2 to 0.01); search log-shape.
-    lo, hi = math.log(0.1), math.log(1e4)
-    if not p95_ratio(math.exp(hi)) < ratio < p95_ratio(math.exp(lo)):
-        raise ValueError(
-            f"no gamma with shape in [0.1, 1e4] has mean {mean} and p95 {p95} "
-            f"(p95/mean must be in about (1.017, 5.8))"
-        )
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if p95_ratio(math.exp(mid)) > ratio:
-            lo = mid
-        else:
-            hi = mid
-    return 1.0 / math.sqrt(math.exp(0.5 * (lo + hi)))
+    # p95/mean decreases in the shape on [0.1, 1e4] (CV 3.2 to 0.01).
+    shape = solve_decreasing_log(
+        p95_ratio, ratio, 0.1, 1e4, 80,
+        f"no gamma with shape in [0.1, 1e4] has mean {mean} and p95 {p95} "
+        f"(p95/mean must be in about (1.017, 5.8))")
+    return 1.0 / math.sqrt(shape)
 
 
 def weibull_cv_from_mean_p95(mean: float, p95: float) -> float:
@@ -203,17 +186,13 @@ def weibull_cv_from_mean_p95(mean: float, p95: float) -> float:
     def r(k: float) -> float:
         return math.exp(math.log(ln20) / k - math.lgamma(1.0 + 1.0 / k))
 
-    # p95/mean decreases in k on [0.5, 500] (from 4.49 to 1.003); search log-k.
-    lo, hi = math.log(0.5), math.log(500.0)
-    if not r(math.exp(hi)) < ratio < r(math.exp(lo)):
-        raise ValueError(
-            f"no Weibull with shape in [0.5, 500] has mean {mean} and p95 {p95} "
-            f"(p95/mean must be in about (1.004, 4.48))"
-        )
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        if r(math.exp(mid)) > ratio:
-            lo = mid
-        else:
-            hi = mid
-    return weibull_cv(math.exp(0.5 * (lo + hi)))
+    # p95/mean decreases in k on [0.5, 500] (from 4.49 to 1.003).
+    k = solve_decreasing_log(
+        r, ratio, 0.5, 500.0, 100,
+        f"no Weibull with shape in [0.5, 500] has mean {mean} and p95 {p95} "
+        f"(p95/mean must be in about (1.004, 4.48))")
+    return weibull_cv(k)
+
+
+#: The CV of a mean-and-std model (``MEAN_STD_MODELS``) with a given mean and p95.
+_CV_FROM_P95 = {"gamma": gamma_cv_from_mean_p95, "weibull": weibull_cv_from_mean_p95}
