@@ -9,6 +9,7 @@ simulation step around it.
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -25,6 +26,7 @@ _CHUNK = 16  # values turned into Python floats at a time (divides _BLOCK)
 _DRAWS = (np.random.Generator.random, np.random.Generator.standard_normal,
           np.random.Generator.standard_exponential)
 _UNIFORM, _NORMAL, _EXPONENTIAL = range(3)
+_USED_UP: Iterator[float] = iter(())
 
 
 class BlockStream:
@@ -42,19 +44,14 @@ class BlockStream:
     ``pcg64_state``) and draws its blocks with a per-thread shared Generator set to that state.
     """
 
-    __slots__ = ("_gen", "_seed", "_state", "_blocks", "_u", "_ui", "_z", "_zi", "_e", "_ei")
+    __slots__ = ("_gen", "_seed", "_state", "_blocks", "_feeds")
 
     def __init__(self, gen: np.random.Generator | None) -> None:
         self._gen = gen
         self._seed: Any = None  # lazy: a SeedSequence, or (entropy, spawn_key[, words])
         self._state: dict | None = None  # lazy: the PCG64 state after the blocks drawn so far
         self._blocks: list | None = None  # per kind: [numpy block, offset of the next chunk]
-        self._u: Any = ()  # the current chunk of each kind, and the index in it
-        self._ui = 0
-        self._z: Any = ()
-        self._zi = 0
-        self._e: Any = ()
-        self._ei = 0
+        self._feeds = [_USED_UP, _USED_UP, _USED_UP]  # per kind: the rest of its current chunk
 
     @classmethod
     def lazy(cls, seed: np.random.SeedSequence | tuple) -> BlockStream:
@@ -109,32 +106,17 @@ class BlockStream:
         blocks[i + 1] = off + _CHUNK
         return block[off:off + _CHUNK].tolist()
 
+    def _next(self, kind: int) -> float:
+        """The next value of ``kind`` (from a new chunk when the current one is used up)."""
+        v = next(self._feeds[kind], None)
+        if v is None:
+            feed = self._feeds[kind] = iter(self._chunk(kind))
+            v = next(feed)
+        return v
+
     def random(self) -> float:
         """Uniform on [0, 1)."""
-        if self._ui >= len(self._u):
-            self._u = self._chunk(_UNIFORM)
-            self._ui = 0
-        v = self._u[self._ui]
-        self._ui += 1
-        return v
-
-    def normal(self) -> float:
-        """Standard normal."""
-        if self._zi >= len(self._z):
-            self._z = self._chunk(_NORMAL)
-            self._zi = 0
-        v = self._z[self._zi]
-        self._zi += 1
-        return v
-
-    def exponential(self) -> float:
-        """Standard exponential (mean 1)."""
-        if self._ei >= len(self._e):
-            self._e = self._chunk(_EXPONENTIAL)
-            self._ei = 0
-        v = self._e[self._ei]
-        self._ei += 1
-        return v
+        return self._next(_UNIFORM)
 
     def integers(self, n: int) -> int:
         """Uniform integer in [0, n)."""
@@ -150,6 +132,14 @@ class BlockStream:
             if x < acc:
                 return i
         return len(weights) - 1
+
+    def normal(self) -> float:
+        """Standard normal."""
+        return self._next(_NORMAL)
+
+    def exponential(self) -> float:
+        """Standard exponential (mean 1)."""
+        return self._next(_EXPONENTIAL)
 
 
 _LOCAL = threading.local()
