@@ -156,7 +156,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
 
     def batched():
         t0 = cpu_time()
-        run_batched(cfg, seeds, policy, batch)
+        run_batched(cfg, seeds, policy, batch=batch)
         return episodes / (cpu_time() - t0)
 
     plan = make_plan(scn)
@@ -180,7 +180,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
     fast = [[r.as_dict() for r in World(cfg, s, [LearnedDecider(policy, "ppo")]).run()]
             for s in seeds[:n_check]]
     bat = ref if run_batched is None else [
-        [r.as_dict() for r in recs] for recs in run_batched(cfg, seeds[:n_check], policy, batch)]
+        [r.as_dict() for r in recs] for recs in run_batched(cfg, seeds[:n_check], policy, batch=batch)]
     if not (fast == ref and bat == ref):
         raise AssertionError("the numpy / batched paths changed the learned policy's episodes")
     steps_ppo = np.mean([rs[0]["steps"] for rs in ref])

@@ -136,8 +136,8 @@ class _JobRun:
 
         seeds = [episode_seed_key(job.split, job.seed, e) for e in episodes]
         rows = []
-        for e, recs in zip(episodes, run_batched(self.cfg, seeds, self.trained(), EVAL_BATCH,
-                                                 on_error), strict=True):
+        for e, recs in zip(episodes, run_batched(self.cfg, seeds, self.trained(), batch=EVAL_BATCH,
+                                                 on_error=on_error), strict=True):
             rows += self.rows(e, recs)
         return rows
 

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from ..sim.actions import N_ACTIONS
 from ..sim.agent import DecisionContext
+from ..sim.config import WorldConfig
 from ..sim.driver import run_episodes
+from ..sim.records import EpisodeRecord
 
 
 class LearnedDecider:
@@ -40,24 +43,17 @@ class LearnedDecider:
 # --- batched evaluation: many episodes side by side, one forward per wave -------------------
 
 
-def run_batched(
-    cfg: Any,
-    seeds: list[Any],
-    policy: Any,
-    batch: int = 64,
-    on_error: Any = None,
-) -> list[list[Any]]:
-    """Run the episodes of ``seeds`` with ``policy`` deciding deterministically (argmax), up
-    to ``batch`` worlds side by side (``sim.driver.run_episodes``: each decision wave is one
-    ``NumpyActor.decide_batch``); returns each episode's records, in order.
+def run_batched(cfg: WorldConfig, seeds: Sequence[Any], policy: Any,
+                **kw: Any) -> list[list[EpisodeRecord]]:
+    """Run the episodes of ``seeds`` with ``policy`` deciding deterministically (argmax):
+    ``sim.driver.run_episodes`` (its keywords ``batch`` and ``on_error`` in ``kw``) with each
+    decision wave one ``NumpyActor.decide_batch``; returns each episode's records, in order.
 
     The decisions are answered through the driver, so with one robot the records are those
     of ``World(cfg, seed, [LearnedDecider(policy, ...)]).run()``; in a fleet, robots deciding
-    at the same instant go on in request order (see ``sim.driver``). ``on_error(i, exc)``:
-    called when episode ``i`` raises (it may raise something else); the exception is
-    re-raised after it.
+    at the same instant go on in request order (see ``sim.driver``).
     """
     fast = policy.fast_actor()
     if fast is None:
         raise ValueError("run_batched needs a policy with a numpy actor (not a GRU encoder)")
-    return run_episodes(cfg, seeds, fast.decide_batch, batch=batch, on_error=on_error)
+    return run_episodes(cfg, seeds, fast.decide_batch, **kw)

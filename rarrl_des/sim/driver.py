@@ -26,8 +26,9 @@ with ``batch=1`` and with ``batch=64`` give the same records (one mechanism, tes
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Any, NoReturn
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import simpy
@@ -42,6 +43,8 @@ __all__ = ["ExternalDecider", "WorldDriver", "DecideBatch", "run_episodes"]
 
 #: ``decide_batch(obs [B, obs_dim] float32, masks [B, 7] bool) -> B action indices``.
 DecideBatch = Callable[[np.ndarray, np.ndarray], Sequence[int]]
+#: ``on_error(i, exc)``: hears that episode ``i`` raised ``exc`` (``run_episodes``).
+OnError = Callable[[int, Exception], None] | None
 
 
 class ExternalDecider:
@@ -126,7 +129,7 @@ def run_episodes(
     seeds: Sequence[Any],
     decide_batch: DecideBatch,
     batch: int = 64,
-    on_error: Callable[[int, Exception], None] | None = None,
+    on_error: OnError = None,
 ) -> list[list[EpisodeRecord]]:
     """Play the episodes of ``seeds``, every decision answered by ``decide_batch``; each
     episode's records, in order.
@@ -146,15 +149,9 @@ def run_episodes(
     while live or next_i < len(seeds):
         while len(live) < batch and next_i < len(seeds):
             i, next_i = next_i, next_i + 1
-            try:
+            with _reported(on_error, i):
                 drv = WorldDriver(cfg, seeds[i])
-                waits = bool(drv.advance())
-            except Exception as exc:
-                _fail(on_error, i, exc)
-            if waits:
-                live.append((i, drv))
-            else:
-                out[i] = drv.records()
+            _run_on(i, drv, live, out, on_error)
         if not live:
             continue
         waiting = [w for _, drv in live for w in drv.pending]
@@ -162,24 +159,35 @@ def run_episodes(
         masks = np.array([w.ctx.feasible for w in waiting], dtype=bool)  # type: ignore[union-attr]
         actions = decide_batch(obs, masks)
         k = 0
-        still = []
+        still: list[tuple[int, WorldDriver]] = []
         for i, drv in live:
-            try:
+            with _reported(on_error, i):
                 for w in list(drv.pending):  # (answer removes w from pending)
                     drv.answer(w, actions[k])
                     k += 1
-                waits = bool(drv.advance())
-            except Exception as exc:
-                _fail(on_error, i, exc)
-            if waits:
-                still.append((i, drv))
-            else:
-                out[i] = drv.records()
+            _run_on(i, drv, still, out, on_error)
         live = still
     return out
 
 
-def _fail(on_error: Callable[[int, Exception], None] | None, i: int, exc: Exception) -> NoReturn:
-    if on_error is not None:
-        on_error(i, exc)
-    raise exc
+def _run_on(i: int, drv: WorldDriver, live: list[tuple[int, WorldDriver]],
+            out: list[list[EpisodeRecord]], on_error: OnError) -> None:
+    """Run episode ``i`` on to its next requests: back into ``live`` while a robot waits,
+    its records into ``out[i]`` once it has ended."""
+    with _reported(on_error, i):
+        waits = bool(drv.advance())
+    if waits:
+        live.append((i, drv))
+    else:
+        out[i] = drv.records()
+
+
+@contextmanager
+def _reported(on_error: OnError, i: int) -> Iterator[None]:
+    """An exception of episode ``i`` goes to ``on_error(i, exc)`` first, then on up."""
+    try:
+        yield
+    except Exception as exc:
+        if on_error is not None:
+            on_error(i, exc)
+        raise
