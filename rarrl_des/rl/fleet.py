@@ -335,19 +335,11 @@ class FleetPPOTrainer(PPOLoop):
         self.episodes += len(self._finished)
         return self._finished
 
-    def compute_advantages(self) -> None:
-        """Per-robot GAE on ``r - lambda * cost`` (constrained) or ``r``, into the batch."""
-        cfg, b = self.config, self.batch
-        rewards, gammas = self.gae_inputs(b.rewards, b.costs, b.dts)
-        adv, ret = fleet_gae(b.robot, rewards, b.values, b.terminated, b.truncated,
-                             b.final_values, b.last_values, gammas, cfg.gae_lambda)
-        b.advantages[:] = adv
-        b.returns[:] = ret
-
-    def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
-        """The batch's flat tensors, its size, and its values and returns."""
-        b = self.batch
-        return b.t, len(b), b.values, b.returns
+    @property
+    def rollout(self) -> FleetBatch:
+        if self.batch is None:
+            raise RuntimeError("no rollout yet: collect_rollout() first")
+        return self.batch
 
     def close(self) -> None:
         for w in self.worlds:

@@ -8,28 +8,21 @@ transitions become one ``FleetBatch``, flat in decision order with the robot of 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..sim.actions import N_ACTIONS
 from .ppo import compute_gae
+from .rollout import RolloutArrays
 
 __all__ = ["FleetBatch", "Transition", "fleet_gae"]
 
 
-def fleet_gae(
-    robot: np.ndarray,
-    rewards: np.ndarray,
-    values: np.ndarray,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
-    final_values: np.ndarray,
-    last_values: np.ndarray,
-    gammas: np.ndarray | float,
-    lam: float,
-) -> tuple[np.ndarray, np.ndarray]:
+def fleet_gae(robot: np.ndarray, rewards: np.ndarray, values: np.ndarray, terminated: np.ndarray,
+              truncated: np.ndarray, final_values: np.ndarray, last_values: np.ndarray,
+              gammas: np.ndarray | float, lam: float) -> tuple[np.ndarray, np.ndarray]:
     """GAE over a flat batch of transitions of several robots, each robot on its own.
 
     ``robot[j]`` is the robot (trajectory) of transition ``j``; a robot's transitions appear in
@@ -57,29 +50,17 @@ def fleet_gae(
     return adv, ret
 
 
-@dataclass
-class FleetBatch:
-    """One rollout's completed transitions, flat, in decision order (torch views in ``t``)."""
+@dataclass(kw_only=True)
+class FleetBatch(RolloutArrays):
+    """One rollout's completed transitions, flat, in decision order (torch views in ``t``);
+    ``last_values`` has one entry per robot (``num_envs * robots``)."""
 
-    obs: np.ndarray
-    masks: np.ndarray
-    actions: np.ndarray
-    logp: np.ndarray
-    values: np.ndarray
     robot: np.ndarray  # global robot index: robots of the worlds before + robot (w * R + r)
-    rewards: np.ndarray
-    costs: np.ndarray
-    dts: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    final_values: np.ndarray
-    last_values: np.ndarray  # [num_envs * robots]
-    advantages: np.ndarray
-    returns: np.ndarray
-    t: dict[str, torch.Tensor] = field(default_factory=dict)
 
-    def __len__(self) -> int:
-        return len(self.rewards)
+    def gae(self, rewards: np.ndarray, gammas: np.ndarray | float,
+            lam: float) -> tuple[np.ndarray, np.ndarray]:
+        return fleet_gae(self.robot, rewards, self.values, self.terminated, self.truncated,
+                         self.final_values, self.last_values, gammas, lam)
 
     @classmethod
     def of(cls, trs: list[Transition], last_values: np.ndarray, obs_dim: int) -> FleetBatch:

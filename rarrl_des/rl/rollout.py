@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from rarrl_des.rl.networks import HistorySpec
+from rarrl_des.rl.ppo import compute_gae
 from rarrl_des.sim.actions import ACT, N_ACTIONS
 
 
@@ -128,9 +129,13 @@ def nanmean(xs: list[float]) -> float:
     return math.nan if arr.size == 0 or np.isnan(arr).all() else float(np.nanmean(arr))
 
 
-@dataclass
-class RolloutBuffer:
-    """Preallocated [T, N] arrays of one rollout; torch tensors share their memory."""
+@dataclass(kw_only=True)
+class RolloutArrays:
+    """One rollout's transitions as arrays, what both trainers' updates read: [T, N] for the
+    in-process envs (``RolloutBuffer``), flat in decision order for a fleet
+    (``rl.fleet_batch.FleetBatch``). ``t`` holds flat torch views of the update's arrays;
+    ``gae`` computes advantages and returns, each kind along its own trajectories (an env's
+    column, a robot's transitions)."""
 
     obs: np.ndarray
     masks: np.ndarray
@@ -147,6 +152,24 @@ class RolloutBuffer:
     advantages: np.ndarray
     returns: np.ndarray
     t: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.rewards.size
+
+    def gae(self, rewards: np.ndarray, gammas: np.ndarray | float,
+            lam: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
+        """``(advantages, returns)`` of these transitions for ``rewards`` and ``gammas``."""
+        raise NotImplementedError
+
+
+@dataclass(kw_only=True)
+class RolloutBuffer(RolloutArrays):
+    """Preallocated [T, N] arrays of one rollout; torch tensors share their memory."""
+
+    def gae(self, rewards: np.ndarray, gammas: np.ndarray | float,
+            lam: float) -> tuple[np.ndarray, np.ndarray]:
+        return compute_gae(rewards, self.values, self.last_values, self.terminated,
+                           self.truncated, self.final_values, gammas, lam)
 
     @classmethod
     def allocate(cls, n_steps: int, num_envs: int, obs_dim: int) -> RolloutBuffer:

@@ -22,13 +22,19 @@ from rarrl_des.rl.fast import RolloutSampler
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
 from rarrl_des.rl.ppo import (
     PPOConfig,
-    compute_gae,
     explained_variance,
     lagrange_update,
     make_optimizer,
     ppo_update,
 )
-from rarrl_des.rl.rollout import EnvPool, EpisodeStats, RolloutBuffer, env_history_spec, nanmean
+from rarrl_des.rl.rollout import (
+    EnvPool,
+    EpisodeStats,
+    RolloutArrays,
+    RolloutBuffer,
+    env_history_spec,
+    nanmean,
+)
 
 
 class PPOLoop:
@@ -36,9 +42,8 @@ class PPOLoop:
     lr schedule, rollout, dual step of constrained PPO, advantages, PPO update, diagnostics.
 
     A subclass sets ``config``, ``callback``, ``policy``, ``optimizer`` and ``torch_gen``, calls
-    ``_init_loop()``, and provides ``collect_rollout()`` (the finished episodes),
-    ``compute_advantages()`` and ``rollout_batch()`` (the flat tensors of the rollout, their
-    number, and the values and returns for the explained variance).
+    ``_init_loop()``, and provides ``collect_rollout()`` (the finished episodes) and
+    ``rollout`` (the arrays of the last rollout, ``RolloutArrays``).
     """
 
     config: PPOConfig
@@ -69,11 +74,22 @@ class PPOLoop:
     def collect_rollout(self) -> list[EpisodeStats]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def compute_advantages(self) -> None:  # pragma: no cover - abstract
+    @property
+    def rollout(self) -> RolloutArrays:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def compute_advantages(self) -> None:
+        """GAE on ``r - lambda * cost`` (constrained) or ``r``, into the rollout's arrays."""
+        data = self.rollout
+        rewards, gammas = self.gae_inputs(data.rewards, data.costs, data.dts)
+        adv, ret = data.gae(rewards, gammas, self.config.gae_lambda)
+        data.advantages[:] = adv
+        data.returns[:] = ret
+
     def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
-        raise NotImplementedError  # pragma: no cover - abstract
+        """The rollout's flat tensors, their number, and its values and returns."""
+        data = self.rollout
+        return data.t, len(data), data.values, data.returns
 
     def gae_inputs(self, rewards: np.ndarray, costs: np.ndarray,
                    dts: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
@@ -235,20 +251,9 @@ class PPOTrainer(PPOLoop):
         self.episodes += len(pool.finished)
         return pool.finished
 
-    def compute_advantages(self) -> None:
-        """GAE on ``r - lambda * cost`` (constrained) or ``r``, into the buffer."""
-        cfg, buf = self.config, self.buf
-        rewards, gammas = self.gae_inputs(buf.rewards, buf.costs, buf.dts)
-        adv, ret = compute_gae(
-            rewards, buf.values, buf.last_values, buf.terminated, buf.truncated,
-            buf.final_values, gammas, cfg.gae_lambda,
-        )  # fmt: skip
-        buf.advantages[:] = adv
-        buf.returns[:] = ret
-
-    def rollout_batch(self) -> tuple[dict[str, torch.Tensor], int, np.ndarray, np.ndarray]:
-        """The buffer's flat tensors, their number, and its values and returns."""
-        return self.buf.t, self.config.batch_size, self.buf.values, self.buf.returns
+    @property
+    def rollout(self) -> RolloutBuffer:
+        return self.buf
 
     def close(self) -> None:
         self.pool.close()
