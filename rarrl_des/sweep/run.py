@@ -30,20 +30,11 @@ __all__ = ["ProgressFactory", "run_sweep"]
 ProgressFactory = Callable[[str, int], Callable[..., None]]
 
 
-def run_sweep(
-    sweep: Sweep | str | Path,
-    out_dir: str | Path,
-    backend: str = "serial",
-    workers: int | None = None,
-    address: str | None = None,
-    episodes: int | None = None,
-    seeds: int | None = None,
-    progress: ProgressFactory | None = None,
-    overwrite: bool = False,
-    *,
-    log: Callable[[str], None] | None = None,
-    plots: bool = True,
-) -> pd.DataFrame:
+def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "serial",
+              workers: int | None = None, address: str | None = None,
+              episodes: int | None = None, seeds: int | None = None,
+              progress: ProgressFactory | None = None, overwrite: bool = False, *,
+              log: Callable[[str], None] | None = None, plots: bool = True) -> pd.DataFrame:
     """Run every cell not yet stored in ``out_dir``; return one row per cell x policy x
     condition (cells in sweep order; failed cells absent).
 
