@@ -22,7 +22,7 @@ from .._pool import imap_unordered
 from ..errors import CheckpointError, EpisodeError, UserError
 from ..policies.factory import describe_params, make_decider
 from ..policies.learned import run_batched
-from ..rl.cache import ensure_trained, learned_policy
+from ..rl.cache import ProgressFactory, ensure_trained, learned_policy
 from ..scenario import Scenario
 from ..sim.config import WorldConfig
 from ..sim.records import EpisodeRecord
@@ -36,7 +36,6 @@ __all__ = ["EVAL_BATCH", "JobResult", "evaluate", "prepare_learned", "run_job", 
            "run_scenario", "tune"]
 
 ProgressFn = Callable[[int], None]
-ProgressFactory = Callable[[str, int], ProgressFn]
 Sink = Callable[[int, list[dict]], None]
 
 #: Episodes a deterministic learned policy runs side by side. Results do not depend on it.

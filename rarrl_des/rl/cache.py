@@ -26,12 +26,14 @@ from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
 from .spec import TrainSpec, cache_root, cached_checkpoint, spec_for
 
-__all__ = ["cache_root", "cached_checkpoint", "checkpoint_for", "ensure_trained", "final_cost",
-           "learned_policy", "make_learned_decider"]
+__all__ = ["ProgressFactory", "cache_root", "cached_checkpoint", "checkpoint_for",
+           "ensure_trained", "final_cost", "learned_policy", "make_learned_decider"]
 
 #: Policies loaded in this process, by (checkpoint, variant).
 _LOADED: dict[tuple[str, str], Any] = {}
 
+#: ``progress(description, total)`` returns ``advance(n, ...)``, called as work gets done
+#: (training also passes its diagnostics). The one definition: experiment and sweep use it.
 ProgressFactory = Callable[[str, int], Callable[..., None]]
 
 

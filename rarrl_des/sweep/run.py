@@ -18,6 +18,7 @@ import pandas as pd
 from .._pool import BACKENDS, TaskFailed, imap_unordered
 from ..errors import UserError
 from ..experiment import run_scenario
+from ..rl.cache import ProgressFactory
 from ..scenario import Scenario
 from .cells import Cell, Sweep, load_sweep
 from .markdown import write_sweep_md
@@ -25,9 +26,6 @@ from .plots import write_plots
 from .store import SweepStore
 
 __all__ = ["ProgressFactory", "run_sweep"]
-
-#: ``progress(description, total)`` returns ``advance(n)``.
-ProgressFactory = Callable[[str, int], Callable[..., None]]
 
 
 def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "serial",
