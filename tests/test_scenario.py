@@ -209,6 +209,39 @@ def test_defaults_the_simulation_defines_are_taken_from_it():
         S.LatencyCfg(p95_s=PAPER_MEAN_S)
 
 
+def test_task_sections_are_the_task_classes_keyword_parameters(monkeypatch):
+    """The keys of a task section are its sim class's keyword parameters, in order, with their
+    defaults; a parameter that is not a probability (p_*, u_*) must be given its type."""
+    import inspect
+
+    from rarrl_des.scenario import task_schema as T
+    from rarrl_des.sim.tasks import TASKS, Task
+
+    for model in T.TASK_MODELS:
+        kind = model.model_fields["kind"].annotation.__args__[0]
+        sig = inspect.signature(TASKS[kind].__init__).parameters.values()
+        params = [(p.name, p.default) for p in sig if p.kind is p.KEYWORD_ONLY]
+        own = [(n, f.default) for n, f in model.model_fields.items()
+               if n not in T.TaskBase.model_fields and n != "kind"]
+        assert own == params, kind
+
+    class Odd(Task):
+        kind = "odd"
+
+        def __init__(self, layout, difficulty, *, p_x: float = 0.1, speed: float = 2.0):
+            super().__init__()
+
+    monkeypatch.setitem(TASKS, "odd", Odd)
+    with pytest.raises(TypeError, match=r"Odd\(speed=\.\.\.\): give the schema its type"):
+        T._task_model("odd")
+    with pytest.raises(TypeError, match="Odd has no parameter legs"):
+        T._task_model("odd", speed=T.Pos, legs=T.IntRange)
+    cfg = T._task_model("odd", speed=T.Pos)(kind="odd")
+    assert cfg.task_params() == {"p_x": 0.1, "speed": 2.0}
+    with pytest.raises(ValueError, match="less than or equal to 1"):
+        T._task_model("odd", speed=T.Pos)(kind="odd", p_x=1.5)
+
+
 def test_the_scenario_package_imports_only_downward():
     """Inside ``rarrl_des.scenario`` each module imports only the ones listed before it, and
     the package imports nothing above ``sim``, ``errors`` and ``traces``."""

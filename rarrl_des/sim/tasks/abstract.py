@@ -11,7 +11,7 @@ from collections import deque
 from ..reasoning import Guidance
 from ..rng import BlockStream
 from ..robot import MOVE, SUBACTION
-from .base import Task, scaled
+from .base import Task, layout_flags, scaled
 
 
 class DecompositionTask(Task):
@@ -28,24 +28,13 @@ class DecompositionTask(Task):
     STAGES = ("routine", "ambiguous")
     FEATURES = ("stage_routine", "stage_ambiguous", "progress")
 
-    def __init__(
-        self,
-        layout: BlockStream,
-        difficulty: float,
-        *,
-        subgoals: tuple[int, int] = (5, 8),
-        choices: int = 4,
-        p_ambiguous: float = 0.4,
-        p_wrong_routine: float = 0.1,
-        p_wrong_ambiguous: float = 0.55,
-        p_exec: float = 0.12,
-        p_irreversible: float = 0.3,
-        u_routine: float = 0.2,
-        u_ambiguous: float = 0.9,
-    ) -> None:
+    def __init__(self, layout: BlockStream, difficulty: float, *,
+                 subgoals: tuple[int, int] = (5, 8), choices: int = 4, p_ambiguous: float = 0.4,
+                 p_wrong_routine: float = 0.1, p_wrong_ambiguous: float = 0.55,
+                 p_exec: float = 0.12, p_irreversible: float = 0.3,
+                 u_routine: float = 0.2, u_ambiguous: float = 0.9) -> None:
         super().__init__()
-        k = subgoals[0] + layout.integers(subgoals[1] - subgoals[0] + 1)
-        self.ambiguous = [layout.random() < p_ambiguous for _ in range(k)]
+        self.ambiguous = layout_flags(layout, subgoals, p_ambiguous)
         self.choices = choices
         self.index = 0
         self.p_wrong = (scaled(p_wrong_routine, difficulty), scaled(p_wrong_ambiguous, difficulty))
@@ -53,14 +42,6 @@ class DecompositionTask(Task):
         self.p_irreversible = p_irreversible
         self.u_stage = (u_routine, u_ambiguous)
         self.stage = int(self.ambiguous[0])
-
-    def stage_uncertainty(self) -> float:
-        return self.u_stage[self.stage]
-
-    def features(self) -> list[float]:
-        f = self.stage_one_hot()
-        f.append(self.index / len(self.ambiguous))
-        return f
 
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         a_plan = guidance.planner_alpha(u)
@@ -96,17 +77,9 @@ class StructuredNavigationTask(Task):
     STAGES = ("open", "constrained")
     FEATURES = ("stage_open", "stage_constrained", "blocked_neighbours", "distance_left", "revisit")
 
-    def __init__(
-        self,
-        layout: BlockStream,
-        difficulty: float,
-        *,
-        size: int = 9,
-        obstacle_density: float = 0.28,
-        p_slip: float = 0.08,
-        u_open: float = 0.2,
-        u_constrained: float = 0.9,
-    ) -> None:
+    def __init__(self, layout: BlockStream, difficulty: float, *,
+                 size: int = 9, obstacle_density: float = 0.28, p_slip: float = 0.08,
+                 u_open: float = 0.2, u_constrained: float = 0.9) -> None:
         super().__init__()
         self.size = size
         self.p_slip = scaled(p_slip, difficulty)
@@ -153,9 +126,6 @@ class StructuredNavigationTask(Task):
         self._blocked_frac = (4 - free) / 4
         # Constrained: a corridor or dead end, or a cell visited before (the robot is looping).
         self.stage = 1 if free <= 2 or self.visits.get(self.pos, 0) > 1 else 0
-
-    def stage_uncertainty(self) -> float:
-        return self.u_stage[self.stage]
 
     def features(self) -> list[float]:
         f = self.stage_one_hot()

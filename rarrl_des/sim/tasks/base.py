@@ -19,8 +19,17 @@ def scaled(p: float, difficulty: float) -> float:
     return P_MAX if q > P_MAX else q
 
 
+def layout_flags(layout: BlockStream, count: tuple[int, int], p: float) -> list[bool]:
+    """A task's sequence drawn from its layout stream: its length, uniform in ``count``, then
+    for each element whether it is of the harder kind (with probability ``p``)."""
+    n = count[0] + layout.integers(count[1] - count[0] + 1)
+    return [layout.random() < p for _ in range(n)]
+
+
 class Task:
-    """Base class. Subclasses set the class attributes and implement the three methods."""
+    """Base class. Subclasses set the class attributes and ``u_stage`` (or override
+    ``stage_uncertainty``) and implement ``step``; ``features`` defaults to the stage one-hot
+    and ``progress``."""
 
     kind: str = ""
     STAGES: tuple[str, ...] = ()
@@ -31,14 +40,17 @@ class Task:
         self.done = False
         self.success = False
         self.progress = 0.0  # fraction of the task completed, for records
+        self.u_stage: tuple[float, ...] = ()  # the uncertainty of each stage
 
     def stage_uncertainty(self) -> float:
         """Normalized uncertainty of the current situation, in [0, 1] (before blending)."""
-        raise NotImplementedError
+        return self.u_stage[self.stage]
 
     def features(self) -> list[float]:
         """Observable task features (len == len(FEATURES)), each in [0, 1]."""
-        raise NotImplementedError
+        f = self.stage_one_hot()
+        f.append(self.progress)
+        return f
 
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         """Execute one action: returns ``(action kind, argument, visible failure)``.

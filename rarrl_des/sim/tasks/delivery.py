@@ -17,7 +17,7 @@ import math
 from ..reasoning import Guidance
 from ..rng import BlockStream
 from ..robot import DELIVER, INSPECT, NAVIGATE, PICK, WAIT
-from .base import Task, scaled
+from .base import Task, layout_flags, scaled
 
 SEARCH, INSPECTING, PICKING, DELIVERING = range(4)
 
@@ -27,23 +27,11 @@ class DeliveryTask(Task):
     STAGES = ("search", "inspect", "pick", "deliver")
     FEATURES = ("stage_search", "stage_inspect", "stage_pick", "stage_deliver", "candidates_left")
 
-    def __init__(
-        self,
-        layout: BlockStream,
-        difficulty: float,
-        *,
-        regions: int = 3,
-        p_nav: float = 0.15,
-        p_fp: float = 0.2,
-        p_fn: float = 0.25,
-        p_manip: float = 0.25,
-        p_break: float = 0.35,
-        wrong_delivery: str = "fail",
-        u_search_floor: float = 0.3,
-        u_inspect: float = 1.0,
-        u_pick: float = 0.8,
-        u_deliver: float = 0.3,
-    ) -> None:
+    def __init__(self, layout: BlockStream, difficulty: float, *, regions: int = 3,
+                 p_nav: float = 0.15, p_fp: float = 0.2, p_fn: float = 0.25,
+                 p_manip: float = 0.25, p_break: float = 0.35, wrong_delivery: str = "fail",
+                 u_search_floor: float = 0.3, u_inspect: float = 1.0, u_pick: float = 0.8,
+                 u_deliver: float = 0.3) -> None:
         super().__init__()
         self.regions = regions
         self.true_region = layout.integers(regions)
@@ -171,43 +159,23 @@ class NavigationTask(Task):
     STAGES = ("simple_junction", "complex_junction", "blocked", "detour")
     FEATURES = ("stage_simple", "stage_complex", "stage_blocked", "stage_detour", "progress")
 
-    def __init__(
-        self,
-        layout: BlockStream,
-        difficulty: float,
-        *,
-        legs: tuple[int, int] = (6, 10),
-        p_complex: float = 0.5,
-        p_wrong: float = 0.5,
-        p_nav: float = 0.15,
-        p_block: float = 0.05,
-        detour_steps: int = 3,
-        u_simple: float = 0.2,
-        u_complex: float = 0.9,
-    ) -> None:
+    def __init__(self, layout: BlockStream, difficulty: float, *,
+                 legs: tuple[int, int] = (6, 10), p_complex: float = 0.5, p_wrong: float = 0.5,
+                 p_nav: float = 0.15, p_block: float = 0.05, detour_steps: int = 3,
+                 u_simple: float = 0.2, u_complex: float = 0.9) -> None:
         super().__init__()
-        n = legs[0] + layout.integers(legs[1] - legs[0] + 1)
-        self.complex = [layout.random() < p_complex for _ in range(n)]
+        self.complex = layout_flags(layout, legs, p_complex)
         self.leg = 0
         self.p_wrong = scaled(p_wrong, difficulty)
         self.p_nav = scaled(p_nav, difficulty)
         self.p_block = p_block
         self.detour_steps = detour_steps
         self.detour_left = 0
-        self.u_simple = u_simple
-        self.u_complex = u_complex
+        self.u_stage = (u_simple, u_complex, 0.3, 0.3)  # blocked and on a detour: 0.3
         self._set_stage()
 
     def _set_stage(self) -> None:
         self.stage = 1 if self.complex[self.leg] else 0
-
-    def stage_uncertainty(self) -> float:
-        return (self.u_simple, self.u_complex, 0.3, 0.3)[self.stage]
-
-    def features(self) -> list[float]:
-        f = self.stage_one_hot()
-        f.append(self.leg / len(self.complex))
-        return f
 
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         if self.stage == 2:
@@ -252,36 +220,18 @@ class InspectionTask(Task):
     STAGES = ("navigate", "inspect")
     FEATURES = ("stage_navigate", "stage_inspect", "progress")
 
-    def __init__(
-        self,
-        layout: BlockStream,
-        difficulty: float,
-        *,
-        items: tuple[int, int] = (3, 5),
-        p_defective: float = 0.3,
-        p_fp: float = 0.12,
-        p_fn: float = 0.2,
-        p_nav: float = 0.15,
-        u_navigate: float = 0.3,
-        u_inspect: float = 0.9,
-    ) -> None:
+    def __init__(self, layout: BlockStream, difficulty: float, *,
+                 items: tuple[int, int] = (3, 5), p_defective: float = 0.3,
+                 p_fp: float = 0.12, p_fn: float = 0.2, p_nav: float = 0.15,
+                 u_navigate: float = 0.3, u_inspect: float = 0.9) -> None:
         super().__init__()
-        n = items[0] + layout.integers(items[1] - items[0] + 1)
-        self.defective = [layout.random() < p_defective for _ in range(n)]
+        self.defective = layout_flags(layout, items, p_defective)
         self.item = 0
         self.all_correct = True
         self.p_fp = scaled(p_fp, difficulty)
         self.p_fn = scaled(p_fn, difficulty)
         self.p_nav = scaled(p_nav, difficulty)
         self.u_stage = (u_navigate, u_inspect)
-
-    def stage_uncertainty(self) -> float:
-        return self.u_stage[self.stage]
-
-    def features(self) -> list[float]:
-        f = self.stage_one_hot()
-        f.append(self.item / len(self.defective))
-        return f
 
     def step(self, guidance: Guidance, u: float, rng: BlockStream) -> tuple[int, int, bool]:
         if self.stage == 0:
