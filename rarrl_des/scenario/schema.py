@@ -241,7 +241,9 @@ _RW = RewardParams()
 
 
 class RewardCfg(Strict):
-    """``r = success*[done] - lam*dt/t_ref_s - mu*[failed] - lam_tokens*tokens/budget``."""
+    """``r = success*[done] - lam*dt/t_ref_s - mu*[failed] - lam_tokens*tokens/budget`` (the
+    world's ``RewardParams``); ``per_second_discount`` is for training: PPO discounts by
+    ``gamma ** dt`` instead of ``gamma`` per decision step."""
 
     success: Float = _RW.success
     lam: NonNeg = _RW.lam

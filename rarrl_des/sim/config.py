@@ -30,7 +30,9 @@ Limits = tuple[tuple[float, ...], tuple[bool, ...], tuple[float, ...]]
 
 @dataclass(frozen=True)
 class RewardParams:
-    """``r = success * [task done] - lam * dt / t_ref - mu * [failed] - lam_tok * tok / B``."""
+    """The reward of a decision step, ``r = success * [task done] - lam * dt / t_ref_s -
+    mu * [failed] - lam_tokens * tokens / B``: ``dt`` the step's wall-clock time, ``tokens``
+    what it spent, ``B`` the episode's budget before any shock (docs/model.md, section 10)."""
 
     success: float = 1.0
     lam: float = 1.0
