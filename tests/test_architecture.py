@@ -1,5 +1,6 @@
 """The package's shape: imports only go down the layers of docs/architecture.md, no import
-cycles, no private attributes of simpy/torch/numpy objects, small modules and functions.
+cycles, no private attributes of other libraries' objects (simpy, torch, numpy, ...), small
+modules and functions, a reason for every function-level import.
 
 Every ``import`` statement is read from the source (function-level ones included, and those
 under ``if TYPE_CHECKING``), so a lazy import cannot hide an upward dependency; a dynamic
@@ -377,7 +378,7 @@ def test_the_checks_find_what_breaks_their_rule(broken):
     priv = private_attributes(mods, pkg)
     assert [p.split(": ")[0] for p in priv] == ["pkg/low/a.py:3"] + ["pkg/low/a.py:9"] * 3
     assert "numpy._core" in priv[0] and "env._queue" in priv[1]
-    assert big_modules(mods, pkg) == [f"pkg/high/d.py: {MAX_MODULE_LINES + 2} lines (at most 400)"]
+    assert big_modules(mods, pkg) == [f"pkg/high/d.py: {MAX_MODULE_LINES + 2} lines (at most {MAX_MODULE_LINES})"]
     assert [x.split(":")[:2] for x in long_functions(mods, pkg)] == [["pkg/high/c.py", "3 g"]]
     assert [x.split(" ")[0] for x in unexplained_function_imports(mods, pkg)] == [
         "pkg/low/a.py:6", "pkg/low/a.py:8"]
