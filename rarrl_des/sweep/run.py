@@ -19,6 +19,7 @@ import pandas as pd
 from .._pool import BACKENDS, TaskFailed, imap_unordered
 from ..errors import UserError
 from ..experiment import run_scenario
+from ..rl.cache import ProgressFactory
 from ..scenario import Scenario
 from .cells import Cell, Sweep, load_sweep
 from .markdown import write_sweep_md
@@ -27,24 +28,12 @@ from .store import SweepStore
 
 __all__ = ["ProgressFactory", "run_sweep"]
 
-#: ``progress(description, total)`` returns ``advance(n)``.
-ProgressFactory = Callable[[str, int], Callable[..., None]]
 
-
-def run_sweep(
-    sweep: Sweep | str | Path,
-    out_dir: str | Path,
-    backend: str = "serial",
-    workers: int | None = None,
-    address: str | None = None,
-    episodes: int | None = None,
-    seeds: int | None = None,
-    progress: ProgressFactory | None = None,
-    overwrite: bool = False,
-    *,
-    log: Callable[[str], None] | None = None,
-    plots: bool = True,
-) -> pd.DataFrame:
+def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "serial",
+              workers: int | None = None, address: str | None = None,
+              episodes: int | None = None, seeds: int | None = None,
+              progress: ProgressFactory | None = None, overwrite: bool = False, *,
+              log: Callable[[str], None] | None = None, plots: bool = True) -> pd.DataFrame:
     """Run every cell not yet stored in ``out_dir``; return one row per cell x policy x
     condition (cells in sweep order; failed cells absent).
 
