@@ -29,12 +29,6 @@ MAX_FUNCTION_LINES = 60
 #: ``# long: <reason>``.
 LONG_MARK = re.compile(r"#\s*long:\s*\S")
 
-# TODO(merge of rarrl_des/studies/): rarrl_des/reproduce.py is being turned into the package
-# rarrl_des/studies/ (with analysis/) on another branch, which makes it pass these checks;
-# until then the unit ``reproduce`` (in no layer yet) is not checked, and the documented layer
-# ``studies`` has no module. The lead removes both names at that merge.
-PENDING_UNITS = {"reproduce"}
-PENDING_LAYERS = {"studies"}
 
 #: Private attributes of simpy, torch and numpy objects (flagged on anything but self/cls).
 FOREIGN_PRIVATE = {"_queue", "_ok", "_value", "_defused", "_eid", "_now", "_active_proc",
@@ -66,9 +60,7 @@ def modules_of(package: Path) -> dict[str, Path]:
         parts = list(p.relative_to(package).with_suffix("").parts)
         if parts[-1] == "__init__":
             parts = parts[:-1]
-        name = ".".join(parts) or "__init__"
-        if unit(name) not in PENDING_UNITS:
-            out[name] = p
+        out[".".join(parts) or "__init__"] = p
     return out
 
 
@@ -125,7 +117,7 @@ def upward_imports(modules: dict[str, Path], layers: list[list[str]], where: Pat
                     bad.append(f"{at} ({unit(mod)}) imports the package root (only api and "
                                "cli may: it re-exports the api)")
                 continue
-            if unit(target) == unit(mod) or unit(target) in PENDING_UNITS:
+            if unit(target) == unit(mod):
                 continue
             dst = layer(unit(target))
             foundation_left = dst is not None and src[0] == dst[0] <= 1 and dst[1] < src[1]
@@ -312,7 +304,7 @@ def test_every_module_belongs_to_a_documented_layer():
 @pytest.mark.parametrize("layer_line", range(len(LAYERS)))
 def test_documented_layers_exist(layer_line):
     for u in LAYERS[layer_line]:
-        assert u in PENDING_LAYERS or any(unit(m) == u for m in MODULES), f"layer {u} has no module"
+        assert any(unit(m) == u for m in MODULES), f"layer {u} has no module"
 
 
 @pytest.mark.parametrize("check", [upward_imports, import_cycles, private_attributes, big_modules,
