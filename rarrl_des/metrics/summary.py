@@ -1,19 +1,18 @@
-"""Metrics of DESIGN.md 6 from episode records (docs/metrics.md defines each exactly).
-
-``summarize`` gives a run's summary rows (statistics over episodes, paired t-tests against the
-reference); ``per_seed`` and ``paired_diff`` are what the studies report besides: spreads over
-seeds, and paired differences between any two selections of the same episodes.
+"""A run's summary rows (DESIGN.md 6; docs/metrics.md defines each column exactly):
+statistics over episodes, paired t-tests against the reference policy on common random
+numbers, and, for learned policies trained with several seeds, the statistics over training
+seeds of ``metrics.training_seeds``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import Union
 
 import numpy as np
 import pandas as pd
 from scipy import stats
+
+from .training_seeds import seed_statistics
 
 #: Per-episode columns compared with a paired t-test against the reference policy.
 PAIRED = {"tsr": "success", "time_s": "time_s", "tokens": "tokens", "llm_time_s": "llm_time_s"}
@@ -79,6 +78,8 @@ def summarize_group(g: pd.DataFrame) -> dict:
         row["utilization"] = float(ep["util"].mean())
         row["wait_p50_s"] = float(ep["p50"].mean())
         row["wait_p95_s"] = float(ep["p95"].mean())
+    if "train_seed" in g and (g["train_seed"] >= 0).any():  # a learned policy's training seeds
+        row.update(seed_statistics(g))
     if g["shock_time_s"].notna().any():
         row["ri_before_shock"] = float(g["ri_before_shock"].mean())
         row["ri_after_shock"] = float(g["ri_after_shock"].mean())
@@ -86,6 +87,15 @@ def summarize_group(g: pd.DataFrame) -> dict:
         row["rate_after_shock"] = float(g["ri_after_shock"].sum() / max(1, g["steps_after_shock"].sum()))
         row["shocked_episodes"] = int(g["shock_time_s"].notna().sum())
     return row
+
+
+def _per_episode(g: pd.DataFrame, key: list[str]) -> pd.DataFrame:
+    """The paired columns by episode; a learned policy trained with several seeds gives the
+    mean over its training seeds of each episode (episodes stay the units of the t-tests)."""
+    cols = list(PAIRED.values())
+    if "train_seed" in g and g["train_seed"].nunique() > 1:
+        return g.groupby(key)[cols].mean().sort_index()
+    return g.set_index(key)[cols].sort_index()
 
 
 def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, str], str] | None = None) -> pd.DataFrame:
@@ -96,7 +106,7 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
     conds = list(dict.fromkeys(episodes["condition"]))
     for cond in conds:
         ec = episodes[episodes["condition"] == cond]
-        ref = ec[ec["policy"] == reference].set_index(key).sort_index()
+        ref = _per_episode(ec[ec["policy"] == reference], key)
         for pol in order:
             g = ec[ec["policy"] == pol]
             if g.empty:
@@ -104,7 +114,7 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
             row = {"policy": pol, "condition": cond,
                    "params": (params or {}).get((pol, cond), "")}
             row.update(summarize_group(g))
-            gi = g.set_index(key).sort_index()
+            gi = _per_episode(g, key)
             common = gi.index.intersection(ref.index)
             for name, col in PAIRED.items():
                 if pol == reference or len(common) < 2:
@@ -115,63 +125,3 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
             row["reference"] = reference
             rows.append(row)
     return pd.DataFrame(rows)
-
-
-# --------------------------------------------------------------------------------------------
-# Statistics the studies report besides the summary
-
-#: A per-episode quantity: an episode column, or a function of the episodes frame.
-EpisodeMetric = Union[str, Callable[[pd.DataFrame], np.ndarray]]
-
-#: What ``per_seed`` aggregates by default: name -> episode column (or function).
-SEED_METRICS: dict[str, EpisodeMetric] = {
-    "tsr": "success", "el": "steps", "re": episode_re, "ri": "ri", "tokens": "tokens",
-    "time_s": "time_s", "llm_time_s": "llm_time_s",
-}
-
-
-def per_seed(episodes: pd.DataFrame, by: Sequence[str] = ("policy", "condition"),
-             metrics: dict[str, EpisodeMetric] | None = None) -> pd.DataFrame:
-    """Mean and std over seeds of each metric's per-seed mean: columns ``m`` and ``m_std``
-    (std 0 for one seed), and ``n_seeds``, one row per ``by`` group in order of appearance.
-
-    ``rf`` is the pooled per-step reasoning rate of each seed (``sum ri / sum steps``).
-    """
-    metrics = metrics or SEED_METRICS
-    ep = episodes.copy()
-    cols = {}
-    for name, src in metrics.items():
-        ep[f"_{name}"] = src(ep) if callable(src) else ep[src].astype(float)
-        cols[name] = f"_{name}"
-    g = ep.groupby(list(by) + ["seed"], sort=False)
-    seed_df = g[list(cols.values())].mean()
-    seed_df["_rf"] = g["ri"].sum() / g["steps"].sum().clip(lower=1)
-    seed_df = seed_df.reset_index()
-    out = []
-    for key, sub in seed_df.groupby(list(by), sort=False):
-        key = key if isinstance(key, tuple) else (key,)
-        row = dict(zip(by, key, strict=True))
-        row["n_seeds"] = len(sub)
-        for name in list(metrics) + ["rf"]:
-            x = sub[f"_{name}"].to_numpy(dtype=float)
-            row[name] = float(x.mean())
-            row[f"{name}_std"] = float(x.std(ddof=1)) if len(x) > 1 else 0.0
-        out.append(row)
-    return pd.DataFrame(out)
-
-
-def paired_diff(episodes: pd.DataFrame, col: str, a: dict[str, str], b: dict[str, str]) -> dict[str, float]:
-    """``paired_difference`` of ``col`` between the episodes selected by ``b`` and by ``a``
-    (each a mapping column -> value), on the episodes both have (same seed, episode and robot:
-    common random numbers)."""
-    key = ["seed", "episode", "robot"]
-
-    def pick(sel: dict[str, str]) -> pd.Series:
-        m = np.ones(len(episodes), dtype=bool)
-        for k, v in sel.items():
-            m &= (episodes[k] == v).to_numpy()
-        return episodes[m].set_index(key)[col].astype(float)
-
-    xa, xb = pick(a), pick(b)
-    common = xa.index.intersection(xb.index)
-    return paired_difference(xb.loc[common].to_numpy(), xa.loc[common].to_numpy())
