@@ -17,10 +17,12 @@ import typing
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pytest
 import yaml
 from pydantic import BaseModel
 
+from rarrl_des.metrics import summarize
 from rarrl_des.scenario import condition_scenarios, scenario_from_dict, world_config
 from rarrl_des.scenario import schema as S
 
@@ -324,8 +326,19 @@ def _documented_columns(kind: str) -> set[str]:
     return set(_keyed(tables[kind]))
 
 
+def _with_learned_rows(episodes: pd.DataFrame) -> pd.DataFrame:
+    """The tiny run's episodes plus a policy played by two training seeds (the columns a
+    learned policy's row adds)."""
+    first = episodes[episodes["policy"] == episodes["policy"].iloc[0]]
+    learned = pd.concat([first.assign(policy="two_seeds", train_seed=t) for t in (0, 1)])
+    base = episodes.assign(train_seed=-1) if "train_seed" not in episodes else episodes
+    return pd.concat([base, learned], ignore_index=True)
+
+
 def test_every_summary_column_is_defined_in_metrics_md(tiny_run) -> None:
     produced = set(tiny_run.summary.columns)
+    ep = _with_learned_rows(tiny_run.episodes)
+    produced |= set(summarize(ep, ep["policy"].iloc[0]).columns)
     assert "shocked_episodes" in produced, "the shock condition should add the shock columns"
     documented = _documented_columns("summary")
     assert produced - documented == set(), f"undocumented summary.csv columns: {sorted(produced - documented)}"
