@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import itertools
 import logging
 import multiprocessing
 import os
@@ -22,8 +23,9 @@ import signal
 import sys
 import threading
 import traceback
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
+from concurrent.futures import wait as futures_wait
 from multiprocessing import get_context
 from multiprocessing.connection import wait
 from typing import Any
@@ -31,6 +33,9 @@ from typing import Any
 from .errors import UserError
 
 BACKENDS = ("serial", "process", "ray")
+#: Tasks handed out ahead per worker: enough to keep every worker busy, few enough that a long
+#: task list is never held in memory.
+IN_FLIGHT = 4
 
 _HEAP_FROZEN = False
 
@@ -135,7 +140,7 @@ class TaskFailed:
 
 def imap_unordered(
     fn: Callable[..., Any],
-    args: Sequence[tuple],
+    args: Iterable[tuple],
     workers: int = 1,
     *,
     backend: str = "process",
@@ -144,18 +149,24 @@ def imap_unordered(
 ) -> Iterator[tuple[int, Any]]:
     """``(i, fn(*args[i]))`` for every task, as each finishes.
 
-    ``backend``: "process" (spawned processes; inline for ``workers <= 1``), "serial" (inline,
-    in order) or "ray" (a local Ray instance with ``workers`` CPUs, or the cluster at
-    ``address``). ``capture_errors``: a task that raises yields a ``TaskFailed`` instead of
-    stopping everything (a worker that died counts as raising).
+    ``args`` may be any iterable (a generator of a billion tasks, say): it is read as tasks
+    are handed out, at most ``IN_FLIGHT`` per worker ahead, so a long task list costs no
+    memory up front. ``backend``: "process" (spawned processes; inline for ``workers <= 1``
+    or a single task), "serial" (inline, in order) or "ray" (a local Ray instance with
+    ``workers`` CPUs, or the cluster at ``address``). ``capture_errors``: a task that raises
+    yields a ``TaskFailed`` instead of stopping everything (a worker that died counts as
+    raising).
     """
     if backend not in BACKENDS:
         raise UserError(f"backend {backend!r}: expected one of {list(BACKENDS)}")
+    tasks = enumerate(args)
+    head = list(itertools.islice(tasks, 2))  # one task, or none: no pool
+    tasks = itertools.chain(head, tasks)
     if backend == "ray":
-        yield from _ray_imap(fn, args, workers, address, capture_errors)
+        yield from _ray_imap(fn, tasks, workers, address, capture_errors)
         return
-    if backend == "serial" or workers <= 1 or len(args) <= 1:
-        for i, a in enumerate(args):
+    if backend == "serial" or workers <= 1 or len(head) <= 1:
+        for i, a in tasks:
             try:
                 r = fn(*a)
             except Exception as e:  # noqa: BLE001 - captured on request only
@@ -164,9 +175,17 @@ def imap_unordered(
                 r = TaskFailed(e)
             yield i, r
         return
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(args)),
-                               mp_context=get_context("spawn"), initializer=init_worker)
-    try:
+    yield from _pool_imap(fn, tasks, workers, capture_errors)
+
+
+def _pool_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], workers: int,
+               capture_errors: bool) -> Iterator[tuple[int, Any]]:
+    """The process backend of ``imap_unordered``: a window of tasks in flight."""
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                               initializer=init_worker)
+    futures: dict[Any, int] = {}
+
+    def submit(n: int) -> None:
         # Workers are spawned while tasks are submitted, with SIGINT blocked: they inherit the
         # mask, so a Ctrl-C never interrupts a worker halfway through its imports (before its
         # initializer ignores SIGINT). A Ctrl-C that came meanwhile is delivered right after.
@@ -174,29 +193,36 @@ def imap_unordered(
                  and threading.current_thread() is threading.main_thread())
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if block else None
         try:
-            futures = {pool.submit(fn, *a): i for i, a in enumerate(args)}
+            for i, a in itertools.islice(tasks, n):
+                futures[pool.submit(fn, *a)] = i
         finally:
             if block:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        for fut in as_completed(futures):
-            i = futures.pop(fut)
-            try:
-                r = fut.result()
-            except Exception as e:  # noqa: BLE001 - a worker died (BrokenProcessPool) and the like
-                if not capture_errors:
-                    raise
-                r = TaskFailed(e)
-            del fut
-            yield i, r
-            del r
+
+    try:
+        submit(IN_FLIGHT * workers)
+        while futures:
+            done, _ = futures_wait(list(futures), return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = futures.pop(fut)
+                try:
+                    r = fut.result()
+                except Exception as e:  # noqa: BLE001 - a worker died (BrokenProcessPool) and the like
+                    if not capture_errors:
+                        raise
+                    r = TaskFailed(e)
+                del fut
+                yield i, r
+                del r
+            submit(IN_FLIGHT * workers - len(futures))
     except BaseException:
         _stop(pool)
         raise
     pool.shutdown(wait=True)
 
 
-def _ray_imap(fn: Callable[..., Any], args: Sequence[tuple], workers: int, address: str | None,
-              capture_errors: bool) -> Iterator[tuple[int, Any]]:
+def _ray_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], workers: int,
+              address: str | None, capture_errors: bool) -> Iterator[tuple[int, Any]]:
     try:
         import ray  # an optional extra, imported only for --backend ray
     except ImportError:
@@ -216,7 +242,13 @@ def _ray_imap(fn: Callable[..., Any], args: Sequence[tuple], workers: int, addre
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
-        refs = {task.remote(fn, a): i for i, a in enumerate(args)}
+        refs: dict[Any, int] = {}
+
+        def submit(n: int) -> None:
+            for i, a in itertools.islice(tasks, n):
+                refs[task.remote(fn, a)] = i
+
+        submit(IN_FLIGHT * max(1, workers))
         pending = list(refs)
         try:
             while pending:
@@ -228,7 +260,10 @@ def _ray_imap(fn: Callable[..., Any], args: Sequence[tuple], workers: int, addre
                         if not capture_errors:
                             raise
                         r = TaskFailed(e)
-                    yield refs[ref], r
+                    yield refs.pop(ref), r
+                n_before = len(refs)
+                submit(IN_FLIGHT * max(1, workers) - n_before)
+                pending += list(refs)[n_before:]
         except BaseException:
             for ref in pending:
                 with contextlib.suppress(Exception):

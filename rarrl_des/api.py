@@ -1,28 +1,42 @@
 """The public Python surface: load a scenario, run it (into a run directory), the Gymnasium env.
 
+    >>> import logging; logging.basicConfig(level=logging.INFO)   # to see the plan and progress
     >>> from rarrl_des import load_scenario, run_scenario
     >>> scn = load_scenario("scenarios/budget_shock.yaml", ["evaluation.seeds=2"])
     >>> res = run_scenario(scn, "runs/bs")        # res.summary, res.episodes (DataFrames)
 
 ``run_scenario`` is where a run is composed: the plan and the episodes (``experiment``), then
 the run directory (``report``), written atomically. ``experiment`` never writes one and
-``report`` never runs anything.
+``report`` never runs anything. Before anything runs, the plan (what will be trained, how many
+episodes, roughly how long) goes to ``on_plan`` or to the ``rarrl_des`` logger; progress goes
+to ``progress`` or, as periodic lines, to the same logger.
 """
 
 from __future__ import annotations
 
+import logging
 import shutil
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ._progress import periodic_progress
 from .experiment import Results
-from .experiment import run_scenario as run_experiment
-from .experiment.run import ProgressFactory
+from .experiment.plan import make_plan
+from .experiment.preview import Preview, check_fits, learned_records, preview
+from .experiment.run import ProgressFactory, run_plan
 from .policies.factory import describe_params
 from .report.rundir import RunContents, SeedPlan, prepare_out_dir, write_run_dir
 from .rl.env import make_env
 from .scenario import Scenario, load_scenario
 
 __all__ = ["Results", "Scenario", "load_scenario", "make_env", "run_scenario"]
+
+log = logging.getLogger("rarrl_des")
+
+
+def _log_plan(pv: Preview) -> None:
+    for line in pv.lines():
+        log.info("plan: %s", line)
 
 
 def run_scenario(
@@ -35,32 +49,45 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     overwrite: bool = False,
     command: str = "",
+    eval_overrides: Sequence[str] = (),
+    on_plan: Callable[[Preview], None] | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scenario`` and summarize.
 
-    ``seeds``, ``episodes``, ``workers`` default to the scenario's ``evaluation`` block.
-    ``progress(description, total)`` returns a callback advanced by episodes done.
+    ``seeds``, ``episodes``, ``workers`` default to the scenario's ``evaluation`` block
+    (workers at most one per CPU). ``eval_overrides`` (``key=value``, as ``--eval-set``)
+    change only the evaluation worlds: learned policies are trained and baselines tuned on
+    the scenario as given. ``on_plan(preview)`` hears the plan before anything runs (default:
+    logged); a run too big for the memory or the disk is refused first (``UserError``).
+    ``progress(description, total)`` returns a callback advanced by episodes done (default:
+    periodic lines on the ``rarrl_des`` logger).
     With ``out_dir`` the run directory is written atomically: its temporary folder is made
     (and checked to be writable, an existing ``out_dir`` replaced only with ``overwrite`` and
     only if this tool wrote it) before anything runs, episode records stream into it, and it
     is renamed into place at the end; on any error or Ctrl-C it is removed, so the run
     directory either does not exist or is complete. ``command`` is recorded in ``report.md``.
     """
-    if out_dir is None:
-        return run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
-                              progress=progress)
-    out = Path(out_dir)
+    plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
+    pv = preview(plan)
+    out = None if out_dir is None else Path(out_dir)
+    check_fits(pv, out)
+    (on_plan or _log_plan)(pv)
+    if progress is None:
+        progress = periodic_progress(log.info)
+    if out is None:
+        return run_plan(plan, progress=progress)
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
-        res = run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
-                             progress=progress, store_dir=tmp, record=True)
+        res = run_plan(plan, progress=progress, store_dir=tmp, record=True)
         ev = scenario.evaluation
         contents = RunContents(
             name=scenario.name, description=scenario.description,
             scenario_yaml=scenario.to_yaml(), summary=res.summary, command=command,
-            seeds=SeedPlan(ev.base_seed, seeds or ev.seeds, episodes or ev.episodes,
+            seeds=SeedPlan(ev.base_seed, plan.seeds, plan.episodes,
                            ev.validation_seeds, ev.validation_episodes),
-            tuned={k: describe_params(v) for k, v in res.tuned.items()}, traces=res.traces)
+            tuned={k: describe_params(v) for k, v in res.tuned.items()}, traces=res.traces,
+            chosen=res.tuned, learned=learned_records(plan),
+            eval_overrides=tuple(eval_overrides))
         res.out_dir = write_run_dir(contents, out, overwrite=overwrite, tmp=tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -26,19 +27,64 @@ def small_run(tmp_path_factory):
     return out
 
 
-def test_report_recomputes_the_summary_against_another_reference(small_run):
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_report_writes_a_new_report_beside_the_run(small_run, tmp_path):
+    before_files = _files(small_run)
     before = pd.read_csv(small_run / "summary.csv")
     assert set(before["reference"]) == {"always"}
-    r = cli("report", str(small_run), "--reference", "heuristic")
+    out = tmp_path / "rep"
+    r = cli("report", str(small_run), "--reference", "heuristic", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    after = pd.read_csv(small_run / "summary.csv")
+    assert _files(small_run) == before_files  # the run directory is never rewritten
+    after = pd.read_csv(out / "summary.csv")
     assert set(after["reference"]) == {"heuristic"}
     # Same statistics, only the paired tests change: the reference row has no p-value.
     pd.testing.assert_series_equal(before["tsr"], after["tsr"])
     ref = after[after["policy"] == "heuristic"]
     assert ref["p_tsr"].isna().all()
     assert after[after["policy"] == "always"]["p_tsr"].notna().all()
-    assert "heuristic (ref)" in (small_run / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "heuristic (ref)" in text
+    # Provenance: the run's own command and seeds are kept, then this report's command.
+    run = json.loads((small_run / "run.json").read_text())
+    assert run["command"].startswith("rarrl-des run ") and run["command"] in text
+    assert "test seeds 0..1 x 10 episodes" in text and "rarrl-des report " in text
+    for f in ("tsr_vs_tokens.png", "tsr_by_condition.png", "timeline.png"):
+        assert (out / f).is_file(), f
+    # Without --out: a new folder beside the run, never the run itself.
+    r = cli("report", str(small_run), "--reference", "never")
+    assert r.returncode == 0, r.stderr
+    beside = [p for p in small_run.parent.iterdir() if p.name.startswith("bs-report-")]
+    assert len(beside) == 1 and (beside[0] / "report.md").is_file()
+    assert _files(small_run) == before_files
+
+
+@pytest.mark.parametrize("damage", ["infinite", "truncated", "no column"])
+def test_report_on_damaged_episodes_is_one_line_and_writes_nothing(small_run, tmp_path, damage):
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    episodes = run / "episodes.parquet"
+    if damage == "infinite":
+        df = pd.read_parquet(episodes)
+        df.loc[3, "time_s"] = float("inf")
+        df.to_parquet(episodes, index=False)
+    elif damage == "truncated":
+        episodes.write_bytes(episodes.read_bytes()[:500])
+    else:
+        pd.read_parquet(episodes).drop(columns=["tokens"]).to_parquet(episodes, index=False)
+    before = _files(run)
+    out = tmp_path / "rep"
+    r = cli("report", str(run), "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "episodes.parquet" in lines[0]
+    assert {"infinite": "time_s", "truncated": "cannot read", "no column": "tokens"}[damage] \
+        in lines[0]
+    assert not out.exists() and _files(run) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary folder left
 
 
 def test_report_errors_are_one_line(small_run, tmp_path):

@@ -19,6 +19,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from .._progress import periodic_progress
+
 console = Console(stderr=True)
 # Tables are wide: when printing to a file or pipe, do not squeeze them into 80 columns.
 out_console = Console() if sys.stdout.isatty() else Console(width=200)
@@ -27,12 +29,22 @@ out_console = Console() if sys.stdout.isatty() else Console(width=200)
 STATE: dict[str, Any] = {"debug": False}
 
 SetOpt = Annotated[Optional[list[str]], typer.Option(
-    "--set", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable).")]
+    "--set", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable). "
+    "This changes the training world too: learned policies are trained again for it.")]
+EvalSetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--eval-set", help="Override a scenario key in the evaluation worlds only (repeatable): "
+    "learned policies and tuned baselines are the ones of the unchanged scenario.")]
 
 
 def command_line() -> str:
     """The command as the user typed it (recorded in ``report.md``)."""
     return "rarrl-des " + " ".join(sys.argv[1:])
+
+
+def say_plan(lines: list[str]) -> None:
+    """The plan of a run, before it starts: one plain line each, on stderr."""
+    for line in lines:
+        echo(f"plan: {line}")
 
 
 def echo(message: str) -> None:
@@ -45,7 +57,12 @@ def progress_bars() -> Iterator:
     """A rich progress display; yields ``factory(description, total) -> advance(n, info=None)``.
 
     ``info`` (a training diagnostics dict) shows SPS, return, TSR and tokens beside the bar.
+    When stderr is not a terminal (a log file, a pipe, CI) a bar shows nothing until the end:
+    plain lines every 10 s instead (``_progress.periodic_progress``).
     """
+    if not console.is_terminal:
+        yield periodic_progress(echo)
+        return
     prog = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
         TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),

@@ -13,7 +13,17 @@ from typing import Annotated, Optional
 import typer
 
 from .._pool import freeze_import_heap
-from .common import STATE, SetOpt, command_line, console, out_console, progress_bars
+from .common import (
+    STATE,
+    EvalSetOpt,
+    SetOpt,
+    command_line,
+    console,
+    echo,
+    out_console,
+    progress_bars,
+    say_plan,
+)
 
 
 def run(
@@ -23,9 +33,14 @@ def run(
     episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     set_: SetOpt = None,
+    eval_set: EvalSetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
-    """Run every policy x condition x seed of a scenario: table, figures, run directory."""
+    """Run every policy x condition x seed of a scenario: table, figures, run directory.
+
+    The plan (what will be trained or is cached, how many episodes, roughly how long) is
+    printed before anything runs.
+    """
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
     from ..report.tables import console_table
@@ -35,11 +50,14 @@ def run(
     scn = load_scenario(scenario, set_ or ())
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    notes = _retrain_notes(scenario, scn, set_ or ())
     t0 = time.perf_counter()
     try:
         with progress_bars() as bars:
             res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
-                               progress=bars, overwrite=overwrite, command=command_line())
+                               progress=bars, overwrite=overwrite, command=command_line(),
+                               eval_overrides=eval_set or (),
+                               on_plan=lambda pv: say_plan(pv.lines() + notes))
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
         learned = any(p.is_learned for p in scn.policies)
@@ -53,35 +71,58 @@ def run(
                   f"results in [bold]{res.out_dir}[/]")
 
 
+def _retrain_notes(path: Path, scn, set_: list[str]) -> list[str]:
+    """Which learned policies ``--set`` makes train again (cached for the scenario as it is)."""
+    if not set_ or not any(p.is_learned for p in scn.policies):
+        return []
+    # imported when the command runs (see the module docstring)
+    from ..experiment.preview import retrain_notes, trainings
+    from ..scenario import load_scenario
+
+    return retrain_notes(trainings(scn), trainings(load_scenario(path)))
+
+
 def validate(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
     set_: SetOpt = None,
+    eval_set: EvalSetOpt = None,
 ) -> None:
-    """Check a scenario file (schema, ranges, referenced files) without running it."""
+    """Check a scenario file (schema, ranges, referenced files) without running it, and print
+    the plan `run` would follow."""
     # imported when the command runs (see the module docstring)
     from ..experiment import make_plan
+    from ..experiment.preview import preview
     from ..scenario import load_scenario
 
     scn = load_scenario(scenario, set_ or ())
-    make_plan(scn)  # resolves every condition and builds every world
-    conds = [c.name for c in scn.conditions] or ["default"]
+    plan = make_plan(scn, eval_overrides=eval_set or ())  # builds every world
+    conds = list(plan.conditions)
     out_console.print(f"{scenario}: ok ({scn.task.kind}; policies: "
-                      f"{', '.join(p.label for p in scn.policies)}; conditions: {', '.join(conds)})")
+                      f"{', '.join(p.label for p in scn.policies)}; conditions: {', '.join(conds)})",
+                      markup=False, highlight=False)
+    say_plan(preview(plan).lines() + _retrain_notes(scenario, scn, set_ or ()))
 
 
 def report(
     run_dir: Annotated[Path, typer.Argument(help="A run directory written by `rarrl-des run`.")],
     reference: Annotated[Optional[str], typer.Option(help="Policy for the paired t-tests (default: the scenario's).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Folder of the new report (default: <RUN_DIR>-report-<time>, beside the run).")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing report folder written by this tool.")] = False,
 ) -> None:
-    """Recompute summary.csv, the summary figures and report.md from a run's episodes."""
+    """Recompute the summary, the summary figures and report.md from a run's episodes, into a
+    new folder beside the run (the run directory is never rewritten). The run's command, seeds
+    and trained policies are kept in the new report; bad episodes write nothing."""
     # imported when the command runs (see the module docstring)
-    from ..report.rundir import episodes_file, rewrite_report
+    from ..report.recompute import episodes_file, recompute_report
     from ..report.tables import console_table
     from ..scenario import load_scenario
 
     episodes_file(run_dir)  # not a run directory: say so before reading its scenario
     scn = load_scenario(run_dir / "scenario.resolved.yaml")
     ref = reference or scn.reference_policy
-    summary = rewrite_report(run_dir, scn.name, scn.description, ref, command_line())
+    if out is None:
+        out = run_dir.parent / f"{run_dir.name}-report-{time.strftime('%Y%m%d-%H%M%S')}"
+    summary = recompute_report(run_dir, out, scn.name, scn.description, ref, command_line(),
+                               overwrite=overwrite)
     out_console.print(console_table(summary))
-    console.print(f"rewrote summary.csv, figures and report.md in {run_dir} (reference: {ref})")
+    echo(f"new report in {out} (reference: {ref}); {run_dir} is unchanged")

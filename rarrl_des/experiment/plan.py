@@ -8,23 +8,40 @@ worker process gets the plan without its configs and builds each one it needs on
 
 Every policy runs the same episodes (common random numbers): episode ``e`` of seed ``s`` in
 split ``test`` has the same task instance and luck for every policy and every condition.
+
+With evaluation overrides (``--eval-set``) the scenario is the world the learned policies are
+trained in and the baselines tuned in, and the conditions are the evaluation worlds (the
+scenario with the overrides applied): a what-if on a deployed policy does not retrain it.
+Job lists are generators: a run of 10^8 seeds costs no memory before its first episode.
 """
 
 from __future__ import annotations
 
 import math
 import uuid
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .._pool import cap_workers
 from ..policies.factory import tunable_grid
 from ..rl.cache import checkpoint_for
-from ..scenario import PolicyCfg, Scenario, condition_scenarios, world_config
+from ..scenario import (
+    PolicyCfg,
+    Scenario,
+    condition_scenarios,
+    with_overrides,
+    world_config,
+)
 from ..sim.config import WorldConfig
 
-__all__ = ["MAX_JOB_EPISODES", "Job", "PolicyPlan", "RunPlan", "evaluation_jobs", "make_plan",
-           "split_episodes", "tuning_jobs"]
+__all__ = ["MAX_JOB_EPISODES", "TUNING", "Job", "PolicyPlan", "RunPlan", "count_jobs",
+           "evaluation_jobs", "make_plan", "split_episodes", "tuning_jobs"]
+
+#: The name of the tuning world in a plan with evaluation overrides (the scenario's nominal
+#: world before ``--eval-set``); never a condition of the results.
+TUNING = "(tuning world)"
 
 #: Most episodes in one job. A job's records are held in memory until they are written (or
 #: returned by a worker), so this bounds a run's memory whatever its size. Results do not
@@ -68,7 +85,10 @@ class RunPlan:
     """A run's scenario, conditions (resolved once), policies, sizes and world configs.
 
     ``checkpoints``: the checkpoint of each learned policy, by label (trained on demand by
-    ``rl.cache.ensure_trained`` before anything runs).
+    ``rl.cache.ensure_trained`` before anything runs). ``tuning``: the scenario's nominal
+    world when evaluation overrides make it differ from the first condition (tuning and
+    training happen there); ``eval_overrides``: those overrides; ``workers_note``: why fewer
+    workers than asked are used.
     """
 
     scenario: Scenario
@@ -78,13 +98,28 @@ class RunPlan:
     episodes: int
     workers: int
     checkpoints: dict[str, Path]
+    tuning: Scenario | None = None
+    eval_overrides: tuple[str, ...] = ()
+    workers_note: str | None = None
     key: str = field(default_factory=lambda: uuid.uuid4().hex)
     _worlds: dict[tuple[str, str], WorldConfig] = field(default_factory=dict, repr=False)
 
     @property
     def nominal(self) -> str:
-        """The first condition: tuning and training happen on it."""
+        """The first condition (of the evaluation worlds)."""
         return next(iter(self.conditions))
+
+    @property
+    def tuning_condition(self) -> str:
+        """Where baselines are tuned and learned policies trained: the nominal world of the
+        scenario (``TUNING`` when evaluation overrides change the conditions)."""
+        return self.nominal if self.tuning is None else TUNING
+
+    def scenario_of(self, condition: str) -> Scenario:
+        """The scenario of a condition (or of the tuning world)."""
+        if condition == TUNING and self.tuning is not None:
+            return self.tuning
+        return self.conditions[condition]
 
     def policy(self, label: str) -> PolicyPlan:
         return next(p for p in self.policies if p.label == label)
@@ -94,12 +129,12 @@ class RunPlan:
         key = (condition, variant)
         cfg = self._worlds.get(key)
         if cfg is None:
-            cfg = self._worlds[key] = world_config(self.conditions[condition], variant=variant)
+            cfg = self._worlds[key] = world_config(self.scenario_of(condition), variant=variant)
         return cfg
 
     def feature_names(self, pp: PolicyPlan) -> list[str]:
-        """The observation a learned policy sees (its variant on the nominal world)."""
-        return self.world(self.nominal, pp.variant).feature_names()
+        """The observation a learned policy sees (its variant on the world it is trained in)."""
+        return self.world(self.tuning_condition, pp.variant).feature_names()
 
     def __getstate__(self) -> dict[str, Any]:
         # A WorldConfig holds a closure: the receiving process builds its own.
@@ -107,25 +142,31 @@ class RunPlan:
 
 
 def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = None,
-              workers: int | None = None) -> RunPlan:
-    """The plan of a run of ``scn`` (sizes default to its ``evaluation`` block).
+              workers: int | None = None, eval_overrides: Sequence[str] = ()) -> RunPlan:
+    """The plan of a run of ``scn`` (sizes default to its ``evaluation`` block; workers at
+    most one per CPU). ``eval_overrides`` change only the evaluation worlds.
 
     Every world is built before anything runs: what only the models can check (a latency
     trace, a p95 beyond any lognormal) fails now, not in the middle of the run.
     """
     ev = scn.evaluation
-    conditions = dict(condition_scenarios(scn))
-    nominal = next(iter(conditions.values()))
+    evaluated = with_overrides(scn, eval_overrides, "--eval-set")
+    conditions = dict(condition_scenarios(evaluated))
+    nominal = condition_scenarios(scn)[0][1] if eval_overrides else next(iter(conditions.values()))
+    n_workers, note = cap_workers(workers or ev.workers)
     plan = RunPlan(
         scenario=scn, conditions=conditions,
         policies=[PolicyPlan(p.label, p, tunable_grid(p)) for p in scn.policies],
-        seeds=seeds or ev.seeds, episodes=episodes or ev.episodes, workers=workers or ev.workers,
+        seeds=seeds or ev.seeds, episodes=episodes or ev.episodes, workers=n_workers,
         checkpoints={p.label: checkpoint_for(p, scn, nominal=nominal)
                      for p in scn.policies if p.is_learned},
+        tuning=nominal if eval_overrides else None, eval_overrides=tuple(eval_overrides),
+        workers_note=note,
     )
-    for name, cs in conditions.items():
-        for p in cs.policies:
-            plan.world(name, getattr(p, "variant", "full"))
+    variants = {getattr(p, "variant", "full") for p in scn.policies}
+    for name in [*conditions, *([TUNING] if eval_overrides else [])]:
+        for v in sorted(variants):
+            plan.world(name, v)
     return plan
 
 
@@ -137,21 +178,25 @@ def split_episodes(n: int, parts: int, max_size: int | None = None) -> list[tupl
     return [(i, min(size, n - i)) for i in range(0, n, size)]
 
 
-def tuning_jobs(plan: RunPlan) -> list[Job]:
-    """The validation episodes of every candidate of every tunable policy (nominal condition)."""
+def tuning_jobs(plan: RunPlan) -> Iterator[Job]:
+    """The validation episodes of every candidate of every tunable policy (in the tuning
+    world), one job at a time."""
     ev = plan.scenario.evaluation
     chunks = split_episodes(ev.validation_episodes, max(1, plan.workers), MAX_JOB_EPISODES)
-    return [Job(plan.nominal, pp.label, tuple(cand.items()), "validation", ev.base_seed + s,
-                count, first)
-            for pp in plan.policies if len(pp.grid) > 1
-            for cand in pp.grid
-            for s in range(ev.validation_seeds)
-            for first, count in chunks]
+    for pp in plan.policies:
+        if len(pp.grid) <= 1:
+            continue
+        for cand in pp.grid:
+            for s in range(ev.validation_seeds):
+                for first, count in chunks:
+                    yield Job(plan.tuning_condition, pp.label, tuple(cand.items()), "validation",
+                              ev.base_seed + s, count, first)
 
 
 def evaluation_jobs(plan: RunPlan, chosen: dict[str, dict[str, Any]], *,
-                    record: bool = False) -> list[Job]:
-    """The test episodes of every policy (with its chosen parameters) in every condition.
+                    record: bool = False) -> Iterator[Job]:
+    """The test episodes of every policy (with its chosen parameters) in every condition, one
+    job at a time.
 
     ``record``: keep the event log of one designated episode per policy: the last condition,
     the first test seed, episode 0 (the report's timeline).
@@ -159,9 +204,18 @@ def evaluation_jobs(plan: RunPlan, chosen: dict[str, dict[str, Any]], *,
     base = plan.scenario.evaluation.base_seed
     last = list(plan.conditions)[-1]
     chunks = split_episodes(plan.episodes, max(1, plan.workers), MAX_JOB_EPISODES)
-    return [Job(cond, pp.label, tuple(chosen[pp.label].items()), "test", base + s, count, first,
-                record=record and cond == last and s == 0 and first == 0)
-            for cond in plan.conditions
-            for pp in plan.policies
-            for s in range(plan.seeds)
-            for first, count in chunks]
+    for cond in plan.conditions:
+        for pp in plan.policies:
+            for s in range(plan.seeds):
+                for first, count in chunks:
+                    yield Job(cond, pp.label, tuple(chosen[pp.label].items()), "test", base + s,
+                              count, first, record=record and cond == last and s == 0
+                              and first == 0)
+
+
+def count_jobs(plan: RunPlan) -> tuple[int, int]:
+    """``(tuning episodes, test episodes)`` of the plan, by arithmetic (no job list)."""
+    ev = plan.scenario.evaluation
+    candidates = sum(len(pp.grid) for pp in plan.policies if len(pp.grid) > 1)
+    tuning = candidates * ev.validation_seeds * ev.validation_episodes
+    return tuning, len(plan.conditions) * len(plan.policies) * plan.seeds * plan.episodes

@@ -12,7 +12,7 @@ choice changes a record.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -28,12 +28,12 @@ from ..sim.config import WorldConfig
 from ..sim.records import EpisodeRecord
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
-from .plan import Job, PolicyPlan, RunPlan, evaluation_jobs, make_plan, tuning_jobs
+from .plan import Job, PolicyPlan, RunPlan, count_jobs, evaluation_jobs, make_plan, tuning_jobs
 from .store import EpisodeSink, Results, summary_frame
 from .trace import EpisodeTrace, recorded_steps
 
 __all__ = ["EVAL_BATCH", "JobResult", "evaluate", "prepare_learned", "run_job", "run_jobs",
-           "run_scenario", "tune"]
+           "run_plan", "run_scenario", "tune"]
 
 ProgressFn = Callable[[int], None]
 Sink = Callable[[int, list[dict]], None]
@@ -120,7 +120,7 @@ class _JobRun:
                 raise self.failure(e, exc) from exc
             if e == record:
                 trace = EpisodeTrace(job.policy, job.condition, job.split, job.seed, e, recs,
-                                     recorded_steps(world))
+                                     recorded_steps(world), self.cfg.deadline_s)
             rows += self.rows(e, recs)
         return JobResult(rows, trace)
 
@@ -171,21 +171,30 @@ def run_job(plan: RunPlan, job: Job) -> JobResult:
     return _JobRun(process_plan(plan), job).run()
 
 
-def run_jobs(plan: RunPlan, jobs: list[Job], progress: ProgressFn | None, sink: Sink,
+def run_jobs(plan: RunPlan, jobs: Iterable[Job], progress: ProgressFn | None, sink: Sink,
              traces: dict[str, EpisodeTrace] | None = None) -> None:
     """Run jobs serially or in the process pool, handing each job's rows to ``sink(i, rows)``
     and its recorded episode to ``traces`` (by policy).
 
     Jobs may finish in any order; ``i`` is the job's index, so consumers keep job order
-    (deterministic results). Only the rows of finished, not yet consumed jobs are in memory.
+    (deterministic results). ``jobs`` is consumed as the pool takes them: only the jobs in
+    flight and the rows of finished, not yet consumed jobs are in memory.
     """
-    for i, res in imap_unordered(run_job, [(plan, job) for job in jobs], plan.workers):
+    started: dict[int, int] = {}  # episodes of each job handed to the pool, by index
+
+    def tasks() -> Iterator[tuple[RunPlan, Job]]:
+        for i, job in enumerate(jobs):
+            started[i] = job.episodes
+            yield plan, job
+
+    for i, res in imap_unordered(run_job, tasks(), plan.workers):
         sink(i, res.rows)
         if res.trace is not None and traces is not None:
             traces[res.trace.policy] = res.trace
         del res
+        n = started.pop(i)
         if progress:
-            progress(jobs[i].episodes)
+            progress(n)
 
 
 def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> None:
@@ -202,17 +211,18 @@ def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> N
             except CheckpointError as e:
                 raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
                                       f"({pp.label}): {e}") from None
-    ensure_trained(scn, progress, nominal=plan.conditions[plan.nominal])
+    ensure_trained(scn, progress, nominal=plan.scenario_of(plan.tuning_condition))
 
 
 def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, dict[str, Any]]:
     """The chosen parameters of every policy: the best mean validation return of its
     candidates (the first of equals); a policy with one candidate keeps it."""
     chosen = {pp.label: pp.grid[0] for pp in plan.policies}
-    jobs = tuning_jobs(plan)
-    if not jobs:
+    n_tuning = count_jobs(plan)[0]
+    if not n_tuning:
         return chosen
-    cb = progress("tuning on validation seeds", sum(j.episodes for j in jobs)) if progress else None
+    jobs = list(tuning_jobs(plan))  # (held: the returns are matched to candidates below)
+    cb = progress("tuning on validation seeds", n_tuning) if progress else None
     returns_of: dict[int, list[float]] = {}  # only each episode's return, by job
 
     def keep_returns(i: int, rows: list[dict]) -> None:
@@ -235,10 +245,9 @@ def evaluate(plan: RunPlan, chosen: dict[str, dict[str, Any]], sink: Sink,
              progress: ProgressFactory | None = None, *, record: bool = False
              ) -> dict[str, EpisodeTrace]:
     """Every policy on the test seeds of every condition; returns the recorded episodes."""
-    jobs = evaluation_jobs(plan, chosen, record=record)
-    cb = progress("evaluating on test seeds", sum(j.episodes for j in jobs)) if progress else None
+    cb = progress("evaluating on test seeds", count_jobs(plan)[1]) if progress else None
     traces: dict[str, EpisodeTrace] = {}
-    run_jobs(plan, jobs, cb, sink, traces)
+    run_jobs(plan, evaluation_jobs(plan, chosen, record=record), cb, sink, traces)
     return {pp.label: traces[pp.label] for pp in plan.policies if pp.label in traces}
 
 
@@ -251,16 +260,28 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     store_dir: Path | None = None,
     record: bool = False,
+    eval_overrides: Sequence[str] = (),
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scn`` and summarize (no run
     directory: ``rarrl_des.api.run_scenario`` writes one).
+
+    ``eval_overrides`` (``--eval-set``) change only the evaluation worlds (``plan``).
+    The rest as ``run_plan``.
+    """
+    plan = make_plan(scn, seeds, episodes, workers, eval_overrides)
+    return run_plan(plan, progress=progress, store_dir=store_dir, record=record)
+
+
+def run_plan(plan: RunPlan, *, progress: ProgressFactory | None = None,
+             store_dir: Path | None = None, record: bool = False) -> Results:
+    """Train what is missing, tune, evaluate and summarize a plan.
 
     ``progress(description, total)`` returns a callback advanced by episodes done.
     ``store_dir``: stream the episode records into this folder and combine them into its
     ``episodes.parquet`` (else they are kept in memory). ``record``: keep the designated
     episode of each policy (``Results.traces``).
     """
-    plan = make_plan(scn, seeds, episodes, workers)
+    scn = plan.scenario
     prepare_learned(plan, progress)
     chosen = tune(plan, progress)
     sink = EpisodeSink(None if store_dir is None else store_dir / ".episode-parts")

@@ -32,6 +32,7 @@ class EpisodeTrace:
     episode: int
     records: list[EpisodeRecord]
     steps: list[StepRecord]
+    deadline_s: float | None = None  # the world's deadline (marked on the timeline)
 
 
 def recorded_steps(world: World) -> list[StepRecord]:

@@ -8,6 +8,7 @@ package.
 
 from .episode import trace_table, write_episode
 from .figures import (
+    plot_condition_change,
     plot_heatmap,
     plot_learning_curve,
     plot_lines,
@@ -17,7 +18,8 @@ from .figures import (
     policy_colors,
 )
 from .markdown import write_report
-from .rundir import RunContents, SeedPlan, rewrite_report, write_run_dir
+from .recompute import recompute_report
+from .rundir import RunContents, SeedPlan, write_run_dir
 from .tables import (
     console_table,
     format_num,
@@ -30,8 +32,8 @@ from .tables import (
 )
 
 __all__ = ["RunContents", "SeedPlan", "console_table", "format_num", "format_pm",
-           "format_summary", "rewrite_report", "significance_mark", "to_markdown", "trace_table",
+           "format_summary", "recompute_report", "significance_mark", "to_markdown", "trace_table",
            "write_csv", "write_episode", "write_report", "write_run_dir", "write_table",
            # figures
-           "plot_heatmap", "plot_learning_curve", "plot_lines", "plot_metric_bars",
-           "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]
+           "plot_condition_change", "plot_heatmap", "plot_learning_curve", "plot_lines",
+           "plot_metric_bars", "plot_timeline", "plot_tsr_vs_tokens", "policy_colors"]

@@ -18,16 +18,29 @@ from typing import Any
 from ..scenario import Scenario, condition_scenarios
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
-__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TrainSpec", "cache_root",
-           "cached_checkpoint", "spec_for"]
+__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TRAIN_STEPS_PER_CPU_S",
+           "TrainSpec", "cache_root", "cached_checkpoint", "rollout_steps", "spec_for"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
 DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
 
+#: Environment steps one CPU core trains per second (rollout and update together), measured on
+#: the project's 2-core Xeon @ 2.00GHz with ``time.process_time`` for the default PPO settings:
+#: what the plan of a run uses to say roughly how long training will take. Re-measure it when
+#: the trainer changes speed (``benchmarks/``).
+TRAIN_STEPS_PER_CPU_S = 1250.0
+
 #: Part of every cache key: bumped whenever the trainer's results change for the same seed
 #: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
 TRAINER_VERSION = 2
+
+
+def rollout_steps(steps: int) -> int:
+    """The environment steps a training of ``steps`` runs: whole rollouts of ``num_envs x
+    n_steps`` (at least one), as ``PPOConfig.num_updates`` counts them."""
+    batch = DEFAULT_PPO["num_envs"] * DEFAULT_PPO["n_steps"]
+    return max(1, steps // batch) * batch
 
 
 def cache_root() -> Path:

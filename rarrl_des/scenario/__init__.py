@@ -18,6 +18,7 @@ from .load import (
     load_scenario,
     scenario_from_dict,
     validate_scenario,
+    with_overrides,
 )
 from .overrides import get_path, parse_override, set_path, split_path
 from .schema import LEARNED_KINDS, PolicyCfg, Scenario
@@ -36,5 +37,6 @@ __all__ = [
     "set_path",
     "split_path",
     "validate_scenario",
+    "with_overrides",
     "world_config",
 ]

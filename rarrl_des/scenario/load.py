@@ -22,7 +22,7 @@ from .schema import Scenario
 from .strict_yaml import YamlDocument, load_yaml
 
 __all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "scenario_from_dict",
-           "validate_scenario"]
+           "validate_scenario", "with_overrides"]
 
 #: Most values a scenario may hold once YAML aliases are expanded (a guard against alias
 #: bombs: a few lines of anchors can stand for billions of values).
@@ -71,17 +71,24 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(f"{p}: not valid YAML{line}: {problem}") from None
     _check_size(document.data, p)
     source = p.resolve()
-    scn = validate_scenario(document.data, source, document=document)
-    if overrides:
-        d = scn.model_dump(mode="json")
-        for item in overrides:
-            try:
-                key, value = parse_override(item)
-            except ScenarioError as e:
-                raise ScenarioError(f"{source}: {e}") from None
-            set_path(d, key, value, where=f"{source}: --set")
-        scn = validate_scenario(d, source, context="after --set")
-    return scn
+    return with_overrides(validate_scenario(document.data, source, document=document), overrides)
+
+
+def with_overrides(scn: Scenario, overrides: Sequence[str], option: str = "--set") -> Scenario:
+    """``scn`` with ``key=value`` overrides applied and validated again; an error names the
+    scenario file, ``option`` (``--set``, ``--eval-set``) and the key."""
+    if not overrides:
+        return scn
+    source = scn.source
+    where = str(source) if source else "<scenario>"
+    d = scn.model_dump(mode="json")
+    for item in overrides:
+        try:
+            key, value = parse_override(item)
+        except ScenarioError as e:
+            raise ScenarioError(f"{where}: {'' if option == '--set' else option + ': '}{e}") from None
+        set_path(d, key, value, where=f"{where}: {option}")
+    return validate_scenario(d, source, context=f"after {option}")
 
 
 def condition_scenarios(scn: Scenario) -> list[tuple[str, Scenario]]:

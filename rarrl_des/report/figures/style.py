@@ -1,13 +1,16 @@
 """What every figure shares: colours, markers, a fresh Agg figure, the atomic PNG save.
 
-A policy keeps the same colour in every figure (``policy_colors``), a condition the same
-marker (``condition_markers``). No pyplot state: each figure is its own ``Figure``.
+A policy keeps the same colour in every figure (``policy_colors``, keyed by its label: kind or
+paper name), a condition the same marker (``condition_markers``). No pyplot state: each figure
+is its own ``Figure``.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,18 +23,29 @@ from matplotlib.figure import Figure
 from ..._io import atomic_write
 
 DPI = 110
-#: Fixed colours for the policies of the paper; other names take the next free tab10 colour.
+#: One colour per policy in every figure, by kind (and for a learned policy evaluated by
+#: sampling, a lighter shade of its colour).
 KNOWN_POLICY_COLORS: dict[str, str] = {
     "never": "#7f7f7f",
     "always": "#d62728",
     "fixed": "#ff7f0e",
     "heuristic": "#2ca02c",
+    "stage_rule": "#8c564b",
     "ppo": "#1f77b4",
-    "rarrl": "#1f77b4",
     "constrained_ppo": "#9467bd",
+    "ppo_sampled": "#7fb8e6",
+    "constrained_ppo_sampled": "#c3a8de",
 }
+#: The paper's names (``report.labels.PAPER_NAMES``) and other spellings of the same policies.
+_ALIASES: dict[str, str] = {
+    "no reasoning": "never", "full reasoning": "always", "rarrl": "ppo",
+    "rarrl (greedy)": "ppo", "rarrl (sampled)": "ppo_sampled",
+    "constrained ppo": "constrained_ppo", "constrained ppo (sampled)": "constrained_ppo_sampled",
+    "stage rule": "stage_rule",
+}
+#: Colours of the other labels: each label always takes the same one (a hash of the label),
+#: unless a policy of the same figure has it already.
 _EXTRA_COLORS = [
-    "#8c564b",
     "#e377c2",
     "#bcbd22",
     "#17becf",
@@ -41,22 +55,41 @@ _EXTRA_COLORS = [
     "#843c39",
     "#7b4173",
     "#3182bd",
+    "#e6550d",
+    "#31a354",
+    "#756bb1",
 ]
 MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p"]
 #: Metrics stored as fractions in [0, 1]; figures show them in percent.
 RATE_METRICS = frozenset({"tsr", "rf", "utilization", "rate_before_shock", "rate_after_shock"})
 
 
+def policy_key(label: str) -> str:
+    """The policy a label names: ``RARRL`` and ``ppo`` -> ``ppo``, ``fixed (k=3)`` ->
+    ``fixed``; another label as it is (lower case)."""
+    s = " ".join(str(label).strip().lower().split())
+    if s in _ALIASES or s in KNOWN_POLICY_COLORS:
+        return _ALIASES.get(s, s)
+    head = re.split(r"[\s\[(]", s, maxsplit=1)[0]
+    head = _ALIASES.get(head, head)
+    return head if head in KNOWN_POLICY_COLORS else s
+
+
 def policy_colors(policies: Sequence[str]) -> dict[str, str]:
-    """A stable colour per policy name (known names fixed, others in order of appearance)."""
+    """A colour per policy label, the same in every figure: known policies (by kind or by the
+    paper's name) have theirs, other labels a colour chosen by a hash of the label; two
+    labels of one figure never share one."""
     out: dict[str, str] = {}
     for p in policies:
         key = str(p)
-        base = key.split("[")[0].split(" ")[0].lower()
-        c = KNOWN_POLICY_COLORS.get(base)
+        if key in out:
+            continue
+        c = KNOWN_POLICY_COLORS.get(policy_key(key))
         if c is None or c in out.values():
-            unused = [f for f in _EXTRA_COLORS if f not in out.values()]
-            c = unused[0] if unused else _EXTRA_COLORS[len(out) % len(_EXTRA_COLORS)]
+            start = zlib.crc32(key.encode()) % len(_EXTRA_COLORS)
+            free = [_EXTRA_COLORS[(start + k) % len(_EXTRA_COLORS)]
+                    for k in range(len(_EXTRA_COLORS))]
+            c = next((f for f in free if f not in out.values()), free[0])
         out[key] = c
     return out
 

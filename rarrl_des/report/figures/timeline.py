@@ -39,13 +39,15 @@ def plot_timeline(
     *,
     outcomes: Mapping[str, bool | None] | None = None,
     shock_times: Mapping[str, float] | None = None,
+    deadline_s: float | None = None,
 ) -> Path:
     """A Gantt chart of one episode per policy: one row per policy (one per robot when the
     steps come from several robots), spans from ``StepRecord.segments()`` coloured by kind —
     executing, waiting in the LLM queue, thinking (planner / verifier) — over wall-clock
     seconds. Failed actions are hatched. The episode's end is marked: a green star for a
     success, a red cross for a failure, a black bar when ``outcomes`` does not say; a dashed
-    line marks a budget shock when ``shock_times`` gives one."""
+    line marks a budget shock when ``shock_times`` gives one, a dotted red line the
+    deadline (``deadline_s``) when the world has one."""
     if not steps_by_policy:
         raise ValueError("plot_timeline: no policies given")
     outcomes = outcomes or {}
@@ -64,6 +66,10 @@ def plot_timeline(
             ax.plot([ts, ts], [y0 - 0.15, y0 + _HEIGHT + 0.15], color="black", ls="--", lw=1.2)
             seen.add("shock")
             t_max = max(t_max, ts)
+    if deadline_s is not None and not is_nan(deadline_s) and deadline_s <= 3 * max(t_max, 1e-9):
+        ax.axvline(float(deadline_s), color="#b2182b", ls=":", lw=1.5, zorder=4)
+        seen.add("deadline")
+        t_max = max(t_max, float(deadline_s))
 
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([r[1] for r in rows])
@@ -161,6 +167,8 @@ def _legend_handles(seen: set[str]) -> list[Any]:
         handles.append(Line2D([], [], color="black", lw=2.0, label="episode end"))
     if "shock" in seen:
         handles.append(Line2D([], [], color="black", ls="--", lw=1.2, label="budget shock"))
+    if "deadline" in seen:
+        handles.append(Line2D([], [], color="#b2182b", ls=":", lw=1.5, label="deadline"))
     return handles
 
 

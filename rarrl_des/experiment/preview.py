@@ -1,0 +1,277 @@
+"""What a run will do, before it does it: trainings (cached or not), episodes, workers, time.
+
+``preview(plan)`` is what ``rarrl-des run`` and ``validate`` print and ``api.run_scenario``
+logs before anything runs: which learned policies will be trained and which are cached, how
+many episodes, on how many workers, and roughly how long. The time is an estimate from two
+measured rates (training: ``rl.spec.TRAIN_STEPS_PER_CPU_S``; episodes: ``EPISODE_CPU_S``), on
+an otherwise idle CPU: a loaded machine takes longer. ``check_fits`` refuses a run whose
+records cannot fit in memory or on disk, with one line that says how big it would be.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from ..errors import UserError
+from ..rl.spec import TRAIN_STEPS_PER_CPU_S, cached_checkpoint, rollout_steps, spec_for
+from ..scenario import Scenario, condition_scenarios
+from .plan import RunPlan, count_jobs
+
+__all__ = ["EPISODE_CPU_S", "Preview", "Training", "check_fits", "format_bytes",
+           "format_duration", "learned_records", "preview", "retrain_notes", "trainings"]
+
+#: CPU seconds per robot-episode, measured on the project's 2-core Xeon @ 2.00GHz
+#: (``time.process_time``; the shipped scenarios' baselines take 0.7-6 ms per episode).
+EPISODE_CPU_S = 2.5e-3
+#: Bytes per episode row: on disk in ``episodes.parquet`` (compressed; measured about 60-120)
+#: and in memory while the summary reads them back (about 40 numeric columns).
+ROW_DISK_BYTES, ROW_MEMORY_BYTES = 150, 400
+
+
+@dataclass(frozen=True)
+class Training:
+    """One learned policy of a run: where its checkpoint is and whether it must be trained."""
+
+    label: str
+    kind: str
+    variant: str
+    steps: int  # as asked (the scenario's train_steps)
+    seed: int
+    checkpoint: Path
+    status: str  # "given" (the scenario names it), "cached", or "to train"
+    robots: int = 1
+    note: str = ""
+
+    @property
+    def steps_run(self) -> int:
+        """What training runs: whole rollouts (``rl.spec.rollout_steps``)."""
+        return rollout_steps(self.steps)
+
+    @property
+    def seconds(self) -> float:
+        """Rough CPU seconds of training it (0 when it is not trained)."""
+        if self.status != "to train":
+            return 0.0
+        return self.steps_run / TRAIN_STEPS_PER_CPU_S
+
+    def describe(self) -> str:
+        extra = [x for x in (self.kind, self.variant) if x not in (self.label, "full")]
+        what = self.label + (f" ({', '.join(extra)})" if extra else "")
+        if self.status == "given":
+            return f"{what}: checkpoint {self.checkpoint} (given)"
+        if self.status == "cached":
+            return f"{what}: cached ({self.checkpoint.parent.name})"
+        rounded = ("" if self.steps_run == self.steps
+                   else f" (asked {self.steps:,}: whole rollouts)")
+        return (f"{what}: to train, {self.steps_run:,} steps{rounded}, seed {self.seed}, "
+                f"~{format_duration(self.seconds)}" + (f"; {self.note}" if self.note else ""))
+
+
+def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
+    """The learned policies of ``scn`` and what ``rl.cache.ensure_trained`` will do for each:
+    a constrained PPO without a ``cost_limit`` needs the RARRL policy of its variant trained
+    first (listed before it when the scenario has no such entry)."""
+    nominal = nominal if nominal is not None else condition_scenarios(scn)[0][1]
+    robots = nominal.fleet.robots
+    out: list[Training] = []
+    seen: set[Path] = set()
+    learned = sorted((p for p in scn.policies if p.is_learned), key=lambda p: p.kind != "ppo")
+    for p in learned:
+        if p.checkpoint:
+            out.append(Training(p.label, p.kind, p.variant, p.train_steps, p.train_seed,
+                                scn.resolve_path(p.checkpoint), "given", robots))
+            continue
+        spec = spec_for(p, scn)
+        if p.kind == "constrained_ppo" and spec.cost_limit is None:
+            partner = replace(spec, kind="ppo", cost_limit=None)
+            path = cached_checkpoint(scn, partner, nominal=nominal)
+            if path not in seen:
+                seen.add(path)
+                out.append(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
+                                    spec.steps, spec.seed, path, _status(path), robots))
+        path = cached_checkpoint(scn, spec, nominal=nominal)
+        if path not in seen:
+            seen.add(path)
+            out.append(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
+                                _status(path), robots))
+    return out
+
+
+def _status(path: Path) -> str:
+    return "cached" if path.is_file() else "to train"
+
+
+@dataclass(frozen=True)
+class Preview:
+    """A run's plan in numbers (``preview``); ``lines()`` says it in words."""
+
+    policies: list[str]
+    conditions: list[str]
+    tuned: list[str]
+    seeds: int
+    episodes: int
+    robots: int
+    tuning_episodes: int
+    test_episodes: int
+    workers: int
+    trainings: list[Training]
+    eval_overrides: tuple[str, ...] = ()
+    workers_note: str | None = None
+
+    @property
+    def rows(self) -> int:
+        """Episode rows the run writes (one per robot and test episode)."""
+        return self.test_episodes * self.robots
+
+    @property
+    def training_s(self) -> float:
+        return sum(t.seconds for t in self.trainings)
+
+    @property
+    def episodes_s(self) -> float:
+        n = (self.tuning_episodes + self.test_episodes) * self.robots
+        return n * EPISODE_CPU_S / max(1, self.workers)
+
+    def lines(self) -> list[str]:
+        """The plan, a few lines a person reads before the work starts."""
+        out = []
+        todo = [t for t in self.trainings if t.status == "to train"]
+        for t in self.trainings:
+            out.append(f"learned policy {t.describe()}")
+        if self.eval_overrides:
+            out.append("evaluated with --eval-set " + " ".join(self.eval_overrides) + " (learned "
+                       "policies trained and baselines tuned on the scenario without it)")
+        if self.tuning_episodes:
+            out.append(f"tuning {', '.join(self.tuned)}: {self.tuning_episodes:,} validation "
+                       "episodes")
+        out.append(f"evaluating {len(self.policies)} policies x {len(self.conditions)} "
+                   f"condition{'s' if len(self.conditions) != 1 else ''} x {self.seeds} seeds x "
+                   f"{self.episodes} episodes = {self.test_episodes:,} test episodes"
+                   + (f" of {self.robots} robots" if self.robots > 1 else "")
+                   + f", {self.workers} worker{'s' if self.workers != 1 else ''}")
+        if self.workers_note:
+            out.append(self.workers_note)
+        total = self.training_s + self.episodes_s
+        parts = ([f"training {len(todo)} polic{'y' if len(todo) == 1 else 'ies'} "
+                  f"~{format_duration(self.training_s)}"] if todo else [])
+        parts.append(f"episodes ~{format_duration(self.episodes_s)}")
+        out.append(f"estimated time: ~{format_duration(total)} ({', '.join(parts)}; on an idle "
+                   "CPU, longer on a loaded machine)")
+        return out
+
+
+def preview(plan: RunPlan) -> Preview:
+    """What ``plan`` will do (nothing is run or read beyond the cache's file names)."""
+    tuning, test = count_jobs(plan)
+    nominal = plan.scenario_of(plan.tuning_condition)
+    return Preview(
+        policies=[pp.label for pp in plan.policies], conditions=list(plan.conditions),
+        tuned=[pp.label for pp in plan.policies if len(pp.grid) > 1], seeds=plan.seeds,
+        episodes=plan.episodes, robots=nominal.fleet.robots, tuning_episodes=tuning,
+        test_episodes=test, workers=plan.workers,
+        trainings=trainings(plan.scenario, nominal), eval_overrides=plan.eval_overrides,
+        workers_note=plan.workers_note)
+
+
+def retrain_notes(changed: list[Training], unchanged: list[Training],
+                  option: str = "--set") -> list[str]:
+    """Why a learned policy trains: ``option`` changed the world it is trained in (its
+    checkpoint differs from the one of the scenario as it is)."""
+    before = {t.label: t for t in unchanged}
+    out = []
+    for t in changed:
+        old = before.get(t.label)
+        if t.status != "to train" or old is None or old.checkpoint == t.checkpoint:
+            continue
+        had = "cached" if old.status == "cached" else "not cached either"
+        out.append(f"{t.label}: {option} changed the world it is trained in, so it is trained "
+                   f"for it (the policy of the unchanged scenario is {had}; to evaluate that "
+                   "one under the change, use --eval-set instead)")
+    return out
+
+
+def learned_records(plan: RunPlan) -> list[dict]:
+    """How each learned policy of a run was trained, from its checkpoint's ``policy.json``
+    (read as JSON: no torch): label, checkpoint path and id, steps, seed, when."""
+    out = []
+    for label, path in plan.checkpoints.items():
+        pp = plan.policy(label)
+        rec = {"policy": label, "kind": pp.cfg.kind, "variant": pp.variant,
+               "checkpoint": str(path), "id": path.parent.name}
+        try:
+            meta = json.loads(path.with_name("policy.json").read_text())
+        except (OSError, ValueError):
+            meta = {}
+        rec.update(steps=meta.get("training_steps"), seed=meta.get("seed"),
+                   sha256=(meta.get("weights_sha256") or "")[:16] or None,
+                   created=meta.get("created_at"))
+        out.append(rec)
+    return out
+
+
+def check_fits(pv: Preview, out_dir: Path | None) -> None:
+    """Refuse a run whose episode records cannot fit: on disk (``episodes.parquet`` in
+    ``out_dir``'s file system) and in memory (the summary reads them back)."""
+    rows = pv.rows
+    memory, available = rows * ROW_MEMORY_BYTES, _available_memory()
+    size = (f"{pv.test_episodes:,} test episodes" + (f" x {pv.robots} robots" if pv.robots > 1
+                                                      else ""))
+    if available is not None and memory > available:
+        raise UserError(f"{size}: the summary would need about {format_bytes(memory)} of memory "
+                        f"({format_bytes(available)} available); run fewer seeds or episodes")
+    if out_dir is not None:
+        disk, free = rows * ROW_DISK_BYTES, _free_disk(out_dir)
+        if free is not None and disk > free:
+            raise UserError(f"{size}: episodes.parquet would take about {format_bytes(disk)} "
+                            f"({format_bytes(free)} free under {out_dir.parent}); run fewer "
+                            "seeds or episodes")
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return None
+
+
+def _free_disk(out_dir: Path) -> int | None:
+    p = Path(out_dir).resolve()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        return shutil.disk_usage(p).free
+    except OSError:
+        return None
+
+
+def format_duration(s: float) -> str:
+    """``45 s``, ``3 min``, ``2.5 h``: a rough duration."""
+    if not math.isfinite(s):
+        return "forever"
+    if s < 90:
+        return f"{max(1, round(s))} s"
+    if s < 5400:
+        return f"{round(s / 60)} min"
+    if s < 172_800:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:,.0f} days"
+
+
+def format_bytes(n: float) -> str:
+    """``512 MB``, ``15 GB``: a size in powers of 1000."""
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:,.0f} {unit}" if n / scale >= 10 else f"{n / scale:.1f} {unit}"
+    return f"{n:.0f} B"
