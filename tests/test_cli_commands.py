@@ -111,3 +111,34 @@ def test_train_writes_checkpoint_log_and_curve(tmp_path):
     assert r.returncode == 2 and "already exists" in r.stderr
     r = cli("train", str(SCENARIOS / "runtime_delivery.yaml"), "--policy", "dqn")
     assert r.returncode == 2 and "--policy" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_train_writes_into_the_cache_that_run_reads(tmp_path):
+    """`train S` then `run S` trains nothing twice; the rounding of --steps is stated;
+    `run --checkpoint DIR` uses a given checkpoint (and trains nothing)."""
+    scn = str(SCENARIOS / "runtime_delivery.yaml")
+    policies = "policies=[{kind: always}, {kind: ppo, train_steps: 3000}]"
+    env = {"RARRL_DES_CACHE": str(tmp_path / "cache")}
+    r = cli("train", scn, "--steps", "3000", "--set", policies, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "2,048 steps (asked 3,000: whole rollouts of 2,048 steps)" in r.stderr
+    entries = list((tmp_path / "cache" / "checkpoints").iterdir())
+    assert len(entries) == 1 and (entries[0] / "policy.pt").is_file()
+    r = cli("validate", scn, "--set", policies, env=env)
+    assert r.returncode == 0, r.stderr
+    assert f"plan: learned policy ppo: cached ({entries[0].name})" in r.stderr
+    assert "to train" not in r.stderr
+    r = cli("train", scn, "--steps", "3000", "--set", policies, env=env)
+    assert r.returncode == 0 and "already trained" in r.stderr
+    # A given checkpoint, with an empty cache: nothing is trained, run.json names it.
+    out = tmp_path / "run"
+    r = cli("run", scn, "--set", policies, "--checkpoint", str(entries[0]), "--seeds", "1",
+            "--episodes", "2", "--out", str(out), env={"RARRL_DES_CACHE": str(tmp_path / "c2")})
+    assert r.returncode == 0, r.stderr
+    assert "(given)" in r.stderr and "training" not in r.stderr
+    learned = json.loads((out / "run.json").read_text())["learned"]
+    assert learned[0]["checkpoint"] == str(entries[0] / "policy.pt")
+    assert learned[0]["steps"] == 2048 and learned[0]["seed"] == 0
+    assert not (tmp_path / "c2").exists()
+    r = cli("run", scn, "--set", policies, "--checkpoint", "nobody=x", "--out", str(out))
+    assert r.returncode == 2 and "not a learned policy" in r.stderr

@@ -34,6 +34,7 @@ def run(
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
+    checkpoint: Annotated[Optional[list[str]], typer.Option(help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory.
@@ -48,6 +49,10 @@ def run(
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
     scn = load_scenario(scenario, set_ or ())
+    if checkpoint:
+        from ..scenario import with_overrides  # (lazy: see the module docstring)
+
+        scn = with_overrides(scn, _checkpoint_overrides(scn, checkpoint), "--checkpoint")
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     notes = _retrain_notes(scenario, scn, set_ or ())
@@ -69,6 +74,32 @@ def run(
     wall = time.perf_counter() - t0
     console.print(f"{res.n_episodes} episodes, {res.n_steps} decision steps in {wall:.1f} s; "
                   f"results in [bold]{res.out_dir}[/]")
+
+
+def _checkpoint_overrides(scn, given: list[str]) -> list[str]:
+    """``--checkpoint [LABEL=]PATH`` as ``policies[i].checkpoint=<absolute policy.pt>``."""
+    from ..errors import UserError  # (lazy: see the module docstring)
+
+    learned = {p.label: i for i, p in enumerate(scn.policies) if p.is_learned}
+    out = []
+    for item in given:
+        label, sep, path = item.partition("=")
+        if not sep:
+            label, path = "", item
+        if not label:
+            if len(learned) != 1:
+                raise UserError(f"--checkpoint {item}: say which learned policy (LABEL=PATH); "
+                                f"the scenario has {list(learned) or 'none'}")
+            label = next(iter(learned))
+        if label not in learned:
+            raise UserError(f"--checkpoint {item}: {label!r} is not a learned policy of the "
+                            f"scenario ({list(learned)})")
+        file = Path(path).expanduser().resolve()
+        file = file / "policy.pt" if file.is_dir() else file
+        if not file.is_file():
+            raise UserError(f"--checkpoint {item}: {file} not found")
+        out.append(f"policies[{learned[label]}].checkpoint={file}")
+    return out
 
 
 def _retrain_notes(path: Path, scn, set_: list[str]) -> list[str]:

@@ -13,7 +13,7 @@ import typer
 
 from .._io import check_replaceable, check_writable
 from ..errors import UserError
-from .common import STATE, SetOpt, console, progress_bars
+from .common import STATE, SetOpt, echo, progress_bars
 
 #: ``--policy`` values that train RARRL on an ablated world.
 VARIANTS = ("no_budget", "no_history", "planner_only", "verifier_only", "fixed_level")
@@ -32,17 +32,24 @@ def train(
     policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
     steps: Annotated[int, typer.Option(min=1, help="Environment steps.")] = 60_000,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/train-<name>-<policy>-s<seed>).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: the training cache that `rarrl-des run` reads, so a later run trains nothing again).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
     update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
-    """Train an orchestration policy (RARRL) with PPO through the step-level adapter."""
+    """Train an orchestration policy (RARRL) with PPO through the step-level adapter.
+
+    By default the checkpoint goes into the training cache, where `rarrl-des run` of the same
+    scenario finds it (for a policy entry with the same settings): nothing is trained twice.
+    Steps are whole rollouts (8 envs x 256 steps); a count that is not is rounded down, and
+    the command says so before training.
+    """
     # imported when the command runs (see the module docstring)
+    from ..experiment.preview import format_duration
     from ..report.figures import plot_learning_curve
-    from ..rl.spec import TrainSpec
+    from ..rl.spec import TRAIN_STEPS_PER_CPU_S, TrainSpec, cached_checkpoint, rollout_steps
     from ..rl.train import train_policy
     from ..scenario import LEARNED_KINDS, load_scenario
 
@@ -55,16 +62,26 @@ def train(
     if kind == "constrained_ppo" and cost_limit is None:
         raise UserError("--cost-limit is required for constrained_ppo (kilo-tokens per episode; "
                         "in `rarrl-des run` it defaults to RARRL's own cost)")
-    out = out or Path("runs") / f"train-{scn.name}-{policy}-s{seed}"
-    check_replaceable(out, overwrite, "output folder")  # before training, not after
-    check_writable(out, "output folder")
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)
+    cached = out is None
+    out = out or cached_checkpoint(scn, spec).parent
+    if cached and (out / "policy.pt").is_file() and not overwrite:
+        echo(f"{policy} for {scn.name} (seed {seed}, {steps:,} steps) is already trained: {out} "
+             "(`rarrl-des run` uses it; --overwrite trains it again)")
+        return
+    check_replaceable(out, overwrite, "output folder")  # before training, not after
+    check_writable(out, "output folder")
+    runs = rollout_steps(steps)
+    rounding = "" if runs == steps else f" (asked {steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
+    echo(f"plan: training {policy} on {scn.name}: {runs:,} steps{rounding}, seed {seed}, "
+         f"~{format_duration(runs / TRAIN_STEPS_PER_CPU_S)} on an idle CPU; into {out}"
+         + (" (the training cache `rarrl-des run` reads)" if cached else ""))
     last = [0]
     try:
         with progress_bars() as bars:
-            advance = bars(f"training {policy}", steps)
+            advance = bars(f"training {policy}", runs)
 
             def on_update(diag: dict) -> None:
                 advance(int(diag["global_step"]) - last[0], diag)
@@ -73,10 +90,10 @@ def train(
             path, log = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
-        STATE["interrupted"] = (f"interrupted after {last[0]} of {steps} training steps: no "
+        STATE["interrupted"] = (f"interrupted after {last[0]} of {runs} training steps: no "
                                 f"checkpoint was written ({kept})")
         raise
     if len(log) >= 1:
         plot_learning_curve(log, path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}) on {scn.name}")
-    console.print(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
+    echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
