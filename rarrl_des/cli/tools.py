@@ -11,7 +11,33 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, echo, out_console, progress_bars
+from .common import console, echo, out_console, progress_bars, say_plan
+
+
+def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | None) -> list[str]:
+    """The trainings ``reproduce`` will do (the cache it uses: $RARRL_DES_CACHE or OUT/cache)."""
+    import os  # (lazy: see the module docstring)
+
+    from ..errors import UserError
+    from ..experiment.preview import training_lines
+    from ..studies.reproduce import MODULES, STUDIES
+    from ..studies.study import StudyOpts
+
+    chosen = list(study or STUDIES)
+    if any(s not in STUDIES for s in chosen):
+        raise UserError(f"--study {[s for s in chosen if s not in STUDIES]}: choose from "
+                        f"{list(STUDIES)}")
+    old = os.environ.get("RARRL_DES_CACHE")
+    os.environ["RARRL_DES_CACHE"] = old or str(Path(out).resolve() / "cache")
+    try:
+        scns = [s for name in chosen for s in MODULES[name].plan(
+            StudyOpts(out=Path(out).resolve() / name, quick=quick, workers=1))]
+        lines = training_lines(scns, workers)
+    finally:
+        if old is None:
+            os.environ.pop("RARRL_DES_CACHE", None)
+    return [f"reproduce {'--quick ' if quick else ''}{len(chosen)} studies into {out}: "
+            "first the trainings, then the studies (their episodes are not estimated)"] + lines
 
 
 def calibrate(
@@ -54,10 +80,14 @@ def reproduce(
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
     study: Annotated[Optional[list[str]], typer.Option(help="Run only these studies (repeatable).")] = None,
 ) -> None:
-    """Regenerate every table and figure of the RARRL paper on this model (docs/results.md)."""
+    """Regenerate every table and figure of the RARRL paper on this model (docs/results.md).
+
+    Says first which learned policies will be trained and which are cached.
+    """
     # imported when the command runs (see the module docstring)
     from ..studies.reproduce import reproduce as run_reproduce
 
+    say_plan(_reproduce_plan(out, quick, workers, study))
     with progress_bars() as bars:
         readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,
                                log=echo)

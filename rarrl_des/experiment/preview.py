@@ -23,7 +23,8 @@ from ..scenario import Scenario, condition_scenarios
 from .plan import RunPlan, count_jobs
 
 __all__ = ["EPISODE_CPU_S", "Preview", "Training", "check_fits", "format_bytes",
-           "format_duration", "learned_records", "preview", "retrain_notes", "trainings"]
+           "format_duration", "learned_records", "preview", "retrain_notes", "training_lines",
+           "trainings"]
 
 #: CPU seconds per robot-episode, measured on the project's 2-core Xeon @ 2.00GHz
 #: (``time.process_time``; the shipped scenarios' baselines take 0.7-6 ms per episode).
@@ -100,6 +101,22 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
             out.append(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
                                 _status(path), robots))
     return out
+
+
+def training_lines(scns: list[Scenario], workers: int = 1) -> list[str]:
+    """What training several scenarios need (``reproduce``, a study): each distinct learned
+    policy once, cached or to train, and the rough total on ``workers`` processes."""
+    found: dict[Path, Training] = {}
+    for scn in scns:
+        for t in trainings(scn):
+            found.setdefault(t.checkpoint, t)
+    todo = [t for t in found.values() if t.status == "to train"]
+    if not found:
+        return ["no learned policies to train"]
+    seconds = sum(t.seconds for t in todo) / max(1, min(workers, len(todo) or 1))
+    return [f"{len(found)} learned policies: {len(found) - len(todo)} cached, {len(todo)} to "
+            f"train ({sum(t.steps_run for t in todo):,} steps, ~{format_duration(seconds)} on "
+            f"{workers} worker{'s' if workers != 1 else ''}, an idle CPU)"]
 
 
 def _status(path: Path) -> str:
