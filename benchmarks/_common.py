@@ -83,11 +83,28 @@ def machine() -> dict[str, str]:
             versions[mod] = "-"
     return {
         "cpu": model,
+        "vector extensions": vector_extensions(),
         "cores": str(os.cpu_count()),
         "load (1/5/15 min)": load,
         "python": sys.version.split()[0],
         **versions,
     }
+
+
+#: The CPU flags that decide which fast paths pay (/proc/cpuinfo names).
+VECTOR_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
+
+
+def vector_extensions() -> str:
+    """The vector extensions of this CPU among ``VECTOR_FLAGS`` (Linux), e.g. "avx2 avx512f"."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                return " ".join(f for f in VECTOR_FLAGS if f in flags) or "none of " + ", ".join(VECTOR_FLAGS)
+    except OSError:
+        pass
+    return "unknown"
 
 
 def table(header: list[str], rows: list[list[object]]) -> str:

@@ -22,6 +22,7 @@ def run(
     seeds: Annotated[Optional[int], typer.Option(min=1, help="Test seeds (default: the scenario's).")] = None,
     episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
+    train_seeds: Annotated[Optional[int], typer.Option(min=1, help="Training seeds of every learned policy, trained in parallel (default: each entry's train_seeds, 1).")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
@@ -29,10 +30,13 @@ def run(
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
     from ..report.tables import console_table
+    from ..rl.spec import with_train_seeds
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
     scn = load_scenario(scenario, set_ or ())
+    if train_seeds is not None:
+        scn = with_train_seeds(scn, train_seeds)
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.perf_counter()

@@ -6,6 +6,7 @@ torch, pandas and matplotlib are imported inside the command, when it runs: ``ra
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -27,11 +28,38 @@ def _kind_and_variant(policy: str, kinds: tuple[str, ...]) -> tuple[str, str]:
     raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(VARIANTS)}")
 
 
+def _train_several(scn, spec, out: Path, n: int, workers: Optional[int], backend: str,
+                   address: Optional[str]) -> None:
+    """``--train-seeds N``: seeds ``spec.seed ..`` in parallel (``rl.cache.train_all``), each
+    into ``out/s<seed>`` with its learning curve."""
+    # imported when the command runs (see the module docstring)
+    import pandas as pd
+
+    from .._pool import cpu_count
+    from ..report.figures import plot_learning_curve
+    from ..rl.cache import Training, train_all
+
+    todo = [Training(scn, replace(spec, seed=s), out / f"s{s}" / "policy.pt")
+            for s in range(spec.seed, spec.seed + n)]
+    with progress_bars() as bars:
+        train_all(todo, bars, workers or cpu_count(), backend, address)
+    for t in todo:
+        plot_learning_curve(pd.read_csv(t.path.parent / "train_log.csv"),
+                            t.path.parent / "learning_curve.png",
+                            title=f"{spec.kind} ({spec.variant}, seed {t.spec.seed}) on {scn.name}")
+    console.print(f"{n} checkpoints (seeds {spec.seed}-{spec.seed + n - 1}) in {out}/s<seed>: "
+                  "policy.pt, policy.json, train_log.csv, learning_curve.png")
+
+
 def train(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (trains on its nominal condition).")],
     policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
     steps: Annotated[int, typer.Option(min=1, help="Environment steps.")] = 60_000,
-    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    seed: Annotated[int, typer.Option(help="Training seed (the first one with --train-seeds).")] = 0,
+    train_seeds: Annotated[int, typer.Option(min=1, help="Train seeds seed .. seed + N - 1, in parallel, each into <out>/s<seed>.")] = 1,
+    workers: Annotated[Optional[int], typer.Option(min=1, help="Trainings at a time with --train-seeds (default: the CPU count).")] = None,
+    backend: Annotated[str, typer.Option(help="Where parallel trainings run: process (this machine's process pool) or ray.")] = "process",
+    address: Annotated[Optional[str], typer.Option(help="--backend ray: the cluster's address (default: a local Ray instance).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/train-<name>-<policy>-s<seed>).")] = None,
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
@@ -61,6 +89,9 @@ def train(
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)
+    if train_seeds > 1:
+        _train_several(scn, spec, out, train_seeds, workers, backend, address)
+        return
     last = [0]
     try:
         with progress_bars() as bars:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..policies.factory import tunable_grid
-from ..rl.cache import checkpoint_for
+from ..rl.cache import train_seeds_of, training_jobs
 from ..scenario import PolicyCfg, Scenario, condition_scenarios, world_config
 from ..sim.config import WorldConfig
 
@@ -37,7 +37,8 @@ class Job:
     """A batch of episodes: one condition, one policy (with fixed parameters), one seed.
 
     ``record``: keep the event log of the job's first episode (a designated episode whose
-    timeline the report draws); it changes no result.
+    timeline the report draws); it changes no result. ``train_seed``: the training seed of a
+    learned policy's checkpoint (-1 for a baseline).
     """
 
     condition: str
@@ -48,6 +49,7 @@ class Job:
     episodes: int
     first_episode: int = 0
     record: bool = False
+    train_seed: int = -1
 
 
 @dataclass(frozen=True)
@@ -67,8 +69,8 @@ class PolicyPlan:
 class RunPlan:
     """A run's scenario, conditions (resolved once), policies, sizes and world configs.
 
-    ``checkpoints``: the checkpoint of each learned policy, by label (trained on demand by
-    ``rl.cache.ensure_trained`` before anything runs).
+    ``checkpoints``: the checkpoint of each learned policy and training seed, by (label,
+    train_seed) (trained on demand by ``rl.cache.ensure_trained`` before anything runs).
     """
 
     scenario: Scenario
@@ -77,7 +79,7 @@ class RunPlan:
     seeds: int
     episodes: int
     workers: int
-    checkpoints: dict[str, Path]
+    checkpoints: dict[tuple[str, int], Path]
     key: str = field(default_factory=lambda: uuid.uuid4().hex)
     _worlds: dict[tuple[str, str], WorldConfig] = field(default_factory=dict, repr=False)
 
@@ -120,8 +122,8 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
         scenario=scn, conditions=conditions,
         policies=[PolicyPlan(p.label, p, tunable_grid(p)) for p in scn.policies],
         seeds=seeds or ev.seeds, episodes=episodes or ev.episodes, workers=workers or ev.workers,
-        checkpoints={p.label: checkpoint_for(p, scn, nominal=nominal)
-                     for p in scn.policies if p.is_learned},
+        checkpoints={(j.policy.label, j.train_seed): j.checkpoint()
+                     for j in training_jobs(scn, nominal=nominal)},
     )
     for name, cs in conditions.items():
         for p in cs.policies:
@@ -154,14 +156,18 @@ def evaluation_jobs(plan: RunPlan, chosen: dict[str, dict[str, Any]], *,
     """The test episodes of every policy (with its chosen parameters) in every condition.
 
     ``record``: keep the event log of one designated episode per policy: the last condition,
-    the first test seed, episode 0 (the report's timeline).
+    the first test seed, episode 0 (the report's timeline). A learned policy trained with
+    several seeds plays every episode once per training seed (common random numbers); the
+    recorded episode is its first seed's.
     """
     base = plan.scenario.evaluation.base_seed
     last = list(plan.conditions)[-1]
     chunks = split_episodes(plan.episodes, max(1, plan.workers), MAX_JOB_EPISODES)
     return [Job(cond, pp.label, tuple(chosen[pp.label].items()), "test", base + s, count, first,
-                record=record and cond == last and s == 0 and first == 0)
+                record=record and cond == last and s == 0 and first == 0 and k == 0,
+                train_seed=ts)
             for cond in plan.conditions
             for pp in plan.policies
+            for k, ts in enumerate(train_seeds_of(pp.cfg) if pp.cfg.is_learned else [-1])
             for s in range(plan.seeds)
             for first, count in chunks]

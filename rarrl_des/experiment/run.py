@@ -22,7 +22,7 @@ from .._pool import imap_unordered
 from ..errors import CheckpointError, EpisodeError, UserError
 from ..policies.factory import describe_params, make_decider
 from ..policies.learned import run_batched
-from ..rl.cache import ProgressFactory, ensure_trained, learned_policy
+from ..rl.cache import ProgressFactory, ensure_trained, learned_policy, training_jobs
 from ..scenario import Scenario
 from ..sim.config import WorldConfig
 from ..sim.records import EpisodeRecord
@@ -76,7 +76,8 @@ class _JobRun:
         """The learned policy of the job (loaded once per process), or None."""
         if self._trained is None and self.pp.cfg.is_learned:
             plan, pp = self.plan, self.pp
-            self._trained = learned_policy(pp.cfg, plan.scenario, path=plan.checkpoints[pp.label],
+            path = plan.checkpoints[(pp.label, self.job.train_seed)]
+            self._trained = learned_policy(pp.cfg, plan.scenario, path=path,
                                            feature_names=plan.feature_names(pp))
         return self._trained
 
@@ -98,7 +99,8 @@ class _JobRun:
         for rec in recs:
             row = rec.as_dict()
             row.update(policy=job.policy, condition=job.condition, split=job.split,
-                       seed=job.seed, episode=episode, params=self.described)
+                       seed=job.seed, episode=episode, params=self.described,
+                       train_seed=job.train_seed)
             out.append(row)
         return out
 
@@ -197,12 +199,13 @@ def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> N
     for i, pp in enumerate(plan.policies):
         if pp.cfg.is_learned and pp.cfg.checkpoint:
             try:
-                learned_policy(pp.cfg, scn, path=plan.checkpoints[pp.label],
+                learned_policy(pp.cfg, scn, path=plan.checkpoints[(pp.label, pp.cfg.train_seed)],
                                feature_names=plan.feature_names(pp))
             except CheckpointError as e:
                 raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
                                       f"({pp.label}): {e}") from None
-    ensure_trained(scn, progress, nominal=plan.conditions[plan.nominal])
+    ensure_trained(training_jobs(scn, nominal=plan.conditions[plan.nominal]), progress,
+                   workers=plan.workers)
 
 
 def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, dict[str, Any]]:

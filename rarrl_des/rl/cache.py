@@ -1,11 +1,15 @@
-"""Trained policies on demand: "train if missing", once, and load each policy once per process.
+"""Trained policies on demand: "train if missing", once, in parallel, and load each once per process.
 
 A learned-policy entry of a scenario uses its own ``checkpoint``, or the cached checkpoint of
-its ``TrainSpec`` (``rl.spec``), trained on first use. Constrained PPO without an explicit
-``cost_limit`` gets C_max = the episode cost that RARRL (the scenario's ``ppo`` entry of the
-same variant, trained first) reached in training.
+its ``TrainSpec`` (``rl.spec``) for each of its training seeds (``train_seed`` ..
+``train_seed + train_seeds - 1``), trained on first use. ``ensure_trained`` takes a list of
+``TrainJob`` (``training_jobs``) and trains the missing ones on ``_pool.imap_unordered`` (the
+process pool, or Ray): every training is deterministic, so a checkpoint does not depend on
+the backend or the number of workers. Constrained PPO without an explicit ``cost_limit`` gets
+C_max = the episode cost that RARRL (the scenario's ``ppo`` entry of the same variant and
+seed, trained first) reached in training.
 
-torch is imported only where a policy is trained or loaded (``_trainer``, ``learned_policy``):
+torch is imported only where a policy is trained or loaded (``_train``, ``learned_policy``):
 the worker processes of a run without learned policies, and ``rarrl-des --help``, never load
 it (about 3 s).
 """
@@ -14,20 +18,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from .._pool import imap_unordered
 from ..errors import CheckpointError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
 from .spec import TrainSpec, cache_root, cached_checkpoint, spec_for
 
-__all__ = ["ProgressFactory", "cache_root", "cached_checkpoint", "checkpoint_for",
-           "ensure_trained", "final_cost", "learned_policy", "make_learned_decider"]
+__all__ = ["ProgressFactory", "TrainJob", "Training", "cache_root", "cached_checkpoint",
+           "checkpoint_for", "ensure_trained", "final_cost", "learned_policy",
+           "make_learned_decider", "train_all", "train_seeds_of", "training_jobs"]
 
 #: Policies loaded in this process, by (checkpoint, variant).
 _LOADED: dict[tuple[str, str], Any] = {}
@@ -37,18 +43,51 @@ _LOADED: dict[tuple[str, str], Any] = {}
 ProgressFactory = Callable[[str, int], Callable[..., None]]
 
 
+@dataclass(frozen=True)
+class TrainJob:
+    """One training: a learned-policy entry of ``scenario`` with one training seed.
+
+    ``nominal``: the scenario's first condition, when the caller has resolved it already.
+    """
+
+    scenario: Scenario
+    policy: Any  # a LearnedCfg of scenario.policies
+    train_seed: int
+    nominal: Scenario | None = None
+
+    @property
+    def spec(self) -> TrainSpec:
+        return replace(spec_for(self.policy, self.scenario), seed=self.train_seed)
+
+    def checkpoint(self) -> Path:
+        """The checkpoint this job uses: the entry's own file, or the cached one of its spec."""
+        if self.policy.checkpoint:
+            return self.scenario.resolve_path(self.policy.checkpoint)
+        return cached_checkpoint(self.scenario, self.spec, nominal=self.nominal)
+
+
+def train_seeds_of(pcfg: Any) -> list[int]:
+    """The training seeds of a learned-policy entry (one when it names its own checkpoint)."""
+    n = 1 if pcfg.checkpoint else pcfg.train_seeds
+    return [pcfg.train_seed + i for i in range(n)]
+
+
+def training_jobs(scn: Scenario, *, nominal: Scenario | None = None) -> list[TrainJob]:
+    """Every (learned entry, training seed) of ``scn``, in the order of its policies."""
+    return [TrainJob(scn, p, s, nominal) for p in scn.policies if p.is_learned
+            for s in train_seeds_of(p)]
+
+
 def _nominal(scn: Scenario, nominal: Scenario | None) -> Scenario:
     return nominal if nominal is not None else condition_scenarios(scn)[0][1]
 
 
-def checkpoint_for(pcfg: Any, scn: Scenario, *, nominal: Scenario | None = None) -> Path:
-    """The checkpoint a learned-policy entry uses: its own, or the cached trained one.
-
-    ``nominal``: ``scn``'s first condition, when the caller has resolved it already.
-    """
-    if pcfg.checkpoint:
-        return scn.resolve_path(pcfg.checkpoint)
-    return cached_checkpoint(scn, spec_for(pcfg, scn), nominal=nominal)
+def checkpoint_for(pcfg: Any, scn: Scenario, *, nominal: Scenario | None = None,
+                   train_seed: int | None = None) -> Path:
+    """The checkpoint a learned-policy entry uses (for ``train_seed``, default its first):
+    its own, or the cached trained one. ``nominal``: ``scn``'s first condition, if resolved."""
+    seed = pcfg.train_seed if train_seed is None else train_seed
+    return TrainJob(scn, pcfg, seed, nominal).checkpoint()
 
 
 def final_cost(checkpoint: Path) -> float:
@@ -59,52 +98,105 @@ def final_cost(checkpoint: Path) -> float:
     return c if math.isfinite(c) else 0.0
 
 
-def ensure_trained(scn: Scenario, progress_factory: ProgressFactory | None = None, *,
-                   nominal: Scenario | None = None) -> dict[str, Path]:
-    """Train (once, cached) every learned policy of ``scn`` that has no checkpoint yet;
-    returns each learned entry's checkpoint by label.
+@dataclass
+class Training:
+    """A training to run: its spec, its ``policy.pt`` (the folder is written atomically) and,
+    for a constrained PPO without a ``cost_limit``, the RARRL checkpoint whose cost is C_max."""
 
-    Constrained PPO without an explicit ``cost_limit`` gets C_max = the episode cost RARRL
-    (the scenario's ``ppo`` entry of the same variant, trained first) reached in training.
-    """
-    nominal = _nominal(scn, nominal)
-    out: dict[str, Path] = {}
-    learned = [p for p in scn.policies if p.is_learned]
-    learned.sort(key=lambda p: p.kind != "ppo")  # RARRL first: it sets C_max
-    rarrl_cost: dict[str, float] = {}
-    for p in learned:
-        path = checkpoint_for(p, scn, nominal=nominal)
-        if p.checkpoint:
+    scn: Scenario
+    spec: TrainSpec
+    path: Path
+    limit_from: Path | None = None  # the RARRL checkpoint whose final cost is C_max
+
+
+def _todo(jobs: Sequence[TrainJob]) -> tuple[list[Path], list[Training]]:
+    """Each job's checkpoint, and the trainings missing (once per checkpoint, RARRL partners
+    of constrained PPO included)."""
+    nominals: dict[int, Scenario] = {}
+    paths, todo, seen = [], [], set()
+
+    def add(t: Training) -> None:
+        if str(t.path) not in seen and not t.path.exists():
+            seen.add(str(t.path))
+            todo.append(t)
+
+    for job in jobs:
+        if job.nominal is None:
+            job = replace(job, nominal=nominals.setdefault(
+                id(job.scenario), _nominal(job.scenario, None)))
+        path = job.checkpoint()
+        paths.append(path)
+        if job.policy.checkpoint:
             if not path.exists():
-                raise CheckpointError(f"{path}: checkpoint not found (policies[{p.label}].checkpoint)")
-            out[p.label] = path
+                raise CheckpointError(f"{path}: checkpoint not found "
+                                      f"(policies[{job.policy.label}].checkpoint)")
             continue
-        spec = spec_for(p, scn)
-        limit = spec.cost_limit
-        if p.kind == "constrained_ppo" and limit is None:
-            if p.variant not in rarrl_cost:
-                ppo_spec = replace(spec, kind="ppo", cost_limit=None)
-                ppo_path = cached_checkpoint(scn, ppo_spec, nominal=nominal)
-                if not ppo_path.exists():
-                    _train(scn, ppo_spec, ppo_path, progress_factory, None)
-                rarrl_cost[p.variant] = final_cost(ppo_path)
-            limit = rarrl_cost[p.variant]
-        if not path.exists():
-            _train(scn, spec, path, progress_factory, limit)
-        if p.kind == "ppo":
-            rarrl_cost.setdefault(p.variant, final_cost(path))
-        out[p.label] = path
-    return out
+        spec, partner = job.spec, None
+        if spec.kind == "constrained_ppo" and spec.cost_limit is None:
+            pspec = replace(spec, kind="ppo", cost_limit=None)
+            partner = cached_checkpoint(job.scenario, pspec, nominal=job.nominal)
+            add(Training(job.scenario, pspec, partner))
+        add(Training(job.scenario, spec, path, partner))
+    return paths, todo
 
 
-def _train(scn: Scenario, spec: TrainSpec, path: Path, progress_factory: ProgressFactory | None,
-           limit: float | None) -> None:
+def ensure_trained(jobs: Sequence[TrainJob] | Scenario,
+                   progress_factory: ProgressFactory | None = None, *,
+                   nominal: Scenario | None = None, workers: int = 1, backend: str = "process",
+                   address: str | None = None) -> Any:
+    """Train (once, cached) every job that has no checkpoint yet, ``workers`` at a time on
+    ``backend`` (``_pool``: "process", "serial" or "ray" at ``address``); returns each job's
+    checkpoint, in order.
+
+    Given a scenario instead (``nominal``: its first condition, if resolved), trains all its
+    ``training_jobs`` and returns each learned entry's checkpoint of its first training seed,
+    by label. RARRL partners of constrained PPO train first (their cost is its C_max).
+    """
+    if isinstance(jobs, Scenario):
+        scn_jobs = training_jobs(jobs, nominal=nominal)
+        paths = ensure_trained(scn_jobs, progress_factory, workers=workers, backend=backend,
+                               address=address)
+        out: dict[str, Path] = {}
+        for job, path in zip(scn_jobs, paths, strict=True):
+            out.setdefault(job.policy.label, path)
+        return out
+    paths, todo = _todo(jobs)
+    first = [t for t in todo if t.limit_from is None]
+    train_all(first, progress_factory, workers, backend, address)
+    train_all([t for t in todo if t.limit_from is not None], progress_factory, workers,
+               backend, address)
+    return paths
+
+
+def train_all(todo: list[Training], progress_factory: ProgressFactory | None, workers: int,
+               backend: str, address: str | None) -> None:
+    """Run ``todo``: inline with per-update progress (one worker), else ``workers`` at a time
+    on ``backend`` (one progress step per finished training)."""
+    if not todo:
+        return
+    if workers <= 1 and backend != "ray":
+        for t in todo:
+            _train(t, progress_factory)
+        return
+    advance = None
+    if progress_factory is not None:
+        advance = progress_factory(f"training {len(todo)} policies", sum(t.spec.steps for t in todo))
+    for i, _ in imap_unordered(_train, [(t, None) for t in todo], workers, backend=backend,
+                               address=address):
+        if advance is not None:
+            advance(todo[i].spec.steps)
+
+
+def _train(t: Training, progress_factory: ProgressFactory | None) -> str:
     # torch: imported only when something is trained (see the module docstring)
     from .train import train_policy
 
+    spec = t.spec
+    limit = final_cost(t.limit_from) if t.limit_from is not None else None
     advance = None
     if progress_factory is not None:
-        advance = progress_factory(f"training {spec.kind} ({spec.variant})", spec.steps)
+        advance = progress_factory(f"training {spec.kind} ({spec.variant}, seed {spec.seed})",
+                                   spec.steps)
     last = [0]
 
     def on_update(diag: dict[str, float]) -> None:
@@ -113,7 +205,8 @@ def _train(scn: Scenario, spec: TrainSpec, path: Path, progress_factory: Progres
             advance(step - last[0], diag)
             last[0] = step
 
-    train_policy(scn, spec, path.parent, progress=on_update, cost_limit=limit)
+    train_policy(t.scn, spec, t.path.parent, progress=on_update, cost_limit=limit)
+    return str(t.path)
 
 
 def learned_policy(pcfg: Any, scn: Scenario, *, path: Path | None = None,

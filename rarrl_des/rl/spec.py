@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..scenario import Scenario, condition_scenarios
+from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
 __all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TrainSpec", "cache_root",
-           "cached_checkpoint", "spec_for"]
+           "cached_checkpoint", "spec_for", "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
@@ -72,3 +72,12 @@ def cached_checkpoint(scn: Scenario, spec: TrainSpec, *, nominal: Scenario | Non
         nominal = condition_scenarios(scn)[0][1]
     name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
     return cache_root() / "checkpoints" / name / "policy.pt"
+
+
+def with_train_seeds(scn: Scenario, n: int) -> Scenario:
+    """``scn`` with every learned entry trained with ``n`` seeds (``--train-seeds``), validated."""
+    d = scn.model_dump(mode="json")
+    for p in d["policies"]:
+        if p["kind"] in LEARNED_KINDS:
+            p["train_seeds"] = n
+    return scenario_from_dict(d, source=scn.source)

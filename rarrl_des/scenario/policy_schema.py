@@ -64,6 +64,7 @@ class LearnedCfg(_PolicyBase):
     checkpoint: str | None = None
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
+    train_seeds: PosInt = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
     cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
     update_dtype: Literal["float32", "bfloat16"] = "float32"

@@ -1,0 +1,134 @@
+"""The training cache: several training seeds per learned entry, trained in parallel, with the
+same checkpoints on every backend; a run plays every seed's policy on the same episodes."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+import torch
+from conftest import SCENARIOS
+
+from rarrl_des.experiment import run_scenario
+from rarrl_des.rl.cache import TrainJob, ensure_trained, training_jobs
+from rarrl_des.rl.spec import with_train_seeds
+from rarrl_des.scenario import load_scenario, scenario_from_dict
+
+#: One PPO update (8 envs x 256 steps): the checkpoints differ by seed, training is quick.
+STEPS = 2048
+
+
+def _scenario(train_seeds: int = 2, steps: int = STEPS):
+    """runtime_delivery with ``never`` and one RARRL entry trained with ``train_seeds`` seeds."""
+    d = load_scenario(SCENARIOS / "runtime_delivery.yaml").model_dump(mode="json")
+    d["policies"] = [{"kind": "never"},
+                     {"kind": "ppo", "train_steps": steps, "train_seeds": train_seeds}]
+    d["evaluation"].update(seeds=1, episodes=6, validation_seeds=1, validation_episodes=4,
+                           workers=1, reference="never")
+    d["conditions"] = []
+    return scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+
+
+def _state_hash(path) -> str:
+    sd = torch.load(path, map_location="cpu", weights_only=True)
+    sd = sd.get("state_dict", sd)
+    h = hashlib.sha256()
+    for k in sorted(sd):
+        h.update(k.encode())
+        h.update(sd[k].detach().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
+def test_a_learned_entry_with_three_train_seeds_gives_three_jobs_with_their_own_checkpoints():
+    scn = _scenario(train_seeds=3)
+    jobs = training_jobs(scn)
+    assert [j.train_seed for j in jobs] == [0, 1, 2]
+    assert [j.spec.seed for j in jobs] == [0, 1, 2]
+    assert len({j.checkpoint() for j in jobs}) == 3
+
+
+def test_with_train_seeds_sets_every_learned_entry_and_leaves_baselines_alone():
+    scn = with_train_seeds(_scenario(train_seeds=1), 5)
+    assert [getattr(p, "train_seeds", None) for p in scn.policies] == [None, 5]
+
+
+@pytest.mark.slow
+def test_checkpoints_are_identical_serial_and_on_the_process_pool(tmp_path, monkeypatch):
+    scn = _scenario(train_seeds=2)
+    hashes = {}
+    for backend, workers in (("serial", 1), ("process", 2)):
+        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
+        paths = ensure_trained(training_jobs(scn), workers=workers, backend=backend)
+        assert [p.parent.parent for p in paths] == [tmp_path / backend / "checkpoints"] * 2
+        hashes[backend] = [_state_hash(p) for p in paths]
+    assert hashes["serial"] == hashes["process"]
+    assert hashes["serial"][0] != hashes["serial"][1]  # the seeds train different policies
+
+
+@pytest.mark.slow
+def test_checkpoints_are_identical_on_ray(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    scn = _scenario(train_seeds=2)
+    hashes = {}
+    for backend, workers in (("serial", 1), ("ray", 2)):
+        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
+        paths = ensure_trained(training_jobs(scn), workers=workers, backend=backend)
+        hashes[backend] = [_state_hash(p) for p in paths]
+    assert hashes["serial"] == hashes["ray"]
+
+
+def test_a_trained_job_is_not_trained_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    scn = _scenario(train_seeds=1)
+    (path,) = ensure_trained(training_jobs(scn))
+    mtime = path.stat().st_mtime_ns
+    job = TrainJob(scn, scn.policies[1], 0)
+    assert ensure_trained([job]) == [path]
+    assert path.stat().st_mtime_ns == mtime
+
+
+def test_every_training_seed_plays_the_same_episodes_and_the_summary_pools_them(tmp_path,
+                                                                               monkeypatch):
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    res = run_scenario(_scenario(train_seeds=2))
+    ep = res.episodes
+    assert sorted(ep.loc[ep["policy"] == "ppo", "train_seed"].unique()) == [0, 1]
+    assert (ep.loc[ep["policy"] == "never", "train_seed"] == -1).all()
+    key = ["seed", "episode"]
+    by_seed = {s: g[key].reset_index(drop=True) for s, g in
+               ep[ep["policy"] == "ppo"].groupby("train_seed")}
+    pd.testing.assert_frame_equal(by_seed[0], by_seed[1])
+    row = res.summary.set_index("policy").loc["ppo"]
+    assert row["n_episodes"] == 12 and row["n_train_seeds"] == 2
+    assert row["tsr"] == pytest.approx(ep.loc[ep["policy"] == "ppo", "success"].mean())
+
+
+def test_one_training_seed_plays_as_before(tmp_path, monkeypatch):
+    """A 1-seed learned entry: its rows carry train_seed 0, the baselines' summary has no
+    training-seed columns."""
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    res = run_scenario(_scenario(train_seeds=1))
+    ep = res.episodes
+    assert set(ep.loc[ep["policy"] == "ppo", "train_seed"]) == {0}
+    row = res.summary.set_index("policy")
+    assert row.loc["ppo", "n_train_seeds"] == 1
+    assert pd.isna(row.loc["never", "n_train_seeds"])
+
+
+@pytest.mark.slow
+def test_train_command_trains_several_seeds_into_one_folder_each(tmp_path):
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    out = tmp_path / "trained"
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "train",
+                        str(SCENARIOS / "runtime_delivery.yaml"), "--steps", str(STEPS),
+                        "--train-seeds", "2", "--workers", "2", "--out", str(out)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    for s in (0, 1):
+        for name in ("policy.pt", "policy.json", "train_log.csv", "learning_curve.png"):
+            assert (out / f"s{s}" / name).is_file(), (s, name)
+    assert _state_hash(out / "s0" / "policy.pt") != _state_hash(out / "s1" / "policy.pt")
