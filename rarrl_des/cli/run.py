@@ -32,6 +32,7 @@ def run(
     seeds: Annotated[Optional[int], typer.Option(min=1, help="Test seeds (default: the scenario's).")] = None,
     episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
+    train_seeds: Annotated[Optional[int], typer.Option(min=1, help="Training seeds of every learned policy, trained in parallel (default: each entry's train_seeds, 1).")] = None,
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
     checkpoint: Annotated[Optional[list[str]], typer.Option(help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
@@ -45,6 +46,7 @@ def run(
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
     from ..report.tables import console_table
+    from ..rl.spec import with_train_seeds
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
@@ -53,6 +55,8 @@ def run(
         from ..scenario import with_overrides  # (lazy: see the module docstring)
 
         scn = with_overrides(scn, _checkpoint_overrides(scn, checkpoint), "--checkpoint")
+    if train_seeds is not None:
+        scn = with_train_seeds(scn, train_seeds)
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     notes = _retrain_notes(scenario, scn, set_ or ())

@@ -26,7 +26,7 @@ from typing import Any
 
 from .._pool import cap_workers
 from ..policies.factory import tunable_grid
-from ..rl.cache import checkpoint_for
+from ..rl.cache import train_seeds_of, training_jobs
 from ..scenario import (
     PolicyCfg,
     Scenario,
@@ -54,7 +54,8 @@ class Job:
     """A batch of episodes: one condition, one policy (with fixed parameters), one seed.
 
     ``record``: keep the event log of the job's first episode (a designated episode whose
-    timeline the report draws); it changes no result.
+    timeline the report draws); it changes no result. ``train_seed``: the training seed of a
+    learned policy's checkpoint (-1 for a baseline).
     """
 
     condition: str
@@ -65,6 +66,7 @@ class Job:
     episodes: int
     first_episode: int = 0
     record: bool = False
+    train_seed: int = -1
 
 
 @dataclass(frozen=True)
@@ -84,11 +86,11 @@ class PolicyPlan:
 class RunPlan:
     """A run's scenario, conditions (resolved once), policies, sizes and world configs.
 
-    ``checkpoints``: the checkpoint of each learned policy, by label (trained on demand by
-    ``rl.cache.ensure_trained`` before anything runs). ``tuning``: the scenario's nominal
-    world when evaluation overrides make it differ from the first condition (tuning and
-    training happen there); ``eval_overrides``: those overrides; ``workers_note``: why fewer
-    workers than asked are used.
+    ``checkpoints``: the checkpoint of each learned policy and training seed, by (label,
+    train_seed) (trained on demand by ``rl.cache.ensure_trained`` before anything runs).
+    ``tuning``: the scenario's nominal world when evaluation overrides make it differ from the
+    first condition (tuning and training happen there); ``eval_overrides``: those overrides;
+    ``workers_note``: why fewer workers than asked are used.
     """
 
     scenario: Scenario
@@ -97,7 +99,7 @@ class RunPlan:
     seeds: int
     episodes: int
     workers: int
-    checkpoints: dict[str, Path]
+    checkpoints: dict[tuple[str, int], Path]
     tuning: Scenario | None = None
     eval_overrides: tuple[str, ...] = ()
     workers_note: str | None = None
@@ -158,8 +160,8 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
         scenario=scn, conditions=conditions,
         policies=[PolicyPlan(p.label, p, tunable_grid(p)) for p in scn.policies],
         seeds=seeds or ev.seeds, episodes=episodes or ev.episodes, workers=n_workers,
-        checkpoints={p.label: checkpoint_for(p, scn, nominal=nominal)
-                     for p in scn.policies if p.is_learned},
+        checkpoints={(j.policy.label, j.train_seed): j.checkpoint()
+                     for j in training_jobs(scn, nominal=nominal)},
         tuning=nominal if eval_overrides else None, eval_overrides=tuple(eval_overrides),
         workers_note=note,
     )
@@ -199,18 +201,21 @@ def evaluation_jobs(plan: RunPlan, chosen: dict[str, dict[str, Any]], *,
     job at a time.
 
     ``record``: keep the event log of one designated episode per policy: the last condition,
-    the first test seed, episode 0 (the report's timeline).
+    the first test seed, episode 0 (the report's timeline). A learned policy trained with
+    several seeds plays every episode once per training seed (common random numbers); the
+    recorded episode is its first seed's.
     """
     base = plan.scenario.evaluation.base_seed
     last = list(plan.conditions)[-1]
     chunks = split_episodes(plan.episodes, max(1, plan.workers), MAX_JOB_EPISODES)
     for cond in plan.conditions:
         for pp in plan.policies:
-            for s in range(plan.seeds):
-                for first, count in chunks:
-                    yield Job(cond, pp.label, tuple(chosen[pp.label].items()), "test", base + s,
-                              count, first, record=record and cond == last and s == 0
-                              and first == 0)
+            for k, ts in enumerate(train_seeds_of(pp.cfg) if pp.cfg.is_learned else [-1]):
+                for s in range(plan.seeds):
+                    for first, count in chunks:
+                        yield Job(cond, pp.label, tuple(chosen[pp.label].items()), "test",
+                                  base + s, count, first, record=record and cond == last
+                                  and s == 0 and first == 0 and k == 0, train_seed=ts)
 
 
 def count_jobs(plan: RunPlan) -> tuple[int, int]:
@@ -218,4 +223,5 @@ def count_jobs(plan: RunPlan) -> tuple[int, int]:
     ev = plan.scenario.evaluation
     candidates = sum(len(pp.grid) for pp in plan.policies if len(pp.grid) > 1)
     tuning = candidates * ev.validation_seeds * ev.validation_episodes
-    return tuning, len(plan.conditions) * len(plan.policies) * plan.seeds * plan.episodes
+    plays = sum(len(train_seeds_of(pp.cfg)) if pp.cfg.is_learned else 1 for pp in plan.policies)
+    return tuning, len(plan.conditions) * plays * plan.seeds * plan.episodes

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..errors import UserError
+from ..rl.cache import train_seeds_of
 from ..rl.spec import TRAIN_STEPS_PER_CPU_S, cached_checkpoint, rollout_steps, spec_for
 from ..scenario import Scenario, condition_scenarios
 from .plan import RunPlan, count_jobs
@@ -87,19 +88,20 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
             out.append(Training(p.label, p.kind, p.variant, p.train_steps, p.train_seed,
                                 scn.resolve_path(p.checkpoint), "given", robots))
             continue
-        spec = spec_for(p, scn)
-        if p.kind == "constrained_ppo" and spec.cost_limit is None:
-            partner = replace(spec, kind="ppo", cost_limit=None)
-            path = cached_checkpoint(scn, partner, nominal=nominal)
+        for seed in train_seeds_of(p):
+            spec = replace(spec_for(p, scn), seed=seed)
+            if p.kind == "constrained_ppo" and spec.cost_limit is None:
+                partner = replace(spec, kind="ppo", cost_limit=None)
+                path = cached_checkpoint(scn, partner, nominal=nominal)
+                if path not in seen:
+                    seen.add(path)
+                    out.append(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
+                                        spec.steps, spec.seed, path, _status(path), robots))
+            path = cached_checkpoint(scn, spec, nominal=nominal)
             if path not in seen:
                 seen.add(path)
-                out.append(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
-                                    spec.steps, spec.seed, path, _status(path), robots))
-        path = cached_checkpoint(scn, spec, nominal=nominal)
-        if path not in seen:
-            seen.add(path)
-            out.append(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
-                                _status(path), robots))
+                out.append(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
+                                    _status(path), robots))
     return out
 
 
@@ -216,9 +218,9 @@ def learned_records(plan: RunPlan) -> list[dict]:
     """How each learned policy of a run was trained, from its checkpoint's ``policy.json``
     (read as JSON: no torch): label, checkpoint path and id, steps, seed, when."""
     out = []
-    for label, path in plan.checkpoints.items():
+    for (label, train_seed), path in plan.checkpoints.items():
         pp = plan.policy(label)
-        rec = {"policy": label, "kind": pp.cfg.kind, "variant": pp.variant,
+        rec = {"policy": label, "kind": pp.cfg.kind, "variant": pp.variant, "train_seed": train_seed,
                "checkpoint": str(path), "id": path.parent.name}
         try:
             meta = json.loads(path.with_name("policy.json").read_text())
