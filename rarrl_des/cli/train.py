@@ -54,6 +54,49 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
                   "policy.pt, policy.json, train_log.csv, learning_curve.png")
 
 
+def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
+               cost_limit: Optional[float]) -> None:
+    """One training into ``out`` (default: the training cache), its plan line first."""
+    # imported when the command runs (see the module docstring)
+    from ..experiment.preview import format_duration
+    from ..report.figures import plot_learning_curve
+    from ..rl.spec import TRAIN_STEPS_PER_CPU_S, cached_checkpoint, rollout_steps
+    from ..rl.train import train_policy
+
+    cached = out is None
+    out = out or cached_checkpoint(scn, spec).parent
+    if cached and (out / "policy.pt").is_file() and not overwrite:
+        echo(f"{policy} for {scn.name} (seed {spec.seed}, {spec.steps:,} steps) is already trained: {out} "
+             "(`rarrl-des run` uses it; --overwrite trains it again)")
+        return
+    check_replaceable(out, overwrite, "output folder")  # before training, not after
+    check_writable(out, "output folder")
+    runs = rollout_steps(spec.steps)
+    rounding = "" if runs == spec.steps else f" (asked {spec.steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
+    echo(f"plan: training {policy} on {scn.name}: {runs:,} steps{rounding}, seed {spec.seed}, "
+         f"~{format_duration(runs / TRAIN_STEPS_PER_CPU_S)} on an idle CPU; into {out}"
+         + (" (the training cache `rarrl-des run` reads)" if cached else ""))
+    last = [0]
+    try:
+        with progress_bars() as bars:
+            advance = bars(f"training {policy}", runs)
+
+            def on_update(diag: dict) -> None:
+                advance(int(diag["global_step"]) - last[0], diag)
+                last[0] = int(diag["global_step"])
+
+            path, log = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
+    except KeyboardInterrupt:
+        kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
+        STATE["interrupted"] = (f"interrupted after {last[0]} of {runs} training steps: no "
+                                f"checkpoint was written ({kept})")
+        raise
+    if len(log) >= 1:
+        plot_learning_curve(log, path.parent / "learning_curve.png",
+                            title=f"{spec.kind} ({spec.variant}) on {scn.name}")
+    echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
+
+
 def train(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (trains on its nominal condition).")],
     policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
@@ -78,10 +121,7 @@ def train(
     the command says so before training.
     """
     # imported when the command runs (see the module docstring)
-    from ..experiment.preview import format_duration
-    from ..report.figures import plot_learning_curve
-    from ..rl.spec import TRAIN_STEPS_PER_CPU_S, TrainSpec, cached_checkpoint, rollout_steps
-    from ..rl.train import train_policy
+    from ..rl.spec import TrainSpec
     from ..scenario import LEARNED_KINDS, load_scenario
 
     kind, variant = _kind_and_variant(policy, LEARNED_KINDS)
@@ -102,35 +142,4 @@ def train(
             check_writable(out, "output folder")
         _train_several(scn, spec, out, train_seeds, workers, backend, address)
         return
-    cached = out is None
-    out = out or cached_checkpoint(scn, spec).parent
-    if cached and (out / "policy.pt").is_file() and not overwrite:
-        echo(f"{policy} for {scn.name} (seed {seed}, {steps:,} steps) is already trained: {out} "
-             "(`rarrl-des run` uses it; --overwrite trains it again)")
-        return
-    check_replaceable(out, overwrite, "output folder")  # before training, not after
-    check_writable(out, "output folder")
-    runs = rollout_steps(steps)
-    rounding = "" if runs == steps else f" (asked {steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
-    echo(f"plan: training {policy} on {scn.name}: {runs:,} steps{rounding}, seed {seed}, "
-         f"~{format_duration(runs / TRAIN_STEPS_PER_CPU_S)} on an idle CPU; into {out}"
-         + (" (the training cache `rarrl-des run` reads)" if cached else ""))
-    last = [0]
-    try:
-        with progress_bars() as bars:
-            advance = bars(f"training {policy}", runs)
-
-            def on_update(diag: dict) -> None:
-                advance(int(diag["global_step"]) - last[0], diag)
-                last[0] = int(diag["global_step"])
-
-            path, log = train_policy(scn, spec, out, progress=on_update, cost_limit=cost_limit)
-    except KeyboardInterrupt:
-        kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
-        STATE["interrupted"] = (f"interrupted after {last[0]} of {runs} training steps: no "
-                                f"checkpoint was written ({kept})")
-        raise
-    if len(log) >= 1:
-        plot_learning_curve(log, path.parent / "learning_curve.png",
-                            title=f"{spec.kind} ({spec.variant}) on {scn.name}")
-    echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
+    _train_one(scn, spec, policy, out, overwrite, cost_limit)
