@@ -22,18 +22,36 @@ from .._pool import imap_unordered
 from ..errors import CheckpointError, EpisodeError, UserError
 from ..policies.factory import describe_params, make_decider
 from ..policies.learned import run_batched
+from ..policies.stage_rule import (
+    Table,
+    coordinate_search,
+    search_budget,
+    table_from_params,
+    table_params,
+)
 from ..rl.cache import ProgressFactory, ensure_trained, learned_policy
 from ..scenario import Scenario
+from ..sim.actions import ACTION_NAMES
 from ..sim.config import WorldConfig
 from ..sim.records import EpisodeRecord
 from ..sim.rng import episode_seed_key
+from ..sim.tasks import TASKS
 from ..sim.world import World
-from .plan import Job, PolicyPlan, RunPlan, evaluation_jobs, make_plan, tuning_jobs
+from .plan import (
+    MAX_JOB_EPISODES,
+    Job,
+    PolicyPlan,
+    RunPlan,
+    evaluation_jobs,
+    make_plan,
+    split_episodes,
+    tuning_jobs,
+)
 from .store import EpisodeSink, Results, summary_frame
 from .trace import EpisodeTrace, recorded_steps
 
 __all__ = ["EVAL_BATCH", "JobResult", "evaluate", "prepare_learned", "run_job", "run_jobs",
-           "run_scenario", "tune"]
+           "run_scenario", "tune", "tune_stage_rules"]
 
 ProgressFn = Callable[[int], None]
 Sink = Callable[[int, list[dict]], None]
@@ -209,6 +227,7 @@ def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, di
     """The chosen parameters of every policy: the best mean validation return of its
     candidates (the first of equals); a policy with one candidate keeps it."""
     chosen = {pp.label: pp.grid[0] for pp in plan.policies}
+    chosen.update(tune_stage_rules(plan, progress))
     jobs = tuning_jobs(plan)
     if not jobs:
         return chosen
@@ -228,6 +247,51 @@ def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, di
                         if j.policy == pp.label and j.params == key for v in returns_of[i]]
                 means.append(pd.Series(vals, dtype=float).mean())
             chosen[pp.label] = pp.grid[max(range(len(pp.grid)), key=lambda i: (means[i], -i))]
+    return chosen
+
+
+def tune_stage_rules(plan: RunPlan, progress: ProgressFactory | None = None
+                     ) -> dict[str, dict[str, str]]:
+    """The table of every stage rule without a written one: ``coordinate_search`` over its
+    ``actions`` by mean validation return on the nominal condition (the same validation
+    episodes as the other baselines, so common random numbers make the search deterministic)."""
+    ev = plan.scenario.evaluation
+    stages = TASKS[plan.world(plan.nominal).task_kind].STAGES
+    chunks = split_episodes(ev.validation_episodes, max(1, plan.workers), MAX_JOB_EPISODES)
+    chosen: dict[str, dict[str, str]] = {}
+    for i, pp in enumerate(plan.policies):
+        if pp.cfg.kind != "stage_rule":
+            continue
+        where = f"{plan.scenario.source or '<scenario>'}: policies[{i}].table"
+        try:
+            start = table_from_params(stages, pp.grid[0])
+        except ValueError as e:
+            raise UserError(f"{where}: {e}") from None
+        if pp.cfg.table is not None:
+            chosen[pp.label] = table_params(stages, start)
+            continue
+        candidates = [ACTION_NAMES.index(a) for a in pp.cfg.actions]
+        most = search_budget(len(stages), len(candidates), pp.cfg.max_sweeps)
+        cb = (progress(f"tuning {pp.label} on validation seeds (at most {most} tables)",
+                       most * ev.validation_seeds * ev.validation_episodes) if progress else None)
+
+        def score(tables: list[Table], pp: PolicyPlan = pp, cb=cb) -> list[float]:
+            params = [tuple(table_params(stages, t).items()) for t in tables]
+            jobs = [Job(plan.nominal, pp.label, p, "validation", ev.base_seed + s, n, first)
+                    for p in params for s in range(ev.validation_seeds) for first, n in chunks]
+            sums = [0.0] * len(tables)
+            counts = [0] * len(tables)
+            per_table = len(jobs) // len(tables)
+
+            def add(j: int, rows: list[dict]) -> None:
+                sums[j // per_table] += sum(r["return_"] for r in rows)
+                counts[j // per_table] += len(rows)
+
+            run_jobs(plan, jobs, cb, add)
+            return [total / n for total, n in zip(sums, counts, strict=True)]
+
+        found = coordinate_search(len(stages), candidates, score, max_sweeps=pp.cfg.max_sweeps)
+        chosen[pp.label] = table_params(stages, found.table)
     return chosen
 
 

@@ -13,6 +13,7 @@ from ..sim.actions import ACTION_NAMES
 from .base import Decider
 from .baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
 from .learned import LearnedDecider
+from .stage_rule import StageRuleDecider
 
 __all__ = ["describe_params", "make_decider", "tunable_grid"]
 
@@ -25,6 +26,10 @@ def tunable_grid(pcfg: Any) -> list[dict[str, Any]]:
     if pcfg.kind == "heuristic":
         ths = pcfg.threshold if isinstance(pcfg.threshold, list) else [pcfg.threshold]
         return [{"threshold": t} for t in ths]
+    if pcfg.kind == "stage_rule":
+        # The table as written; without one, ACT everywhere until the coordinate search
+        # (experiment.run.tune) replaces it with the tuned table.
+        return [dict(pcfg.table or {})]
     return [{}]
 
 
@@ -36,13 +41,15 @@ def describe_params(params: dict[str, Any]) -> str:
 def make_decider(pcfg: Any, params: dict[str, Any], policy: Any = None) -> Decider:
     """One decider instance (a fleet gets one per robot) for a policy entry.
 
-    ``params``: one of ``tunable_grid(pcfg)``; ``policy``: the trained policy of a learned
+    ``params``: one of ``tunable_grid(pcfg)`` (a stage rule: its tuned table); ``policy``: the trained policy of a learned
     entry (required for one, ignored otherwise).
     """
     kind = pcfg.kind
     if kind == "never":
         return NeverDecider(name=pcfg.label)
     action = ACTION_NAMES.index(pcfg.action) if hasattr(pcfg, "action") else None
+    if kind == "stage_rule":
+        return StageRuleDecider.from_params(params, name=pcfg.label)
     if kind == "always":
         return AlwaysDecider(name=pcfg.label, action=action)
     if kind == "fixed":

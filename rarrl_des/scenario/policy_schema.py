@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ..sim.actions import ACTION_NAMES
-from .fields import NonNeg, PosInt, Seed, Strict
+from .fields import Int, NonNeg, PosInt, Seed, Strict
 
 ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
+AnyAction = Literal[ACTION_NAMES]  # type: ignore[valid-type]
 
 
 class _PolicyBase(Strict):
@@ -51,6 +52,23 @@ class HeuristicCfg(_PolicyBase):
     action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
 
 
+class StageRuleCfg(_PolicyBase):
+    """One action per task stage: ``table`` as written, or (no ``table``) tuned on validation
+    seeds by greedy coordinate search over ``actions`` (docs/model.md, "The stage rule")."""
+
+    kind: Literal["stage_rule"]
+    table: dict[str, AnyAction] | None = None  # type: ignore[valid-type]
+    actions: list[AnyAction] = list(ACTION_NAMES)  # type: ignore[valid-type]
+    max_sweeps: Annotated[Int, Field(ge=1, le=20)] = 3
+
+    @field_validator("actions")
+    @classmethod
+    def _actions(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v) or not v:
+            raise ValueError("actions: give each candidate action once (at least one)")
+        return v
+
+
 Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
 #: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
 LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
@@ -74,5 +92,5 @@ class LearnedCfg(_PolicyBase):
         return True
 
 
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, LearnedCfg)
+POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, LearnedCfg)
 PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]

@@ -54,6 +54,7 @@ from .policy_schema import (
     LearnedCfg,
     NeverCfg,
     PolicyCfg,
+    StageRuleCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (
@@ -72,7 +73,7 @@ __all__ = [
     "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
     "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
     "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
-    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StructuredNavigationCfg", "TaskBase",
+    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StageRuleCfg", "StructuredNavigationCfg", "TaskBase",
     "TaskCfg", "TokenLinearCfg", "TokensCfg",
 ]
 
