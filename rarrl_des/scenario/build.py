@@ -80,6 +80,7 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None) -> 
             include_history=obs.include_history and variant != "no_history",
             include_latency=obs.include_latency if include_latency is None else include_latency,
             latency_ref_s=obs.latency_ref_s,
+            include_load=obs.include_load,
         ),
         robots=scn.fleet.robots,
         priority_by_robot=scn.fleet.priority_by_robot,

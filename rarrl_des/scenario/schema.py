@@ -267,6 +267,7 @@ class ObservationCfg(Strict):
     include_latency: bool = _OBS.include_latency
     #: Fixed reference that normalises the latency features (a slower provider shows up).
     latency_ref_s: Annotated[Float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
+    include_load: bool = _OBS.include_load
 
 
 # --- conditions, evaluation, fleet ------------------------------------------------------

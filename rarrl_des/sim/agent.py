@@ -44,6 +44,9 @@ from .rng import EpisodeStreams
 from .robot import ACTION_KINDS
 from .tasks import TASKS, Task
 
+#: Queue length at which the ``llm_queue`` feature saturates at 1.
+QUEUE_REF = 10
+
 #: One-hot of the last action kind, by kind index (-1: no action yet, all zeros).
 _KIND_ONE_HOT = {k: tuple(float(i == k) for i in range(len(ACTION_KINDS)))
                  for k in range(-1, len(ACTION_KINDS))}
@@ -165,6 +168,11 @@ class RobotAgent:
                 lat = wait = 0.0
             ref = cfg.observation.latency_ref_s
             f += [min(lat / ref, 10.0) / 10.0, min(wait / ref, 10.0) / 10.0]
+        if ospec.include_load:
+            # Requests waiting for a slot (saturating: 10 or more read 1), and the time left
+            # before the deadline (without one, the steps left before the horizon).
+            f += [min(self.endpoint.queue_length, QUEUE_REF) / QUEUE_REF,
+                  1.0 - self._time_used()]
         return np.asarray(f, dtype=np.float32)
 
     def _fill_context(self) -> DecisionContext:

@@ -58,6 +58,7 @@ class ObservationSpec:
     include_history: bool = True
     include_latency: bool = False
     latency_ref_s: float = PAPER_MEAN_S  # the observed latencies' reference (s)
+    include_load: bool = False  # the endpoint's queue and the time left (appended last)
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,8 @@ class WorldConfig:
                 names += [f"h{i}_{n}" for n in ("think", "planner", "verifier", "level2", "failed")]
         if self.observation.include_latency:
             names += ["recent_llm_latency", "recent_llm_wait"]
+        if self.observation.include_load:
+            names += ["llm_queue", "time_left"]
         return names
 
     def history_slice(self) -> tuple[int, int, int] | None:
