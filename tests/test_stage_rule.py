@@ -37,34 +37,43 @@ def test_search_finds_the_argmax_of_a_separable_score():
     assert found.table == (1, 0, 2)
     assert found.score == pytest.approx(0.8)
     assert found.sweeps == 2
-    # The start, then per sweep 2 new tables per stage, less the ones memoised.
-    assert found.evaluations == sum(calls) == 1 + 2 * 3 + 2 * 2
-    assert found.evaluations <= search_budget(3, 3, 5)
+    # The 3 uniform tables (ACT everywhere is best), then 2 new tables per stage in sweep 1,
+    # and in sweep 2 at stages 0 and 1 (stage 2's options were all scored in sweep 1).
+    assert found.evaluations == sum(calls) == 3 + 3 * 2 + 2 * 2
+    assert found.evaluations <= search_budget(3, 3, 5) == 3 + 2 * 5 * 3 * 2
+
+
+def test_search_also_climbs_from_the_best_uniform_table():
+    # Thinking pays at every stage only together (a shared plan, say): from ACT everywhere no
+    # single change helps; the climb from the best uniform table finds it.
+    values = {(0, 0): 0.5, (1, 0): 0.0, (0, 1): 0.0, (1, 1): 1.0}
+    found = coordinate_search(2, [0, 1], lambda ts: [values[t] for t in ts])
+    assert found.table == (1, 1) and found.evaluations == 4
+    from_act = coordinate_search(2, [0, 1], lambda ts: [values[t] for t in ts], start=(0, 0))
+    assert from_act.table == (0, 0)  # a local search: stuck where no single change helps
 
 
 def test_ties_keep_the_current_table_and_then_the_first_candidate():
-    """Equal scores never move the search: a flat score stays at ACT everywhere."""
+    """Equal scores never move the search: a flat score stays at the first uniform table."""
     found = coordinate_search(2, [0, 1, 2], lambda ts: [1.0] * len(ts))
-    assert found.table == (0, 0) and found.sweeps == 1 and found.evaluations == 5
+    assert found.table == (0, 0) and found.sweeps == 1 and found.evaluations == 3 + 4
     # Two candidates tied above the current one: the first in ``candidates`` wins.
     found = coordinate_search(1, [0, 2, 1], lambda ts: [float(t[0] > 0) for t in ts])
     assert found.table == (2,)
 
 
-def test_search_respects_the_sweep_cap_and_is_local():
+def test_search_respects_the_sweep_cap():
     values = {(0, 0): 0.0, (1, 0): 0.1, (1, 1): 0.2, (0, 1): 0.3}
 
     def score(ts):
         return [values[t] for t in ts]
 
-    # Sweep 1 reaches (1, 1); sweep 2 moves stage 0 back to (0, 1); sweep 3 changes nothing.
-    capped = coordinate_search(2, [0, 1], score, max_sweeps=1)
+    # From ACT everywhere: sweep 1 reaches (1, 1); sweep 2 moves stage 0 back to (0, 1);
+    # sweep 3 changes nothing.
+    capped = coordinate_search(2, [0, 1], score, max_sweeps=1, start=(0, 0))
     assert (capped.table, capped.sweeps) == ((1, 1), 1)
-    full = coordinate_search(2, [0, 1], score)
+    full = coordinate_search(2, [0, 1], score, start=(0, 0))
     assert (full.table, full.sweeps, full.evaluations) == ((0, 1), 3, 4)
-    # A local search: from (0, 0) no single change helps, so it misses the best table (1, 1).
-    trap = {(0, 0): 0.5, (1, 0): 0.0, (0, 1): 0.0, (1, 1): 1.0}
-    assert coordinate_search(2, [0, 1], lambda ts: [trap[t] for t in ts]).table == (0, 0)
     with pytest.raises(ValueError, match="stages"):
         coordinate_search(2, [0, 1], score, start=(0,))
 

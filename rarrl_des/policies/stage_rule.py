@@ -60,14 +60,49 @@ class SearchResult:
 
     table: Table
     score: float
-    evaluations: int  # distinct tables scored, the start included
-    sweeps: int  # sweeps over the stages run (the last one changed nothing, unless capped)
+    evaluations: int  # distinct tables scored, the starts included
+    sweeps: int  # sweeps run, over all starts (a climb's last sweep changed nothing, unless capped)
 
 
 def search_budget(n_stages: int, n_candidates: int, max_sweeps: int) -> int:
-    """Most tables ``coordinate_search`` scores: the start, then per sweep every other
-    candidate at every stage."""
-    return 1 + max_sweeps * n_stages * (n_candidates - 1)
+    """Most tables ``coordinate_search`` scores from its default starts: the uniform tables,
+    then, from each of the two starts, per sweep every other candidate at every stage."""
+    return n_candidates + 2 * max_sweeps * n_stages * (n_candidates - 1)
+
+
+class _Scores:
+    """``score`` memoised: each table is scored once, new tables in one call."""
+
+    def __init__(self, score: Callable[[list[Table]], list[float]]) -> None:
+        self.score, self.memo = score, {}
+
+    def __call__(self, tables: list[Table]) -> list[float]:
+        new = [t for t in dict.fromkeys(tables) if t not in self.memo]
+        if new:
+            self.memo.update(zip(new, self.score(new), strict=True))
+        return [self.memo[t] for t in tables]
+
+    def first_best(self, tables: list[Table]) -> tuple[Table, float]:
+        """The best of ``tables`` and its score (the first among equals)."""
+        values = self(tables)
+        i = max(range(len(tables)), key=lambda j: (values[j], -j))
+        return tables[i], values[i]
+
+
+def _climb(scores: _Scores, table: Table, candidates: Sequence[int], max_sweeps: int
+           ) -> tuple[Table, float, int]:
+    """Coordinate ascent from ``table``: ``(table, score, sweeps)``."""
+    best = scores([table])[0]
+    for sweep in range(max_sweeps):
+        changed = False
+        for s in range(len(table)):
+            option, value = scores.first_best([table[:s] + (a,) + table[s + 1:]
+                                               for a in candidates])
+            if value > best:
+                table, best, changed = option, value, True
+        if not changed:
+            return table, best, sweep + 1
+    return table, best, max_sweeps
 
 
 def coordinate_search(
@@ -77,43 +112,36 @@ def coordinate_search(
     *,
     max_sweeps: int = 3,
     start: Table | None = None,
-    on_sweep: Callable[[int], None] | None = None,
 ) -> SearchResult:
     """Greedy coordinate search for the table of highest ``score``.
 
-    From ``start`` (default: ACT everywhere), each sweep visits the stages in order; at each
-    stage every candidate action is scored with the other stages held fixed (one call of
-    ``score`` with the tables not scored before, so a caller can run them side by side), and
-    the stage takes the best one if it scores strictly higher than the current table; among
-    equal best scores the first in ``candidates`` wins. The search stops after a sweep that
-    changed nothing, or after ``max_sweeps`` sweeps. Scores are memoised: at most
-    ``search_budget(n_stages, len(candidates), max_sweeps)`` tables are scored. Deterministic
-    for a deterministic ``score`` (common random numbers make it so).
+    A climb from a table: each sweep visits the stages in order; at each stage every
+    candidate action is scored with the other stages held fixed (one call of ``score`` with
+    the tables not scored before, so a caller can run them side by side), and the stage takes
+    the best one if it scores strictly higher than the current table (among equal best
+    scores the first in ``candidates``). A climb stops after a sweep that changed nothing, or
+    after ``max_sweeps`` sweeps.
+
+    From ``start`` if given; else two climbs, one from the first candidate's uniform table
+    (ACT everywhere) and one from the best uniform table (the same candidate at every stage,
+    the first among equals), and the better result wins (the first climb's among equals).
+    Two basins, "think nowhere" and "think wherever it pays most", because one climb stops
+    where no single-stage change helps. Scores are memoised: at most
+    ``search_budget(n_stages, len(candidates), max_sweeps)`` tables are scored.
+    Deterministic for a deterministic ``score`` (common random numbers make it so).
     """
-    table: Table = tuple(start) if start is not None else (ACT,) * n_stages
-    if len(table) != n_stages:
-        raise ValueError(f"start table has {len(table)} stages, expected {n_stages}")
-    memo: dict[Table, float] = {}
-
-    def scored(tables: list[Table]) -> list[float]:
-        new = [t for t in dict.fromkeys(tables) if t not in memo]
-        if new:
-            memo.update(zip(new, score(new), strict=True))
-        return [memo[t] for t in tables]
-
-    best = scored([table])[0]
-    sweeps = 0
-    for sweep in range(max_sweeps):
-        sweeps = sweep + 1
-        if on_sweep is not None:
-            on_sweep(sweep)
-        changed = False
-        for s in range(n_stages):
-            options = [table[:s] + (a,) + table[s + 1:] for a in candidates]
-            values = scored(options)
-            i = max(range(len(options)), key=lambda j: (values[j], -j))
-            if values[i] > best:
-                table, best, changed = options[i], values[i], True
-        if not changed:
-            break
-    return SearchResult(table, best, len(memo), sweeps)
+    scores = _Scores(score)
+    if start is not None:
+        if len(start) != n_stages:
+            raise ValueError(f"start table has {len(start)} stages, expected {n_stages}")
+        starts = [tuple(start)]
+    else:
+        uniform = [(a,) * n_stages for a in candidates]
+        starts = list(dict.fromkeys([uniform[0], scores.first_best(uniform)[0]]))
+    results, sweeps = [], 0
+    for t in starts:
+        table, value, n = _climb(scores, t, candidates, max_sweeps)
+        results.append((table, value))
+        sweeps += n
+    table, value = max(results, key=lambda r: r[1])  # the first among equals
+    return SearchResult(table, value, len(scores.memo), sweeps)
