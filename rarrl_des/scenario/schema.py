@@ -54,6 +54,7 @@ from .policy_schema import (
     LearnedCfg,
     NeverCfg,
     PolicyCfg,
+    StageRuleCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (
@@ -72,7 +73,7 @@ __all__ = [
     "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
     "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
     "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
-    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StructuredNavigationCfg", "TaskBase",
+    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StageRuleCfg", "StructuredNavigationCfg", "TaskBase",
     "TaskCfg", "TokenLinearCfg", "TokensCfg",
 ]
 
@@ -266,6 +267,7 @@ class ObservationCfg(Strict):
     include_latency: bool = _OBS.include_latency
     #: Fixed reference that normalises the latency features (a slower provider shows up).
     latency_ref_s: Annotated[Float, Field(gt=0.0, allow_inf_nan=False)] = _OBS.latency_ref_s
+    include_load: bool = _OBS.include_load
 
 
 # --- conditions, evaluation, fleet ------------------------------------------------------
