@@ -28,7 +28,9 @@ PAPER_STD_S = 0.27
 #: Standard normal 95th percentile.
 Z95 = 1.6448536269514722
 
-DISTRIBUTIONS = ("lognormal", "gamma", "weibull", "empirical", "exponential")
+DISTRIBUTIONS = ("lognormal", "gamma", "weibull", "empirical", "exponential", "mixture")
+#: The models set by a mean and a spread (a mixture's components, a time per token).
+PARAMETRIC = ("lognormal", "gamma", "weibull", "exponential")
 
 
 class LatencyModel(Protocol):
@@ -352,5 +354,7 @@ class TokenLinearLatency:
     def sample(self, stream: BlockStream, completion_tokens: int = 0) -> float:
         return self.ttft.sample(stream) + completion_tokens * self.tpot_s
 
-
-#END
+    def sample_split(self, stream: BlockStream, completion_tokens: int = 0) -> tuple[float, float]:
+        """``(time to first token, service time)`` of one call (the same draw as ``sample``)."""
+        first = self.ttft.sample(stream)
+        return first, first + completion_tokens * self.tpot_s

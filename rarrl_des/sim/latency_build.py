@@ -1,5 +1,6 @@
 """A latency model from a scenario's fields (``make_latency_model``): defaults, the spread
-from a 95th percentile, and the optional heavy tail and token-linear form.
+from a 95th percentile, a floor (shift), a mixture, and the optional heavy tail and
+token-linear form.
 
 The (mean, p95) -> spread conversions of the gamma and Weibull models (root finding on
 their CDFs) live here too; they run once per world config, never per call.
@@ -16,6 +17,7 @@ from .latency import (
     PAPER_MEAN_S,
     PAPER_P95_S,
     PAPER_STD_S,
+    PARAMETRIC,
     EmpiricalLatency,
     ExponentialLatency,
     HeavyTailMixture,
@@ -27,6 +29,7 @@ from .latency import (
     solve_decreasing_log,
     weibull_cv,
 )
+from .latency_compose import MixtureLatency, ShiftedLatency, TokenDependentLatency
 
 
 def make_latency_model(
@@ -40,6 +43,8 @@ def make_latency_model(
     cv_scale: float = 1.0,
     heavy_tail: dict | None = None,
     token_linear: dict | None = None,
+    shift_s: float = 0.0,
+    components: Sequence[dict] | None = None,
 ) -> LatencyModel:
     """Build a latency model from scenario fields.
 
@@ -47,10 +52,15 @@ def make_latency_model(
     comes from ``p95_s`` or ``std_s`` (at most one); with neither, the paper's spread is used
     (lognormal: p95/mean = 1.34/0.82; gamma, weibull: CV = 0.27/0.82). ``empirical`` replays
     ``samples``; a given ``mean_s`` rescales them to that mean. ``exponential`` (CV 1) admits
-    no spread fields. ``heavy_tail = {"p": .., "scale": ..}`` wraps the model in a
-    ``HeavyTailMixture``; ``token_linear = {"tpot_s": .., "mean_completion_tokens": ..}``
-    makes the model the time-to-first-token of a ``TokenLinearLatency`` whose per-token time
-    is also inflated.
+    no spread fields. ``shift_s`` (a latency floor, below ``mean_s``) makes the model
+    ``shift_s + X`` (``ShiftedLatency``) with ``mean_s``, ``p95_s`` and ``std_s`` still those
+    of the whole. ``mixture`` draws from ``components``, each a dict of ``weight`` and a
+    parametric model's fields (``dist``, ``mean_s``, ``p95_s``/``std_s``, ``shift_s``).
+    ``heavy_tail = {"p": .., "scale": ..}`` wraps the model in a ``HeavyTailMixture``;
+    ``token_linear = {"tpot_s": .., "mean_completion_tokens": ..}`` makes the model the
+    time-to-first-token of a ``TokenLinearLatency`` whose per-token time is also inflated,
+    and ``token_linear = {"itl": {parametric fields}, ...}`` of a ``TokenDependentLatency``
+    whose time per token is drawn per call (inflated too).
     """
     if dist not in DISTRIBUTIONS:
         raise ValueError(f"unknown latency dist {dist!r}; expected one of {list(DISTRIBUTIONS)}")
@@ -58,31 +68,72 @@ def make_latency_model(
         raise ValueError("give p95_s or std_s for the latency spread, not both")
     if dist != "empirical" and samples is not None:
         raise ValueError(f"samples are only used by dist 'empirical', not {dist!r}")
-    mean = PAPER_MEAN_S if mean_s is None else check_positive("mean_s", mean_s)
+    if (dist == "mixture") != (components is not None):
+        raise ValueError("dist 'mixture' needs components, and only it takes them")
     model: LatencyModel
-    if dist == "empirical":
-        model = _empirical(samples, mean if mean_s is not None else None, p95_s, std_s,
-                           inflation, cv_scale)
+    if dist == "mixture":
+        if mean_s is not None or p95_s is not None or std_s is not None or shift_s:
+            raise ValueError("dist 'mixture' takes its mean and spread from its components")
+        model = MixtureLatency([(c.get("weight", 1.0), _component(c, inflation, cv_scale))
+                                for c in components])  # type: ignore[union-attr]
+    elif dist == "empirical":
+        if shift_s:
+            raise ValueError("dist 'empirical' replays its samples: no shift_s")
+        model = _empirical(samples, None if mean_s is None else check_positive("mean_s", mean_s),
+                           p95_s, std_s, inflation, cv_scale)
     else:
-        model = _parametric(dist, mean, p95_s, std_s, inflation, cv_scale)
+        model = _shaped(dist, mean_s, p95_s, std_s, shift_s, inflation, cv_scale)
     if heavy_tail is not None:
         unknown = set(heavy_tail) - {"p", "scale"}
         if unknown or not {"p", "scale"} <= set(heavy_tail):
             raise ValueError(f"heavy_tail needs exactly keys 'p' and 'scale', got {heavy_tail}")
         model = HeavyTailMixture(model, heavy_tail["p"], heavy_tail["scale"])
     if token_linear is not None:
-        unknown = set(token_linear) - {"tpot_s", "mean_completion_tokens"}
-        if unknown or "tpot_s" not in token_linear:
-            raise ValueError(
-                f"token_linear needs key 'tpot_s' (and optionally 'mean_completion_tokens'), "
-                f"got {token_linear}"
-            )
-        model = TokenLinearLatency(
-            model,
-            float(token_linear["tpot_s"]) * check_positive("inflation", inflation),
-            float(token_linear.get("mean_completion_tokens", 0.0)),
-        )
+        model = _token_linear(model, token_linear, inflation)
     return model
+
+
+def _token_linear(ttft: LatencyModel, spec: dict, inflation: float) -> LatencyModel:
+    """``ttft`` plus a fixed (``tpot_s``) or drawn (``itl``) time per completion token."""
+    unknown = set(spec) - {"tpot_s", "itl", "mean_completion_tokens"}
+    if unknown or ("tpot_s" in spec) == ("itl" in spec):
+        raise ValueError(f"token_linear needs key 'tpot_s' or 'itl' (and optionally "
+                         f"'mean_completion_tokens'), got {spec}")
+    n = float(spec.get("mean_completion_tokens", 0.0))
+    if "itl" in spec:
+        return TokenDependentLatency(ttft, _component(spec["itl"], inflation, 1.0), n)
+    return TokenLinearLatency(ttft, float(spec["tpot_s"]) * check_positive("inflation", inflation), n)
+
+
+_COMPONENT_KEYS = {"weight", "dist", "mean_s", "p95_s", "std_s", "shift_s"}
+
+
+def _component(spec: dict, inflation: float, cv_scale: float) -> LatencyModel:
+    """A mixture component or a time per token: a parametric model (``dist`` and its fields)."""
+    unknown = set(spec) - _COMPONENT_KEYS
+    if unknown or spec.get("dist") not in PARAMETRIC:
+        raise ValueError(f"a latency component needs 'dist' ({', '.join(PARAMETRIC)}) and "
+                         f"takes only {sorted(_COMPONENT_KEYS)}, got {spec}")
+    return _shaped(spec["dist"], spec.get("mean_s"), spec.get("p95_s"), spec.get("std_s"),
+                   spec.get("shift_s") or 0.0, inflation, cv_scale)
+
+
+def _shaped(dist: str, mean_s: float | None, p95_s: float | None, std_s: float | None,
+            shift_s: float, inflation: float, cv_scale: float) -> LatencyModel:
+    """A parametric model with its mean, spread and floor ``shift_s`` (all of the whole)."""
+    if p95_s is not None and std_s is not None:
+        raise ValueError("give p95_s or std_s for the latency spread, not both")
+    mean = PAPER_MEAN_S if mean_s is None else check_positive("mean_s", mean_s)
+    if not shift_s:
+        return _parametric(dist, mean, p95_s, std_s, inflation, cv_scale)
+    shift_s = float(shift_s)
+    if not 0.0 < shift_s < mean:
+        raise ValueError(f"shift_s ({shift_s}) must be below the mean ({mean})")
+    if std_s is None and p95_s is None:
+        raise ValueError("a shifted latency needs its spread: p95_s or std_s")
+    base = _parametric(dist, mean - shift_s, None if p95_s is None else p95_s - shift_s, std_s,
+                       inflation, cv_scale)
+    return ShiftedLatency(base, shift_s * check_positive("inflation", inflation))
 
 
 def _parametric(dist: str, mean: float, p95_s: float | None, std_s: float | None,

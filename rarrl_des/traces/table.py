@@ -1,4 +1,5 @@
-"""Reading measured latency traces: a CSV (or one number per line) -> samples in seconds.
+"""Reading measured latency traces: a CSV (or one number per line), or an llmperf JSON file
+-> samples in seconds.
 
 The loader behind ``dist: empirical`` scenarios and ``rarrl-des calibrate``. Every problem is a
 :class:`DataFileError` whose one-line message names the file (and the line of a bad value).
@@ -19,7 +20,12 @@ import pandas as pd
 
 from rarrl_des.errors import DataFileError
 
-__all__ = ["is_number", "load_latency_samples"]
+from .llmperf import load_llmperf
+
+__all__ = ["JSON_COLUMNS", "is_number", "load_latency_samples"]
+
+#: The columns of an llmperf JSON file a latency can be read from (the first is the default).
+JSON_COLUMNS = ("end_to_end_latency_s", "ttft_s")
 
 #: Column names taken for a latency in seconds when no column is given.
 _LATENCY_NAMES = {
@@ -51,8 +57,13 @@ def load_latency_samples(
     starting with ``#`` are skipped. Every value must be finite and positive (zero too, unless
     ``allow_zero``). Any problem raises :class:`DataFileError` with a one-line message naming
     the file (and the line of the first bad value).
+
+    A ``.json`` file is read as llmperf request records (``traces.llmperf``): the successful
+    requests' ``end_to_end_latency_s`` (or ``column``: one of ``JSON_COLUMNS``).
     """
     p = Path(path)
+    if p.suffix.lower() == ".json":
+        return _json_samples(p, column, min_samples)
     kept = _data_lines(p)
     frame, has_header = _read_table(p, kept)
     line_of_row = [n for n, _ in kept[1:]] if has_header else [n for n, _ in kept]
@@ -65,6 +76,20 @@ def load_latency_samples(
         raise DataFileError(
             f"{p}: only {values.size} latency sample(s); need at least {min_samples}"
         )
+    return values
+
+
+def _json_samples(p: Path, column: str | None, min_samples: int) -> np.ndarray:
+    """The successful requests' latencies of an llmperf file."""
+    name = JSON_COLUMNS[0] if column is None else column
+    if name not in JSON_COLUMNS:
+        raise DataFileError(f"{p}: column {name!r}: an llmperf file gives "
+                            f"{' or '.join(JSON_COLUMNS)}")
+    trace = load_llmperf(p)
+    values = trace.e2e_s if name == JSON_COLUMNS[0] else trace.ttft_s
+    if values.size < min_samples:
+        raise DataFileError(f"{p}: only {values.size} successful request(s); need at least "
+                            f"{min_samples}")
     return values
 
 
