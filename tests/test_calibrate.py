@@ -14,6 +14,8 @@ from scipy.optimize import brentq
 from scipy.special import gamma as gamma_fn
 
 from rarrl_des.calibrate import (
+    CHECKED_QUANTILES,
+    FIT_DISTS,
     QUANTILES,
     fit_latency,
     latency_block,
@@ -100,27 +102,36 @@ def test_recovers_mean_std_and_picks_right_family(dist):
 
 @pytest.mark.parametrize("dist", ["lognormal", "gamma", "weibull"])
 def test_pick_is_reliable_across_seeds(dist):
-    picks = [fit_latency(draw(dist, 3000, seed=100 + s)).best for s in range(5)]
-    assert picks == [dist] * 5
+    # Among the families with location 0 the true one wins; overall, a shifted family (which
+    # contains it) or the mixture may fit as well, and whichever wins is not rejected.
+    reps = [fit_latency(draw(dist, 3000, seed=100 + s)) for s in range(5)]
+    assert [min((r.fit(d) for d in ("lognormal", "gamma", "weibull")), key=lambda f: f.bic).dist
+            for r in reps] == [dist] * 5
+    assert all(r.recommended == r.best and r.warning is None for r in reps)
+    assert all(r.best_fit.max_q_error < 0.03 for r in reps)
 
 
 def test_scores_are_consistent():
     rep = fit_latency(draw("gamma", 1000, seed=3))
     for f in rep.fits:
-        assert f.aic == pytest.approx(4 - 2 * f.loglik)
+        assert f.n_params == {"mixture": 5}.get(f.dist, 3 if f.dist.startswith("shifted_") else 2)
+        assert f.aic == pytest.approx(2 * f.n_params - 2 * f.loglik)
+        assert f.bic == pytest.approx(f.n_params * math.log(1000) - 2 * f.loglik)
         assert f.loglik == pytest.approx(float(np.sum(f.frozen().logpdf(rep.samples))))
         assert 0 <= f.ks_stat <= 1 and 0 <= f.ks_pvalue <= 1
         assert f.p50 < f.p95 < f.p99
-    assert rep.best == min(rep.fits, key=lambda f: f.aic).dist
+        data_q = np.quantile(rep.samples, CHECKED_QUANTILES)
+        np.testing.assert_allclose(f.q_errors, f.frozen().ppf(CHECKED_QUANTILES) / data_q - 1)
+    assert rep.best == min(rep.fits, key=lambda f: f.bic).dist
     table = rep.fit_table()
-    assert list(table["dist"]) == ["lognormal", "gamma", "weibull"]
-    assert table["best"].sum() == 1 and table.loc[table["best"], "delta_aic"].item() == 0
+    assert list(table["dist"]) == list(FIT_DISTS)
+    assert table["best"].sum() == 1 and table.loc[table["best"], "delta_bic"].item() == 0
 
 
 def test_quantile_table():
     rep = fit_latency(draw("lognormal", 4000, seed=4))
     qt = quantile_table(rep)
-    assert list(qt.columns) == ["q", "data", "lognormal", "gamma", "weibull"]
+    assert list(qt.columns) == ["q", "data", *FIT_DISTS]
     assert list(qt["q"]) == list(QUANTILES)
     np.testing.assert_allclose(qt["data"], np.quantile(rep.samples, QUANTILES))
     np.testing.assert_allclose(qt["lognormal"], rep.fit("lognormal").frozen().ppf(QUANTILES))
@@ -312,22 +323,26 @@ def test_run_calibrate_outputs(tmp_path):
     import pandas as pd
 
     fits = pd.read_csv(out / "calibration.csv")
-    assert list(fits["dist"]) == ["lognormal", "gamma", "weibull"]
+    assert list(fits["dist"]) == list(FIT_DISTS)
     assert fits.loc[fits["best"], "dist"].item() == "lognormal"
-    text = buf.getvalue()
+    wide = io.StringIO()
+    run_calibrate(trace, out_dir=tmp_path / "wide", console=Console(file=wide, width=200))
+    text = wide.getvalue()
     for needle in (
         "lognormal",
         "gamma",
         "weibull",
         "best",
         "AIC",
+        "BIC",
+        "p99 err",
         "Quantiles",
         "latency:",
         "p95_s",
     ):
         assert needle in text
     # The block printed on the console is the file's text, unwrapped, ready to copy.
-    printed = text.split("Paste under llm: in a scenario:\n", 1)[1].split("wrote ", 1)[0]
+    printed = buf.getvalue().split("Paste under llm: in a scenario:\n", 1)[1].split("wrote ", 1)[0]
     assert printed == (out / "latency_block.yaml").read_text()
 
     custom = tmp_path / "custom"

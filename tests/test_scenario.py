@@ -249,7 +249,7 @@ def test_the_scenario_package_imports_only_downward():
 
     import rarrl_des.scenario as pkg
 
-    order = ["strict_yaml", "fields", "task_schema", "policy_schema", "schema", "overrides", "messages", "load", "build"]
+    order = ["strict_yaml", "fields", "task_schema", "policy_schema", "llm_schema", "schema", "overrides", "messages", "load", "build"]
     allowed_outside = {"sim", "errors", "traces"}
     folder = Path(pkg.__file__).parent
     assert sorted(p.stem for p in folder.glob("*.py")) == sorted(order + ["__init__"])

@@ -16,7 +16,9 @@ from .fit import CalibrationReport
 
 __all__ = ["plot_fit"]
 
-_COLORS = {"lognormal": "tab:blue", "gamma": "tab:orange", "weibull": "tab:green"}
+_COLORS = {"lognormal": "tab:blue", "gamma": "tab:orange", "weibull": "tab:green",
+           "shifted_lognormal": "tab:cyan", "shifted_gamma": "tab:brown",
+           "shifted_weibull": "tab:olive", "mixture": "tab:red"}
 
 
 def plot_fit(
@@ -37,7 +39,7 @@ def plot_fit(
     for f in report.fits:
         d = f.frozen()
         best = f.dist == report.best
-        label = f"{f.dist} (AIC {f.aic:.1f}{', best' if best else ''})"
+        label = f"{f.dist} (BIC {f.bic:.1f}{', best' if best else ''})"
         style = {
             "color": _COLORS.get(f.dist),
             "lw": 2.4 if best else 1.3,

@@ -15,16 +15,19 @@ from .common import console, echo, out_console, progress_bars
 
 
 def calibrate(
-    latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds.")],
-    column: Annotated[Optional[str], typer.Option(help="Column holding the latencies.")] = None,
+    latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds, or an llmperf .json (its failures become an llm.faults block).")],
+    column: Annotated[Optional[str], typer.Option(help="Column holding the latencies (llmperf: end_to_end_latency_s or ttft_s).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <trace>_calibration/).")] = None,
-    dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, empirical).")] = None,
+    dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, shifted_lognormal, shifted_gamma, shifted_weibull, mixture, empirical).")] = None,
+    token_dependent: Annotated[bool, typer.Option("--token-dependent", help="llmperf only: fit latency = TTFT + ITL x completion_tokens (TTFT and ITL each a fitted distribution).")] = False,
 ) -> None:
-    """Fit lognormal, gamma and Weibull to measured LLM latencies; print a scenario block."""
+    """Fit lognormal, gamma, Weibull (each also shifted) and a two-lognormal mixture to measured
+    LLM latencies; pick by BIC, check p50/p90/p95/p99; print a scenario block."""
     # imported when the command runs (see the module docstring)
     from ..calibrate import run_calibrate
 
-    run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console)
+    run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console,
+                  token_dependent=token_dependent)
 
 
 def sweep(

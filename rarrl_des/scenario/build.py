@@ -100,6 +100,9 @@ def _latency_model(scn: Scenario) -> LatencyModel:
             inflation=lat.inflation, cv_scale=lat.cv_scale,
             heavy_tail=lat.heavy_tail.model_dump() if lat.heavy_tail else None,
             token_linear=lat.token_linear.model_dump(exclude_none=True) if lat.token_linear else None,
+            shift_s=lat.shift_s or 0.0,
+            components=[c.model_dump(exclude_none=True) for c in lat.components]
+            if lat.components is not None else None,
         )
     except ValueError as e:
         raise ScenarioError(f"{_where(scn)}: llm.latency: {e}") from None

@@ -17,33 +17,34 @@ from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_
 
 from ..sim.actions import ACT, N_ACTIONS, PAPER_PRESET, action_index
 from ..sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
-from ..sim.endpoint import LLMEndpoint
-from ..sim.faults import EndpointFaults
-from ..sim.latency import PAPER_MEAN_S
-from ..sim.latency_build import make_latency_model
 from ..sim.reasoning import ReasoningParams
 from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
-from ..sim.tokens import TokenModel, UnitCostModel
 from .fields import (
-    CV,
     MAX_CV,
-    MAX_FACTOR,
-    MIN_CV,
     Factor,
     FileName,
     Float,
     Int,
     NonNeg,
-    NonNegInt,
     Pos,
     PosInt,
-    PosSeconds,
     Prob,
     Seconds,
     Seed,
     Strict,
     range_pair,
     sim_default,
+)
+from .llm_schema import (
+    ComponentCfg,
+    FaultsCfg,
+    HeavyTailCfg,
+    LatencyCfg,
+    LLMCfg,
+    ParametricCfg,
+    TokenLinearCfg,
+    TokensCfg,
+    llm_hash_view,
 )
 from .policy_schema import (
     LEARNED_KINDS,
@@ -68,7 +69,7 @@ from .task_schema import (
 )
 
 __all__ = [
-    "LEARNED_KINDS", "POLICY_MODELS", "AlwaysCfg", "BudgetCfg", "ConditionCfg", "DecompositionCfg",
+    "LEARNED_KINDS", "POLICY_MODELS", "AlwaysCfg", "BudgetCfg", "ComponentCfg", "ParametricCfg", "ConditionCfg", "DecompositionCfg",
     "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
     "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
     "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
@@ -113,95 +114,6 @@ class ReasoningCfg(Strict):
 
 
 # --- LLM endpoint -----------------------------------------------------------------------
-
-
-class HeavyTailCfg(Strict):
-    p: Prob
-    scale: Annotated[Float, Field(ge=1.0, le=MAX_FACTOR)]
-
-
-class TokenLinearCfg(Strict):
-    tpot_s: Seconds
-    mean_completion_tokens: Pos | None = None
-
-
-class LatencyCfg(Strict):
-    """Service-time model of one LLM call (see docs/scenarios.md)."""
-
-    dist: Literal["lognormal", "gamma", "weibull", "empirical", "exponential"] = "lognormal"
-    mean_s: PosSeconds | None = None
-    p95_s: PosSeconds | None = None
-    std_s: PosSeconds | None = None
-    path: str | None = None
-    column: str | None = None
-    inflation: Factor = sim_default(make_latency_model, "inflation")
-    cv_scale: Annotated[NonNeg, Field(le=MAX_CV)] = sim_default(make_latency_model, "cv_scale")
-    heavy_tail: HeavyTailCfg | None = None
-    token_linear: TokenLinearCfg | None = None
-
-    @model_validator(mode="after")
-    def _consistent(self) -> LatencyCfg:
-        # Without mean_s the latency models use the paper's mean.
-        mean = self.mean_s or PAPER_MEAN_S
-        if self.p95_s is not None and self.std_s is not None:
-            raise ValueError("give p95_s or std_s, not both")
-        if self.p95_s is not None and self.p95_s <= mean:
-            raise ValueError(f"p95_s ({self.p95_s}) must be above mean_s ({mean})")
-        if self.dist == "empirical" and not self.path:
-            raise ValueError("dist 'empirical' needs a 'path' to a latency trace")
-        if self.dist != "empirical" and (self.path or self.column):
-            raise ValueError("'path' and 'column' are only for dist 'empirical'")
-        if self.dist == "exponential" and (self.p95_s or self.std_s):
-            raise ValueError("dist 'exponential' takes no p95_s or std_s")
-        if self.std_s is not None and not MIN_CV <= self.std_s / mean <= MAX_CV:
-            raise ValueError(f"std_s ({self.std_s}) must be between {MIN_CV:g} and {MAX_CV:g} times "
-                             f"mean_s ({mean}): no latency model computes a CV of {self.std_s / mean:.3g}")
-        return self
-
-
-class TokensCfg(Strict):
-    """Tokens per call: real token counts, or the abstract tasks' cost units."""
-
-    model: Literal["tokens", "units"] = "tokens"
-    prompt_tokens: dict[str, NonNegInt] = TokenModel().prompt_tokens
-    mean_total_at_512: Pos = sim_default(TokenModel, "mean_total_at_512")
-    completion_cv: CV = sim_default(TokenModel, "completion_cv")
-    unit_ranges: dict[Int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
-    tokens_per_unit: Pos = sim_default(UnitCostModel, "tokens_per_unit")
-
-
-_EF = EndpointFaults()
-
-
-class FaultsCfg(Strict):
-    """Real endpoint behaviour: timeouts, transient errors, rate limits, outages."""
-
-    timeout_s: PosSeconds | None = _EF.timeout_s
-    p_transient: Prob = _EF.p_transient
-    rpm: Pos | None = _EF.rpm
-    tpm: Pos | None = _EF.tpm
-    max_retries: Annotated[Int, Field(ge=0, le=100)] = _EF.max_retries
-    backoff_base_s: Seconds = _EF.base_s
-    backoff_factor: Annotated[Float, Field(ge=1.0)] = _EF.factor
-    max_backoff_s: Seconds = _EF.max_backoff_s
-    jitter: Literal["none", "full", "equal"] = _EF.jitter  # type: ignore[assignment]
-    outages: list[tuple[NonNeg, NonNeg]] = list(_EF.outages)
-
-    @field_validator("outages")
-    @classmethod
-    def _outages(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
-        for lo, hi in v:
-            if not lo < hi:
-                raise ValueError(f"outage window ({lo}, {hi}): start must be before end")
-        return v
-
-
-class LLMCfg(Strict):
-    concurrency: PosInt = sim_default(LLMEndpoint, "concurrency")
-    discipline: Literal["fifo", "priority"] = sim_default(LLMEndpoint, "discipline")
-    latency: LatencyCfg = LatencyCfg()
-    tokens: TokensCfg = TokensCfg()
-    faults: FaultsCfg | None = None
 
 
 # --- budget, reward, observation --------------------------------------------------------
@@ -365,6 +277,7 @@ class Scenario(Strict):
     def world_hash(self) -> str:
         """Hash of everything that defines the world (not policies or evaluation)."""
         d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation"})
+        d["llm"] = llm_hash_view(d["llm"])
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_yaml(self) -> str:
