@@ -23,20 +23,19 @@ from rarrl_des.calibrate import (
     faults_block,
     fit_latency,
     fit_lognormal_mixture,
-    latency_block,
     run_calibrate,
 )
 from rarrl_des.errors import DataFileError
-from rarrl_des.scenario import load_scenario
+from rarrl_des.scenario import load_scenario, scenario_from_dict
 from rarrl_des.scenario.build import world_config
 from rarrl_des.sim.latency_compose import TokenDependentLatency
 from rarrl_des.sim.rng import EpisodeStreams
+from rarrl_des.studies.provider_blocks import LLMPERF as LLMPERF_STUDY
+from rarrl_des.studies.provider_blocks import N_DRAWS, simulate_latencies, target_row
 from rarrl_des.traces import load_llmperf
 
 LLMPERF = ROOT / "scenarios" / "data" / "llmperf"
 FILES = sorted(LLMPERF.glob("*.json"))
-#: Calls simulated per file: the p99 of 40,000 draws has a relative standard error < 1%.
-N_DRAWS = 40_000
 
 
 def scenario_with(tmp_path: Path, llm_block: str) -> Path:
@@ -44,24 +43,6 @@ def scenario_with(tmp_path: Path, llm_block: str) -> Path:
     p = tmp_path / "s.yaml"
     p.write_text("task: {kind: delivery}\npolicies: [{kind: never}]\nllm:\n" + llm_block)
     return p
-
-
-def simulate_latencies(scenario: Path, n: int, seed: int = 0, max_tokens: int = 512) -> np.ndarray:
-    """End-to-end latencies of ``n`` back-to-back calls (no queueing) through the scenario's
-    ``LLMEndpoint``."""
-    cfg = world_config(load_scenario(scenario))
-    env = simpy.Environment()
-    ep = cfg.make_endpoint(env, EpisodeStreams.from_seed(seed))
-    out = np.empty(n)
-
-    def client():
-        for i in range(n):
-            r = yield from ep.call("planner", max_tokens)
-            out[i] = r.latency_s
-
-    env.process(client())
-    env.run()
-    return out
 
 
 # --- the llmperf reader -------------------------------------------------------------------
@@ -205,25 +186,34 @@ def test_token_dependent_fit_recovers_ttft_and_itl(tmp_path):
 # --- the target: every shipped llmperf file -------------------------------------------------
 
 
-def target_row(path: Path, tmp_path: Path) -> dict:
-    """The chosen block of one llmperf file, simulated; the data's and the simulation's
-    p50/p90/p95/p99 and their MAPE."""
-    trace = load_llmperf(path)
-    rep = fit_latency(trace.e2e_s, source=path)
-    block = latency_block(rep, path=path if rep.recommended == "empirical" else None, indent=2)
-    sim = simulate_latencies(scenario_with(tmp_path, block), N_DRAWS)
-    data_q = np.quantile(trace.e2e_s, CHECKED_QUANTILES)
-    sim_q = np.quantile(sim, CHECKED_QUANTILES)
-    err = sim_q / data_q - 1.0
-    return {"file": path.stem, "n": trace.n_ok, "dist": rep.recommended, "data": data_q,
-            "sim": sim_q, "mape": float(np.mean(np.abs(err))), "max": float(np.max(np.abs(err)))}
-
-
 def test_all_15_shipped_files_are_listed():
-    assert len(FILES) == 15
+    assert len(FILES) == 15 and FILES == sorted(LLMPERF_STUDY.glob("*.json"))
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
-def test_chosen_block_reproduces_quantiles_within_10_percent(path, tmp_path):
-    row = target_row(path, tmp_path)
+def test_chosen_block_reproduces_quantiles_within_10_percent(path):
+    row = target_row(path)
     assert row["mape"] <= 0.10, row
+
+
+def test_simulated_quantiles_follow_a_known_model():
+    # The check itself, on a model whose quantiles are known in closed form.
+    sim = simulate_latencies({"latency": {"dist": "lognormal", "mean_s": 2.0, "std_s": 1.0}},
+                             N_DRAWS)
+    sigma = math.sqrt(math.log1p(0.25))
+    mu = math.log(2.0) - sigma**2 / 2
+    from scipy.stats import norm
+    want = np.exp(mu + sigma * norm.ppf(CHECKED_QUANTILES))
+    np.testing.assert_allclose(np.quantile(sim, CHECKED_QUANTILES), want, rtol=0.02)
+
+
+def test_provider_blocks_are_generated_and_valid(tmp_path):
+    from rarrl_des.studies.provider_blocks import PROVIDERS, provider_llm
+    shipped = sorted(PROVIDERS.glob("*.yaml"))
+    assert [p.stem for p in shipped] == [p.stem for p in FILES]
+    for path in FILES:
+        text, _ = provider_llm(path, PROVIDERS)
+        block = (PROVIDERS / f"{path.stem}.yaml").read_text()
+        assert block.split("\n", 1)[1] == text, f"{path.stem}: regenerate scenarios/providers/"
+        scenario_from_dict({"task": {"kind": "delivery"}, "policies": [{"kind": "never"}],
+                            **yaml.safe_load(block)}, source=PROVIDERS / "_.yaml")
