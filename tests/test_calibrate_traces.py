@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -217,3 +218,57 @@ def test_provider_blocks_are_generated_and_valid(tmp_path):
         assert block.split("\n", 1)[1] == text, f"{path.stem}: regenerate scenarios/providers/"
         scenario_from_dict({"task": {"kind": "delivery"}, "policies": [{"kind": "never"}],
                             **yaml.safe_load(block)}, source=PROVIDERS / "_.yaml")
+
+
+# --- issue 14 item 10: calibrate's usage errors are one line, exit 2 ---------------------------
+
+
+def _one_line_exit_2(monkeypatch, capsys, *args) -> str:
+    code, out, err = main_cli(monkeypatch, capsys, "calibrate", *args)
+    assert code == 2, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err + out
+    return err
+
+
+def test_calibrate_out_read_only_folder(tmp_path, monkeypatch, capsys):
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        err = _one_line_exit_2(monkeypatch, capsys, LLMPERF / "anyscale_7b.json", "--out",
+                               locked / "cal")
+    finally:
+        locked.chmod(0o700)
+    assert "cannot write" in err
+
+
+def test_calibrate_out_unwritable_folder(tmp_path, monkeypatch, capsys):
+    # as root too: a folder below a file cannot be created
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    err = _one_line_exit_2(monkeypatch, capsys, LLMPERF / "anyscale_7b.json", "--out",
+                           blocker / "cal")
+    assert "cannot write" in err and blocker.read_text() == "x"
+
+
+def test_calibrate_out_existing_file(tmp_path, monkeypatch, capsys):
+    target = tmp_path / "thesis.tex"
+    target.write_text("mine")
+    err = _one_line_exit_2(monkeypatch, capsys, LLMPERF / "anyscale_7b.json", "--out", target)
+    assert "existing file" in err and target.read_text() == "mine"
+
+
+@pytest.mark.parametrize("values", [
+    [1e300 * (1 + i / 100) for i in range(30)],     # std_s: inf on main
+    [1e-300 * (1 + i / 100) for i in range(30)],    # std_s: 0.0 on main
+    [5e-324 * (i + 1) for i in range(30)],          # subnormal: the plot crashed on main
+    [1.0 + 1e-9 * i for i in range(30)],            # a spread no latency model computes
+])
+def test_calibrate_values_no_block_validate_refuses(tmp_path, monkeypatch, capsys, values):
+    trace = tmp_path / "t.csv"
+    trace.write_text("latency_s\n" + "\n".join(repr(v) for v in values) + "\n")
+    err = _one_line_exit_2(monkeypatch, capsys, trace)
+    assert str(trace) in err
+    assert not (tmp_path / "t_calibration" / "latency_block.yaml").exists()
