@@ -20,8 +20,10 @@ from rarrl_des.errors import UserError  # noqa: E402
 from rarrl_des.studies.study import QUICK, StudyOpts, rel  # noqa: E402
 
 
-def parser(doc: str, default_scenarios: Sequence[Path] | None, default_out: str) -> argparse.ArgumentParser:
-    """A parser with the arguments every study script takes (``doc``: the script's docstring)."""
+def parser(doc: str, default_scenarios: Sequence[Path] | None, default_out: str, *,
+           train_seeds: bool = True) -> argparse.ArgumentParser:
+    """A parser with the arguments every study script takes (``doc``: the script's docstring;
+    ``train_seeds=False``: the script defines its own ``--train-seeds``)."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     if default_scenarios is not None:
         names = ", ".join(str(rel(p)) for p in default_scenarios)
@@ -37,6 +39,12 @@ def parser(doc: str, default_scenarios: Sequence[Path] | None, default_out: str)
     ap.add_argument("--train-steps", type=int, default=None,
                     help="training steps of every learned policy (default: the scenario's)")
     ap.add_argument("--train-seed", type=int, default=0, help="seed of every training run")
+    if train_seeds:
+        ap.add_argument("--train-seeds", type=int, default=None, metavar="N",
+                        help="train every learned policy with N seeds (--train-seed ..), in "
+                             "parallel; its rows then carry the spread over training seeds "
+                             "(default: the scenario's, usually 1)")
+        ap.set_defaults(common_train_seeds=True)
     ap.add_argument("--workers", type=int, default=1, help="worker processes (results do not depend on it)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key in every scenario (repeatable), as rarrl-des run --set")
@@ -47,6 +55,7 @@ def opts_from_args(args: argparse.Namespace, **extra: Any) -> StudyOpts:
     return StudyOpts(out=args.out, scenarios=list(getattr(args, "scenarios", None) or []),
                      quick=args.quick, seeds=args.seeds, episodes=args.episodes,
                      train_steps=args.train_steps, train_seed=args.train_seed,
+                     train_seeds=args.train_seeds if getattr(args, "common_train_seeds", False) else None,
                      workers=args.workers, overrides=list(args.overrides), extra=extra)
 
 

@@ -12,10 +12,8 @@ from rarrl_des.studies import ablation as study
 
 def main(argv: list[str] | None = None) -> int:
     ap = parser(__doc__, study.DEFAULTS, "runs/ablation")
-    ap.add_argument("--train-seeds", type=int, default=None,
-                    help=f"training seeds per variant (default: {study.TRAIN_SEEDS}; --quick: 1)")
-    args = ap.parse_args(argv)
-    return run_study(study.run, args, train_seeds=args.train_seeds)
+    args = ap.parse_args(argv)  # --train-seeds: per variant (default: study.TRAIN_SEEDS; --quick: 1)
+    return run_study(study.run, args)
 
 
 if __name__ == "__main__":

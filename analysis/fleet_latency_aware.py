@@ -13,7 +13,7 @@ from rarrl_des.studies import fleet_latency_aware as study
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = parser(__doc__, [study.DEFAULT], "runs/fleet_latency_aware")
+    ap = parser(__doc__, [study.DEFAULT], "runs/fleet_latency_aware", train_seeds=False)
     ap.add_argument("--settings", nargs="+", default=None, metavar="ROBOTS:SLOTS",
                     help=f"contention settings (default: {' '.join(study.SETTINGS)}; "
                          f"quick: {' '.join(study.SETTINGS_QUICK)})")

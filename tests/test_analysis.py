@@ -139,6 +139,23 @@ def test_training_groups_pair_constrained_with_rarrl_and_deduplicate():
     assert S.training_groups([ckpt]) == []
 
 
+
+def test_train_seeds_reach_every_learned_entry_and_train_once_per_seed(tmp_path):
+    """--train-seeds N: each learned entry without a checkpoint trains N seeds (one training
+    group per seed, the constrained PPO with the RARRL of its seed); a given checkpoint keeps one."""
+    scn = load_scenario(SCN / "runtime_delivery.yaml")  # constrained_ppo and ppo
+    opts = S.StudyOpts(out=tmp_path, train_seeds=3, train_seed=4)
+    s = S.prepare(scn, opts)
+    learned = [p for p in s.policies if p.is_learned]
+    assert learned and all(p.train_seeds == 3 and p.train_seed == 4 for p in learned)
+    groups = S.training_groups([s])
+    assert len(groups) == 3
+    assert [[(g.policies[0].kind, g.policies[0].train_seed, g.policies[0].train_seeds) for g in grp]
+            for grp in groups] == [[("ppo", k, 1), ("constrained_ppo", k, 1)] for k in (4, 5, 6)]
+    assert "--train-seed 4 --train-seeds 3" in S.command_line("x.py", opts)
+    ckpt = S.set_policies(scn, [{"kind": "ppo", "checkpoint": "/nonexistent/policy.pt"}])
+    assert "train_seeds" not in " ".join(S.sizing_overrides(ckpt, opts))
+
 def test_write_table_and_report(tmp_path):
     df = pd.DataFrame({"policy": ["a"], "tsr": [0.5]})
     block = write_table(df, tmp_path, "t", shown=pd.DataFrame({"Policy": ["a"], "TSR (%)": ["50.0"]}),
@@ -225,7 +242,7 @@ def test_ceiling_cells(tmp_path):
 
 
 def test_ablation_variants(tmp_path):
-    (scn,) = ablation.plan(S.StudyOpts(out=tmp_path, extra={"train_seeds": 2}))
+    (scn,) = ablation.plan(S.StudyOpts(out=tmp_path, train_seeds=2))
     assert len(scn.policies) == 2 * 2 * len(ablation.VARIANTS)  # seeds x (greedy, sampled)
     assert {(p.variant, p.train_seed, p.deterministic) for p in scn.policies} == {
         (v, s, d) for v in ablation.VARIANTS for s in (0, 1) for d in (True, False)}

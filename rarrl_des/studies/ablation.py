@@ -43,7 +43,7 @@ PAPER = {"full": (87.6, 11.3, 1.00), "no_budget": (80.9, 15.8, 1.18), "no_histor
 
 
 def _train_seeds(opts: S.StudyOpts) -> list[int]:
-    n = opts.extra.get("train_seeds") or (1 if opts.quick else TRAIN_SEEDS)
+    n = opts.train_seeds or (1 if opts.quick else TRAIN_SEEDS)
     return [opts.train_seed + i for i in range(int(n))]
 
 
@@ -60,7 +60,7 @@ def prepared(opts: S.StudyOpts) -> Scenario:
         d["evaluation"]["reference"] = f"full_s{seeds[0]}"
 
     # the train seeds are set per policy here, so the common --train-seed is not applied again
-    return S.prepare(S.modify(base, fn), replace(opts, train_seed=0))
+    return S.prepare(S.modify(base, fn), replace(opts, train_seed=0, train_seeds=None))
 
 
 def plan(opts: S.StudyOpts) -> list[Scenario]:
@@ -176,7 +176,7 @@ def run(opts: S.StudyOpts) -> Path:
     write_csv(df, out / "ablation.csv")
     fn = "ablation.png"
     _figure(df, out / fn)
-    cmd = S.command_line("ablation.py", opts, opts.scenarios, {"--train-seeds": "train_seeds"})
+    cmd = S.command_line("ablation.py", opts, opts.scenarios)
     return S.write_study_report(
         out, "Ablations", "Paper Table \"Ablation study\": which parts of the "
         "orchestration policy matter (budget state, history, roles, level choice)?",

@@ -98,6 +98,8 @@ def _train_seeds(opts: S.StudyOpts) -> list[int]:
     seeds = opts.extra.get("train_seeds")
     if seeds:
         return [int(s) for s in seeds]
+    if opts.train_seeds:  # reproduce's count
+        return [opts.train_seed + s for s in range(opts.train_seeds)]
     return [opts.train_seed] if opts.quick else [opts.train_seed + s for s in TRAIN_SEEDS]
 
 

@@ -88,8 +88,14 @@ def _cache_env(out: Path) -> Iterator[Path]:
             os.environ.pop("RARRL_DES_CACHE", None)
 
 
+#: Training seeds per learned policy in a full reproduction (issue 12: results carry their
+#: training-seed uncertainty); ``--quick`` trains one.
+TRAIN_SEEDS = 5
+
+
 def _opts(name: str, out: Path, quick: bool, log: Callable[[str], None] | None) -> StudyOpts:
-    return StudyOpts(out=out / name, quick=quick, workers=1, log=log)
+    return StudyOpts(out=out / name, quick=quick, workers=1, log=log,
+                     train_seeds=None if quick else TRAIN_SEEDS)
 
 
 def _run_study(name: str, out: str, quick: bool) -> tuple[str, float]:

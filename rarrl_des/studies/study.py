@@ -27,7 +27,7 @@ from ..api import Results, run_scenario
 from ..experiment.run import ProgressFactory
 from ..report.labels import SAMPLED
 from ..report.markdown import study_markdown
-from ..rl.cache import ensure_trained, make_learned_decider
+from ..rl.cache import ensure_trained, make_learned_decider, train_seeds_of
 from ..rl.spec import cached_checkpoint, spec_for
 from ..scenario import (
     LEARNED_KINDS,
@@ -60,6 +60,7 @@ class StudyOpts:
     episodes: int | None = None  # test episodes per seed
     train_steps: int | None = None  # training steps of every learned policy
     train_seed: int = 0
+    train_seeds: int | None = None  # training seeds per learned entry (None: the scenario's)
     workers: int = 1
     overrides: list[str] = field(default_factory=list)  # --set, applied to every scenario
     progress: ProgressFactory | None = None
@@ -104,6 +105,8 @@ def command_line(script: str, opts: StudyOpts, scenarios: Sequence[Path] = (),
             parts += [flag, str(v)]
     if opts.train_seed:
         parts += ["--train-seed", str(opts.train_seed)]
+    if opts.train_seeds is not None:
+        parts += ["--train-seeds", str(opts.train_seeds)]
     if opts.workers > 1:
         parts += ["--workers", str(opts.workers)]
     for o in opts.overrides:
@@ -148,7 +151,8 @@ def train_steps(opts: StudyOpts) -> int | None:
 
 
 def sizing_overrides(scn: Scenario, opts: StudyOpts) -> list[str]:
-    """``--set`` items for the run's size: seeds, episodes and training steps."""
+    """``--set`` items for the run's size: seeds, episodes, training steps and training seeds
+    (``--train-seeds``: every learned entry that does not name its own checkpoint)."""
     out = [f"{k}={v}" for k, v in evaluation_size(opts).items()]
     steps = train_steps(opts)
     for i in (i for i, p in enumerate(scn.policies) if p.is_learned):
@@ -156,6 +160,8 @@ def sizing_overrides(scn: Scenario, opts: StudyOpts) -> list[str]:
             out.append(f"policies[{i}].train_steps={steps}")
         if opts.train_seed:
             out.append(f"policies[{i}].train_seed={opts.train_seed}")
+        if opts.train_seeds is not None and not scn.policies[i].checkpoint:
+            out.append(f"policies[{i}].train_seeds={opts.train_seeds}")
     return out
 
 
@@ -248,7 +254,8 @@ def _train_group(scns: list[Scenario]) -> list[str]:
 
 def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
     """The trainings the scenarios need, as groups that run in order (groups may run in
-    parallel): one one-policy scenario per learned policy without a checkpoint, equal trainings
+    parallel): one one-policy scenario per learned policy without a checkpoint and training
+    seed, equal trainings
     (same cache key) once; a constrained PPO without a ``cost_limit`` joins the group of the
     RARRL policy (same world, variant, seed and steps) whose cost sets its C_max."""
     groups: dict[str, list[Scenario]] = {}
@@ -257,15 +264,16 @@ def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
         for p in scn.policies:
             if not p.is_learned or p.checkpoint:
                 continue
-            spec = spec_for(p, scn)
-            path = str(cached_checkpoint(scn, spec))
-            if path in seen:
-                continue
-            seen.add(path)
-            partner = dc_replace(spec, kind="ppo", cost_limit=None)
-            key = str(cached_checkpoint(scn, partner)) if p.cost_limit is None else path
-            one = set_policies(scn, [p.model_dump(mode="json")], reference=None)
-            groups.setdefault(key, []).append(one)
+            for seed in train_seeds_of(p):  # one training per training seed
+                spec = dc_replace(spec_for(p, scn), seed=seed)
+                path = str(cached_checkpoint(scn, spec))
+                if path in seen:
+                    continue
+                seen.add(path)
+                partner = dc_replace(spec, kind="ppo", cost_limit=None)
+                key = str(cached_checkpoint(scn, partner)) if p.cost_limit is None else path
+                entry = {**p.model_dump(mode="json"), "train_seed": seed, "train_seeds": 1}
+                groups.setdefault(key, []).append(set_policies(scn, [entry], reference=None))
     for g in groups.values():  # RARRL before the constrained PPO that takes its cost
         g.sort(key=lambda s: s.policies[0].kind != "ppo")
     return list(groups.values())
