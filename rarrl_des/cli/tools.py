@@ -16,7 +16,8 @@ from .common import console, echo, out_console, progress_bars, say_plan
 
 def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | None) -> list[str]:
     """The trainings ``reproduce`` will do (the cache it uses: $RARRL_DES_CACHE or OUT/cache)."""
-    import os  # (lazy: see the module docstring)
+    # imported when the command runs (see the module docstring)
+    import os
 
     from ..errors import UserError
     from ..experiment.preview import training_lines

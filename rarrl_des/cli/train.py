@@ -27,6 +27,21 @@ def _kind_and_variant(policy: str, kinds: tuple[str, ...]) -> tuple[str, str]:
     raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(VARIANTS)}")
 
 
+def _say_plan(what: str, steps: int, seed: int, out: Path, cached: bool) -> int:
+    """Say what will be trained, and how long it roughly takes; returns the steps run."""
+    # imported when the command runs (see the module docstring)
+    from ..experiment.preview import format_duration
+    from ..rl.spec import TRAIN_STEPS_PER_CPU_S, rollout_steps
+
+    runs = rollout_steps(steps)
+    rounding = ("" if runs == steps
+                else f" (asked {steps:,}: whole rollouts of {rollout_steps(1):,} steps)")
+    echo(f"plan: training {what}: {runs:,} steps{rounding}, seed {seed}, "
+         f"~{format_duration(runs / TRAIN_STEPS_PER_CPU_S)} on an idle CPU; into {out}"
+         + (" (the training cache `rarrl-des run` reads)" if cached else ""))
+    return runs
+
+
 def train(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (trains on its nominal condition).")],
     policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
@@ -39,17 +54,12 @@ def train(
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
-    """Train an orchestration policy (RARRL) with PPO through the step-level adapter.
-
-    By default the checkpoint goes into the training cache, where `rarrl-des run` of the same
-    scenario finds it (for a policy entry with the same settings): nothing is trained twice.
-    Steps are whole rollouts (8 envs x 256 steps); a count that is not is rounded down, and
-    the command says so before training.
-    """
+    """Train an orchestration policy (RARRL) with PPO through the step-level adapter, by
+    default into the training cache that `rarrl-des run` reads (nothing is trained twice).
+    Steps are whole rollouts of 2,048: another count is rounded down, and said so."""
     # imported when the command runs (see the module docstring)
-    from ..experiment.preview import format_duration
     from ..report.figures import plot_learning_curve
-    from ..rl.spec import TRAIN_STEPS_PER_CPU_S, TrainSpec, cached_checkpoint, rollout_steps
+    from ..rl.spec import TrainSpec, cached_checkpoint
     from ..rl.train import train_policy
     from ..scenario import LEARNED_KINDS, load_scenario
 
@@ -68,16 +78,11 @@ def train(
     cached = out is None
     out = out or cached_checkpoint(scn, spec).parent
     if cached and (out / "policy.pt").is_file() and not overwrite:
-        echo(f"{policy} for {scn.name} (seed {seed}, {steps:,} steps) is already trained: {out} "
-             "(`rarrl-des run` uses it; --overwrite trains it again)")
-        return
+        return echo(f"{policy} for {scn.name} (seed {seed}, {steps:,} steps) is already "
+                    f"trained: {out} (`rarrl-des run` uses it; --overwrite trains it again)")
     check_replaceable(out, overwrite, "output folder")  # before training, not after
     check_writable(out, "output folder")
-    runs = rollout_steps(steps)
-    rounding = "" if runs == steps else f" (asked {steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
-    echo(f"plan: training {policy} on {scn.name}: {runs:,} steps{rounding}, seed {seed}, "
-         f"~{format_duration(runs / TRAIN_STEPS_PER_CPU_S)} on an idle CPU; into {out}"
-         + (" (the training cache `rarrl-des run` reads)" if cached else ""))
+    runs = _say_plan(f"{policy} on {scn.name}", steps, seed, out, cached)
     last = [0]
     try:
         with progress_bars() as bars:
