@@ -120,9 +120,12 @@ def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
 def test_trace_prints_the_steps():
     r = cli("trace", SHOCK, "--policy", "never")
     assert r.returncode == 0, r.stderr
-    steps = [ln for ln in r.stdout.splitlines() if " step " in ln]
+    lines = r.stdout.splitlines()
+    assert lines[0].split()[:5] == ["t", "start-end", "(s)", "step", "robot"]  # the header
+    steps = [ln for ln in lines[1:] if ln.lstrip()[:1].isdigit()]
     assert steps and all(" ACT " in ln for ln in steps)
-    assert "  step  1  robot 0" in steps[0] and steps[0].lstrip().startswith("t=   0.00-")
+    assert steps[0].lstrip().startswith("0.00-") and steps[0].split()[2:4] == ["1", "0"]
+    assert "parameters: none (the first candidate)" in r.stderr
     assert any(ln.startswith("robot 0: ") for ln in r.stdout.splitlines())
     again = cli("trace", SHOCK, "--policy", "never")
     assert again.stdout == r.stdout  # the same episode, the same log
@@ -130,7 +133,7 @@ def test_trace_prints_the_steps():
 
 def test_trace_unknown_policy_is_a_user_error():
     line = one_line_error(cli("trace", SHOCK, "--policy", "nope"))
-    assert "unknown policy 'nope'" in line
+    assert "--policy 'nope': not a policy of this scenario" in line
 
 
 def test_error_text_is_printed_verbatim(tmp_path):

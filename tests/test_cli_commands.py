@@ -142,3 +142,36 @@ def test_train_writes_into_the_cache_that_run_reads(tmp_path):
     assert not (tmp_path / "c2").exists()
     r = cli("run", scn, "--set", policies, "--checkpoint", "nobody=x", "--out", str(out))
     assert r.returncode == 2 and "not a learned policy" in r.stderr
+
+
+def test_trace_of_a_run_directory_replays_the_recorded_episode(small_run, tmp_path):
+    """The replay uses the run's tuned parameters: its totals equal the episodes.parquet row."""
+    episodes = pd.read_parquet(small_run / "episodes.parquet")
+    tuned = json.loads((small_run / "run.json").read_text())["tuned"]
+    assert set(tuned) == {"fixed", "heuristic"}
+    for policy, seed, episode, condition in [("fixed", 1, 7, "shock"),
+                                             ("heuristic", 0, 3, "no_shock")]:
+        r = cli("trace", str(small_run), "--policy", policy, "--seed", str(seed), "--episode",
+                str(episode), "--condition", condition)
+        assert r.returncode == 0, r.stderr
+        row = episodes[(episodes["policy"] == policy) & (episodes["seed"] == seed)
+                       & (episodes["episode"] == episode)
+                       & (episodes["condition"] == condition)].iloc[0]
+        assert f"parameters: {row['params']} (tuned in the run)" in r.stderr
+        end = [ln for ln in r.stdout.splitlines() if ln.startswith("robot 0: ")][0]
+        assert (f"after {row['steps']} steps, {row['time_s']:.2f} s, {row['tokens']} tokens, "
+                f"{row['n_calls']} LLM calls ({row['n_failed_calls']} failed), "
+                f"return {row['return_']:+.3f}") in end
+        assert r.stdout.splitlines()[0].split()[:4] == ["t", "start-end", "(s)", "step"]
+        assert (condition == "shock") == ("budget shock at t=" in r.stdout)
+    # A scenario file: --params chooses, and the parameters used are said.
+    r = cli("trace", str(SCENARIOS / "budget_shock.yaml"), "--set", BASELINES, "--policy",
+            "fixed", "--params", "k=5", "--seed", "1", "--episode", "7", "--condition", "shock")
+    assert r.returncode == 0 and "parameters: k=5 (given with --params)" in r.stderr
+    row = episodes[(episodes["policy"] == "fixed") & (episodes["seed"] == 1)
+                   & (episodes["episode"] == 7) & (episodes["condition"] == "shock")].iloc[0]
+    assert f"{row['tokens']} tokens" in r.stdout
+    r = cli("trace", str(small_run), "--policy", "fixed", "--params", "k=3")
+    assert r.returncode == 2 and "replayed as it ran" in r.stderr
+    r = cli("trace", str(small_run), "--policy", "fixed", "--seed", "-1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr

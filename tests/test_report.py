@@ -315,3 +315,23 @@ def test_write_report(summary, tmp_path):
     assert "Before and after the budget shock" in text
     assert "docs/metrics.md" in text
     assert "PPO trained for 200k steps." in text
+
+
+def test_the_console_trace_names_failed_and_retried_calls_the_shock_and_the_end():
+    from rarrl_des.report.episode import trace_lines
+    from rarrl_des.sim.records import EpisodeRecord, StepRecord
+
+    steps = [StepRecord(0, 1, 0.0, 2.0, "THINK(verifier,1)", "inspect(0)", False, "inspect",
+                        1.0, 300, -0.1, 1.0, calls=[("verifier", 0.0, 0.0, 0.8, False),
+                                                    ("verifier", 0.8, 0.1, 0.7, True)]),
+             StepRecord(0, 2, 2.0, 3.0, "ACT", "pick(0)", True, "pick", 0.7, 0, -0.1, 0.7)]
+    rec = EpisodeRecord(steps=2, time_s=3.0, tokens=300, n_calls=2, n_failed_calls=1,
+                        deadline_hit=True, truncated=True, shock_time_s=1.5)
+    lines = trace_lines(steps, [rec], deadline_s=3.0)
+    assert lines[0].split()[:4] == ["t", "start-end", "(s)", "step"]
+    assert "verifier wait 0.00s latency 0.80s FAILED; verifier wait 0.10s latency 0.70s " \
+           "retry ok" in lines[1]
+    assert "budget shock at t=1.50s" in lines[2] and "pick(0)" in lines[3]
+    assert lines[4].startswith("robot 0: deadline reached after 2 steps, 3.00 s, 300 tokens, "
+                               "2 LLM calls (1 failed)")
+    assert lines[-1] == "deadline: 3 s"

@@ -1,7 +1,10 @@
 """``rarrl-des trace``: replay one episode and print (and with ``--out`` write) its event log.
 
-The simulation and the figures are imported inside the command, when it runs: ``rarrl-des
---help`` does not load them.
+``trace RUN_DIR`` replays a recorded episode of a run exactly (the run's scenario, tuned
+parameters, ``--eval-set`` and checkpoints: the totals equal its ``episodes.parquet`` row);
+``trace SCENARIO`` replays an episode of a scenario file with ``--params`` (default: each
+parameter's first candidate). The simulation and the figures are imported inside the command,
+when it runs: ``rarrl-des --help`` does not load them.
 """
 
 from __future__ import annotations
@@ -11,41 +14,67 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from .common import SetOpt, console, out_console
+from ..errors import UserError
+from .common import SetOpt, echo, out_console
 
 
 def trace(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    target: Annotated[Path, typer.Argument(metavar="SCENARIO_OR_RUN_DIR", help="Scenario YAML file, or a run directory (replays its recorded episode with the run's tuned parameters).")],
     policy: Annotated[str, typer.Option(help="Policy name (as in the scenario).")],
-    seed: Annotated[int, typer.Option(help="Test seed.")] = 0,
-    episode: Annotated[int, typer.Option(help="Episode index within the seed.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Test seed.")] = 0,
+    episode: Annotated[int, typer.Option(min=0, help="Episode index within the seed.")] = 0,
     condition: Annotated[Optional[str], typer.Option(help="Condition name (default: the first).")] = None,
+    params: Annotated[Optional[list[str]], typer.Option("--params", help="A tunable policy's parameter, e.g. --params k=5 (repeatable; with a scenario file; default: the first candidate).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
 ) -> None:
-    """Draw one episode and dump its event log (and a timeline with --out)."""
+    """Replay one episode: its event log (every LLM call, failed and retried ones, the budget
+    shock, why it ended) and, with --out, trace.csv and a timeline."""
     # imported when the command runs (see the module docstring)
-    from ..experiment import trace_episode
-    from ..report.episode import write_episode
-    from ..scenario import load_scenario
+    from ..experiment.replay import replay_episode
+    from ..policies.factory import describe_params
+    from ..report.episode import trace_lines, write_episode
 
-    scn = load_scenario(scenario, set_ or ())
-    recs, steps = trace_episode(scn, policy, seed=seed, episode=episode, condition=condition)
-    for s in steps:
-        out_console.print(_step_line(s))
-    for r in recs:
-        out_console.print(f"robot {r.robot}: {'success' if r.success else 'failure'} after "
-                          f"{r.steps} steps, {r.time_s:.1f} s, {r.tokens} tokens, return {r.return_:+.3f}")
+    scn, chosen, overrides, source = _what_to_replay(target, policy, params, set_ or ())
+    tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
+                              params=chosen, eval_overrides=overrides)
+    echo(f"{policy}, condition {tr.condition}, seed {seed}, episode {episode}; parameters: "
+         f"{describe_params(used) or 'none'} ({source})")
+    for line in trace_lines(tr.steps, tr.records, tr.deadline_s):
+        out_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if out is not None:
-        csv, png = write_episode(out, policy, steps, bool(recs[0].success),
-                                 title=f"{policy}, seed {seed}, episode {episode}")
-        console.print(f"wrote {csv} and {png}")
+        shock = tr.records[0].shock_time_s
+        csv, png = write_episode(out, policy, tr.steps, bool(tr.records[0].success),
+                                 title=f"{policy}, {tr.condition}, seed {seed}, episode {episode}",
+                                 shock_s=None if shock != shock else shock,
+                                 deadline_s=tr.deadline_s)
+        echo(f"wrote {csv} and {png}")
 
 
-def _step_line(s: Any) -> str:
-    calls = "; ".join(f"{r} wait {w:.2f}s total {lat:.2f}s{'' if ok else ' FAILED'}"
-                      for r, _t, w, lat, ok in s.calls)
-    return (f"t={s.t_start:7.2f}-{s.t_end:7.2f}s  step {s.step:2d}  robot {s.robot}  "
-            f"{s.stage:>16}  u={s.u:.2f}  {s.action:<22} {s.executed:<14} "
-            f"{'FAIL' if s.failed else 'ok  '}  tok {s.tokens:4d}  r {s.reward:+.3f}"
-            + (f"  [{calls}]" if calls else ""))
+def _what_to_replay(target: Path, policy: str, params: list[str] | None,
+                    set_: tuple | list) -> tuple[Any, dict | None, list[str], str]:
+    """``(scenario, parameters, --eval-set, where the parameters come from)``."""
+    # imported when the command runs (see the module docstring)
+    from ..report.recompute import read_run_record
+    from ..scenario import load_scenario, parse_override
+
+    given = None
+    if params:
+        given = dict(parse_override(p) for p in params)
+    if not target.is_dir():
+        scn = load_scenario(target, set_)
+        return scn, given, [], "given with --params" if given else "the first candidate"
+    resolved = target / "scenario.resolved.yaml"
+    if not resolved.is_file():
+        raise UserError(f"{target}: not a run directory (no scenario.resolved.yaml)")
+    if set_ or given:
+        raise UserError(f"{target}: --set and --params apply to a scenario file; a run directory "
+                        "is replayed as it ran")
+    record = read_run_record(target)
+    if not record:
+        raise UserError(f"{target}: no run.json (a run directory of an older version): replay "
+                        "its scenario.resolved.yaml with --params instead")
+    scn = load_scenario(resolved)
+    tuned = (record.get("tuned") or {}).get(policy)
+    return (scn, tuned, list(record.get("eval_overrides") or []),
+            "tuned in the run" if tuned else "the run's only candidate")
