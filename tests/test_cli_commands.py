@@ -175,3 +175,28 @@ def test_trace_of_a_run_directory_replays_the_recorded_episode(small_run, tmp_pa
     assert r.returncode == 2 and "replayed as it ran" in r.stderr
     r = cli("trace", str(small_run), "--policy", "fixed", "--seed", "-1")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_eval_set_changes_only_the_evaluation_worlds(small_run, tmp_path):
+    """--eval-set: baselines tuned on the scenario as it is (the plain run's choice), every
+    condition evaluated under the change (the same episodes as --set for untuned policies)."""
+    common = [str(SCENARIOS / "budget_shock.yaml"), "--set", BASELINES, "--seeds", "2",
+              "--episodes", "10"]
+    slow = "llm.latency.inflation=4"
+    r = cli("run", *common, "--eval-set", slow, "--out", str(tmp_path / "e"))
+    assert r.returncode == 0, r.stderr
+    assert f"plan: evaluated with --eval-set {slow}" in r.stderr
+    r = cli("run", *common, "--set", slow, "--out", str(tmp_path / "s"))
+    assert r.returncode == 0, r.stderr
+    run_e = json.loads((tmp_path / "e" / "run.json").read_text())
+    assert run_e["eval_overrides"] == [slow]
+    assert run_e["tuned"] == json.loads((small_run / "run.json").read_text())["tuned"]
+    e, s, plain = (pd.read_parquet(p / "episodes.parquet")
+                   for p in (tmp_path / "e", tmp_path / "s", small_run))
+    for pol in ("never", "always"):  # untuned: evaluated in the changed world either way
+        cols = ["condition", "seed", "episode", "success", "time_s", "tokens"]
+        pd.testing.assert_frame_equal(e[e.policy == pol][cols].reset_index(drop=True),
+                                      s[s.policy == pol][cols].reset_index(drop=True))
+    always = plain[plain.policy == "always"]["time_s"].mean()
+    assert e[e.policy == "always"]["time_s"].mean() > always  # a slower LLM: longer episodes
+    assert "--eval-set" in (tmp_path / "e" / "report.md").read_text()
