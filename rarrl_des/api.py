@@ -19,6 +19,7 @@ import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from . import envs as _envs  # noqa: F401 - registers the gymnasium ids of the shipped tasks
 from ._progress import periodic_progress
 from .experiment import Results
 from .experiment.plan import make_plan
