@@ -184,7 +184,37 @@ def test_console_table_renders(summary):
     assert table.row_count == len(summary)
     buf = io.StringIO()
     Console(file=buf, width=250, color_system=None).print(table)
-    assert "heuristic (ref)" in buf.getvalue() and "80.0 ± 3.0**" in buf.getvalue()
+    assert "heuristic (ref)" in buf.getvalue() and "80.0±3.0**" in buf.getvalue()
+
+
+def test_the_console_table_fits_100_columns_and_keeps_every_mark():
+    """Six policies (a long label, tuned parameters), two conditions, one robot (no queue
+    wait): within 100 columns, no cell cut or folded, every significance mark there."""
+    rows = []
+    for cond in ("no_shock", "shock"):
+        for pol, par in [("never", ""), ("always", ""), ("fixed", "k=5"),
+                         ("heuristic", "threshold=0.4"), ("constrained_ppo", ""), ("ppo", "")]:
+            rows.append({"policy": pol, "condition": cond, "params": par, "reference": "always",
+                         "tsr": 0.575, "tsr_se": 0.079, "p_tsr": 0.001, "el": 8.1, "el_se": 0.7,
+                         "time_s": 6.3, "time_s_se": 0.5, "p_time_s": 0.03, "llm_time_s": 2.5,
+                         "llm_time_s_se": 0.2, "p_llm_time_s": 0.001, "llm_wait_s": 0.0,
+                         "llm_wait_s_se": 0.0, "tokens": 1214.0, "tokens_se": 109.0,
+                         "p_tokens": 0.004, "ri": 1.6, "ri_se": 0.1, "rf": 0.261, "re": 0.572})
+    summary = pd.DataFrame(rows)
+    marks = sum(cell.count("*") for col in format_summary(summary).columns
+                for cell in format_summary(summary)[col])
+    buf = io.StringIO()
+    Console(file=buf, width=100, color_system=None).print(console_table(summary))
+    text = buf.getvalue()
+    lines = text.splitlines()
+    assert max(len(ln) for ln in lines) <= 100 and "…" not in text
+    table_lines = [ln for ln in lines if ln.startswith(("never", "always", "fixed", "heuristic",
+                                                        "constrained_ppo", "ppo"))]
+    assert len(table_lines) == 12  # one line per row: nothing folded
+    assert sum(ln.count("*") for ln in table_lines) == marks  # report.md's marks, all
+    assert "Wait" not in text and "LLM (s)" in text  # zero in every row: dropped
+    assert "tuned on validation seeds: fixed k=5; heuristic threshold=0.4" in " ".join(
+        ln.strip() for ln in lines)
 
 
 # ------------------------------------------------------------------------------------------

@@ -44,7 +44,7 @@ def run(
     """
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
-    from ..report.tables import console_table
+    from ..report.console import console_table
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
@@ -144,8 +144,8 @@ def report(
     new folder beside the run (the run directory is never rewritten). The run's command, seeds
     and trained policies are kept in the new report; bad episodes write nothing."""
     # imported when the command runs (see the module docstring)
+    from ..report.console import console_table
     from ..report.recompute import episodes_file, recompute_report
-    from ..report.tables import console_table
     from ..scenario import load_scenario
 
     episodes_file(run_dir)  # not a run directory: say so before reading its scenario

@@ -6,6 +6,7 @@ episodes recorded while they ran. Imports only ``metrics``, ``_io`` and ``errors
 package.
 """
 
+from .console import console_table
 from .episode import trace_table, write_episode
 from .figures import (
     plot_condition_change,
@@ -21,7 +22,6 @@ from .markdown import write_report
 from .recompute import recompute_report
 from .rundir import RunContents, SeedPlan, write_run_dir
 from .tables import (
-    console_table,
     format_num,
     format_pm,
     format_summary,

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import pandas as pd
-from rich.table import Table
 
 from .._io import atomic_write, atomic_write_text
 
@@ -343,25 +342,3 @@ def write_table(df: pd.DataFrame, out_dir: str | os.PathLike[str], name: str, *,
     block = "\n\n".join(x for x in (f"**{title}**" if title else "", md, legend) if x)
     atomic_write_text(out / f"{name}.md", block + "\n")
     return block
-
-
-def console_table(
-    summary: pd.DataFrame,
-    *,
-    title: str | None = None,
-    columns: Sequence[str] | None = None,
-    spread: Literal["se", "std", "none"] = "se",
-    pct: bool = True,
-):
-    """A ``rich.table.Table`` of ``format_summary(summary)`` for the CLI, with the legend as
-    caption."""
-    shown = format_summary(summary, columns=columns, pct=pct, spread=spread)
-    caption = table_legend(summary, spread=spread, pct=pct).replace("`", "")
-    table = Table(title=title, caption=caption or None, header_style="bold")
-    for j, name in enumerate(shown.columns):
-        cells = shown.iloc[:, j].tolist()
-        numeric = bool(cells) and all(_looks_numeric(c) for c in cells if c != MISSING)
-        table.add_column(str(name), justify="right" if numeric else "left", no_wrap=j < 2)
-    for rec in shown.itertuples(index=False, name=None):
-        table.add_row(*[str(c) for c in rec])
-    return table
