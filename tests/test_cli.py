@@ -179,3 +179,11 @@ def test_help_starts_without_the_heavy_libraries():
     assert r.stdout.strip() == "[]"
     r = cli("--help")
     assert r.returncode == 0 and "run" in r.stdout and "report" in r.stdout
+
+
+def test_help_has_no_type_noise():
+    for command in ("run", "trace", "train", "report", "validate", "sweep", "reproduce"):
+        r = cli(command, "--help")
+        assert r.returncode == 0, r.stderr
+        assert "<bool>" not in r.stdout and "list[str]" not in r.stdout, (command, r.stdout)
+    assert "--set KEY=VALUE" in cli("run", "--help").stdout

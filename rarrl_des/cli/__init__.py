@@ -31,6 +31,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="When should an LLM-driven robot think? Discrete-event studies of the RARRL paper.",
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # click's plain help: `--seeds INTEGER RANGE`, no `<bool>` noise
 )
 for _command in (run, validate, trace, calibrate, train, sweep, reproduce, report):
     app.command()(_command)

@@ -29,10 +29,10 @@ out_console = Console() if sys.stdout.isatty() else Console(width=200)
 STATE: dict[str, Any] = {"debug": False}
 
 SetOpt = Annotated[Optional[list[str]], typer.Option(
-    "--set", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable). "
+    "--set", metavar="KEY=VALUE", help="Override a scenario key, e.g. --set llm.latency.inflation=1.5 (repeatable). "
     "This changes the training world too: learned policies are trained again for it.")]
 EvalSetOpt = Annotated[Optional[list[str]], typer.Option(
-    "--eval-set", help="Override a scenario key in the evaluation worlds only (repeatable): "
+    "--eval-set", metavar="KEY=VALUE", help="Override a scenario key in the evaluation worlds only (repeatable): "
     "learned policies and tuned baselines are the ones of the unchanged scenario.")]
 
 

@@ -34,7 +34,7 @@ def run(
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
-    checkpoint: Annotated[Optional[list[str]], typer.Option(help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
+    checkpoint: Annotated[Optional[list[str]], typer.Option(metavar="[LABEL=]PATH", help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory.

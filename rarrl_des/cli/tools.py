@@ -79,7 +79,7 @@ def reproduce(
     out: Annotated[Path, typer.Option(help="Output folder for every study.")] = Path("runs/reproduce"),
     quick: Annotated[bool, typer.Option(help="Fewer seeds, episodes and training steps (same code paths).")] = False,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
-    study: Annotated[Optional[list[str]], typer.Option(help="Run only these studies (repeatable).")] = None,
+    study: Annotated[Optional[list[str]], typer.Option(metavar="NAME", help="Run only these studies (repeatable).")] = None,
 ) -> None:
     """Regenerate every table and figure of the RARRL paper on this model (docs/results.md).
 

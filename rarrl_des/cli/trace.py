@@ -24,7 +24,7 @@ def trace(
     seed: Annotated[int, typer.Option(min=0, help="Test seed.")] = 0,
     episode: Annotated[int, typer.Option(min=0, help="Episode index within the seed.")] = 0,
     condition: Annotated[Optional[str], typer.Option(help="Condition name (default: the first).")] = None,
-    params: Annotated[Optional[list[str]], typer.Option("--params", help="A tunable policy's parameter, e.g. --params k=5 (repeatable; with a scenario file; default: the first candidate).")] = None,
+    params: Annotated[Optional[list[str]], typer.Option("--params", metavar="KEY=VALUE", help="A tunable policy's parameter, e.g. --params k=5 (repeatable; with a scenario file; default: the first candidate).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
 ) -> None:
