@@ -184,7 +184,37 @@ def test_console_table_renders(summary):
     assert table.row_count == len(summary)
     buf = io.StringIO()
     Console(file=buf, width=250, color_system=None).print(table)
-    assert "heuristic (ref)" in buf.getvalue() and "80.0 ± 3.0**" in buf.getvalue()
+    assert "heuristic (ref)" in buf.getvalue() and "80.0±3.0**" in buf.getvalue()
+
+
+def test_the_console_table_fits_100_columns_and_keeps_every_mark():
+    """Six policies (a long label, tuned parameters), two conditions, one robot (no queue
+    wait): within 100 columns, no cell cut or folded, every significance mark there."""
+    rows = []
+    for cond in ("no_shock", "shock"):
+        for pol, par in [("never", ""), ("always", ""), ("fixed", "k=5"),
+                         ("heuristic", "threshold=0.4"), ("constrained_ppo", ""), ("ppo", "")]:
+            rows.append({"policy": pol, "condition": cond, "params": par, "reference": "always",
+                         "tsr": 0.575, "tsr_se": 0.079, "p_tsr": 0.001, "el": 8.1, "el_se": 0.7,
+                         "time_s": 6.3, "time_s_se": 0.5, "p_time_s": 0.03, "llm_time_s": 2.5,
+                         "llm_time_s_se": 0.2, "p_llm_time_s": 0.001, "llm_wait_s": 0.0,
+                         "llm_wait_s_se": 0.0, "tokens": 1214.0, "tokens_se": 109.0,
+                         "p_tokens": 0.004, "ri": 1.6, "ri_se": 0.1, "rf": 0.261, "re": 0.572})
+    summary = pd.DataFrame(rows)
+    marks = sum(cell.count("*") for col in format_summary(summary).columns
+                for cell in format_summary(summary)[col])
+    buf = io.StringIO()
+    Console(file=buf, width=100, color_system=None).print(console_table(summary))
+    text = buf.getvalue()
+    lines = text.splitlines()
+    assert max(len(ln) for ln in lines) <= 100 and "…" not in text
+    table_lines = [ln for ln in lines if ln.startswith(("never", "always", "fixed", "heuristic",
+                                                        "constrained_ppo", "ppo"))]
+    assert len(table_lines) == 12  # one line per row: nothing folded
+    assert sum(ln.count("*") for ln in table_lines) == marks  # report.md's marks, all
+    assert "Wait" not in text and "LLM (s)" in text  # zero in every row: dropped
+    assert "tuned on validation seeds: fixed k=5; heuristic threshold=0.4" in " ".join(
+        ln.strip() for ln in lines)
 
 
 # ------------------------------------------------------------------------------------------
@@ -315,3 +345,23 @@ def test_write_report(summary, tmp_path):
     assert "Before and after the budget shock" in text
     assert "docs/metrics.md" in text
     assert "PPO trained for 200k steps." in text
+
+
+def test_the_console_trace_names_failed_and_retried_calls_the_shock_and_the_end():
+    from rarrl_des.report.episode import trace_lines
+    from rarrl_des.sim.records import EpisodeRecord, StepRecord
+
+    steps = [StepRecord(0, 1, 0.0, 2.0, "THINK(verifier,1)", "inspect(0)", False, "inspect",
+                        1.0, 300, -0.1, 1.0, calls=[("verifier", 0.0, 0.0, 0.8, False),
+                                                    ("verifier", 0.8, 0.1, 0.7, True)]),
+             StepRecord(0, 2, 2.0, 3.0, "ACT", "pick(0)", True, "pick", 0.7, 0, -0.1, 0.7)]
+    rec = EpisodeRecord(steps=2, time_s=3.0, tokens=300, n_calls=2, n_failed_calls=1,
+                        deadline_hit=True, truncated=True, shock_time_s=1.5)
+    lines = trace_lines(steps, [rec], deadline_s=3.0)
+    assert lines[0].split()[:4] == ["t", "start-end", "(s)", "step"]
+    assert "verifier wait 0.00s latency 0.80s FAILED; verifier wait 0.10s latency 0.70s " \
+           "retry ok" in lines[1]
+    assert "budget shock at t=1.50s" in lines[2] and "pick(0)" in lines[3]
+    assert lines[4].startswith("robot 0: deadline reached after 2 steps, 3.00 s, 300 tokens, "
+                               "2 LLM calls (1 failed)")
+    assert lines[-1] == "deadline: 3 s"

@@ -35,7 +35,7 @@ def run(
     train_seeds: Annotated[Optional[int], typer.Option(min=1, help="Training seeds of every learned policy, trained in parallel (default: each entry's train_seeds, 1).")] = None,
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
-    checkpoint: Annotated[Optional[list[str]], typer.Option(help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
+    checkpoint: Annotated[Optional[list[str]], typer.Option(metavar="[LABEL=]PATH", help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory.
@@ -45,7 +45,7 @@ def run(
     """
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
-    from ..report.tables import console_table
+    from ..report.console import console_table
     from ..rl.spec import with_train_seeds
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
@@ -148,8 +148,8 @@ def report(
     new folder beside the run (the run directory is never rewritten). The run's command, seeds
     and trained policies are kept in the new report; bad episodes write nothing."""
     # imported when the command runs (see the module docstring)
+    from ..report.console import console_table
     from ..report.recompute import episodes_file, recompute_report
-    from ..report.tables import console_table
     from ..scenario import load_scenario
 
     episodes_file(run_dir)  # not a run directory: say so before reading its scenario

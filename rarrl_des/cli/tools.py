@@ -16,7 +16,8 @@ from .common import console, echo, out_console, progress_bars, say_plan
 
 def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | None) -> list[str]:
     """The trainings ``reproduce`` will do (the cache it uses: $RARRL_DES_CACHE or OUT/cache)."""
-    import os  # (lazy: see the module docstring)
+    # imported when the command runs (see the module docstring)
+    import os
 
     from ..errors import UserError
     from ..experiment.preview import training_lines
@@ -81,7 +82,7 @@ def reproduce(
     out: Annotated[Path, typer.Option(help="Output folder for every study.")] = Path("runs/reproduce"),
     quick: Annotated[bool, typer.Option(help="Fewer seeds, episodes and training steps (same code paths).")] = False,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
-    study: Annotated[Optional[list[str]], typer.Option(help="Run only these studies (repeatable).")] = None,
+    study: Annotated[Optional[list[str]], typer.Option(metavar="NAME", help="Run only these studies (repeatable).")] = None,
 ) -> None:
     """Regenerate every table and figure of the RARRL paper on this model (docs/results.md).
 

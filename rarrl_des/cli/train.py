@@ -113,13 +113,10 @@ def train(
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
-    """Train an orchestration policy (RARRL) with PPO through the step-level adapter.
-
-    By default the checkpoint goes into the training cache, where `rarrl-des run` of the same
-    scenario finds it (for a policy entry with the same settings): nothing is trained twice.
-    Steps are whole rollouts (8 envs x 256 steps); a count that is not is rounded down, and
-    the command says so before training.
-    """
+    """Train an orchestration policy (RARRL) with PPO through the step-level adapter, by
+    default into the training cache that `rarrl-des run` reads (nothing is trained twice).
+    Steps are whole rollouts of 2,048: another count is rounded down, and said so.
+    --train-seeds N trains seeds --seed .. --seed + N - 1 in parallel."""
     # imported when the command runs (see the module docstring)
     from ..rl.spec import TrainSpec
     from ..scenario import LEARNED_KINDS, load_scenario
