@@ -76,7 +76,8 @@ class _JobRun:
         """The learned policy of the job (loaded once per process), or None."""
         if self._trained is None and self.pp.cfg.is_learned:
             plan, pp = self.plan, self.pp
-            path = plan.checkpoints[(pp.label, self.job.train_seed)]
+            seed = self.job.train_seed if self.job.train_seed >= 0 else pp.cfg.train_seed
+            path = plan.checkpoints[(pp.label, seed)]  # (a Job built by hand: the first seed)
             self._trained = learned_policy(pp.cfg, plan.scenario, path=path,
                                            feature_names=plan.feature_names(pp))
         return self._trained

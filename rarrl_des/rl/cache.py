@@ -132,8 +132,9 @@ def _todo(jobs: Sequence[TrainJob]) -> tuple[list[Path], list[Training]]:
                                       f"(policies[{job.policy.label}].checkpoint)")
             continue
         spec, partner = job.spec, None
-        if spec.kind == "constrained_ppo" and spec.cost_limit is None:
-            pspec = replace(spec, kind="ppo", cost_limit=None)
+        if (spec.kind == "constrained_ppo" and spec.cost_limit is None
+                and spec.cost_limit_relative is None):
+            pspec = replace(spec, kind="ppo")
             partner = cached_checkpoint(job.scenario, pspec, nominal=job.nominal)
             add(Training(job.scenario, pspec, partner))
         add(Training(job.scenario, spec, path, partner))

@@ -19,6 +19,12 @@ disallows, is masked; ACT never is). An infeasible action passed to ``step`` is 
 the world downgrades it to ACT (counted in ``info["episode"]["downgraded"]``). ``cost`` is in
 kilo-tokens (``COST_UNIT_TOKENS``).
 
+Episode ends: ``terminated`` when the task ended, and also at the horizon or the deadline when
+the observation shows the time (``time_used``; the time limit is then part of the MDP, so the
+learner does not bootstrap it); ``truncated`` there only for a variant without the time in the
+observation (``no_budget``), whose policy cannot see the cut. ``info["episode"]`` keeps the
+world's own record (``terminated``: the task ended).
+
 Seeding: each episode's ``SeedSequence`` is ``SeedSequence([split_id, draw])`` with ``draw``
 taken from the env's ``np_random`` (gymnasium seeding), so ``reset(seed=s)`` is reproducible;
 ``reset(options={"episode_seed": ss})`` replays exactly the episode that the baseline runner
@@ -45,6 +51,22 @@ from ..sim.world import World
 __all__ = ["OrchestrationEnv", "make_env", "episode_stats"]
 
 _ACT_ONLY = (True,) + (False,) * (N_ACTIONS - 1)
+
+
+def time_is_observed(cfg: WorldConfig) -> bool:
+    """Whether the observation shows the time left (``time_used``: steps over the horizon and
+    seconds over the deadline, whichever is nearer)."""
+    return "time_used" in cfg.feature_names()
+
+
+def episode_end(rec: Any, time_observed: bool) -> tuple[bool, bool]:
+    """``(terminated, truncated)`` of an ended episode for the learner. A horizon or deadline
+    end is terminal when the observation shows the time (the state is the last one of the
+    MDP: no bootstrap); without the time it is a cut the policy cannot see (bootstrapped)."""
+    terminated, truncated = bool(rec.terminated), bool(rec.truncated) and not rec.terminated
+    if truncated and time_observed:
+        return True, False
+    return terminated, truncated
 
 
 class OrchestrationEnv(gym.Env):
@@ -89,6 +111,7 @@ class OrchestrationEnv(gym.Env):
         self.episode_key = episode_key
         self._first_seed = seed  # for the first reset without a seed; None after any reset
         self.feature_names: list[str] = cfg.feature_names()
+        self.time_observed = time_is_observed(cfg)
         self.history_slice: tuple[int, int, int] | None = cfg.history_slice()
         self.allowed_actions = tuple(cfg.allowed_actions)
         self.observation_space = gym.spaces.Box(
@@ -160,7 +183,8 @@ class OrchestrationEnv(gym.Env):
                 "think": li["think"], "failed": li["failed"],
                 "is_success": bool(rec.success),
                 self.episode_key: episode_stats(self)}
-        return agent.observation(), li["reward"], bool(rec.terminated), bool(rec.truncated), info
+        terminated, truncated = episode_end(rec, self.time_observed)
+        return agent.observation(), li["reward"], terminated, truncated, info
 
     def action_masks(self) -> np.ndarray:
         """Feasibility of the pending decision (sb3-contrib ``MaskablePPO`` convention)."""

@@ -62,6 +62,7 @@ from ..sim.config import WorldConfig
 from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
+from .env import episode_end, time_is_observed
 from .fast import RolloutSampler
 from .fleet_batch import FleetBatch, Transition, fleet_gae
 from .networks import HistorySpec, OrchestrationPolicy
@@ -98,6 +99,7 @@ class _FleetWorld:
         self.trainer = trainer
         self.index = index
         self.cfg = trainer.world_cfgs[index % len(trainer.world_cfgs)]
+        self.time_observed = time_is_observed(self.cfg)
         self.R = self.cfg.robots
         self.offset = sum(trainer.world_cfgs[i % len(trainer.world_cfgs)].robots for i in range(index))
         self.driver: WorldDriver | None = None
@@ -164,8 +166,7 @@ class _FleetWorld:
         rec = agent.rec
         tr_, slot.open = slot.open, None
         if tr_ is not None:
-            term = bool(rec.terminated)
-            trunc = bool(rec.truncated) and not term
+            term, trunc = episode_end(rec, self.time_observed)
             self._complete(tr_, agent.last_info, term, trunc)
             if trunc:
                 tr_.final_obs = agent.observation()

@@ -26,8 +26,9 @@ __all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TrainSpec", "c
 DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
 
 #: Part of every cache key: bumped whenever the trainer's results change for the same seed
-#: (2: rollout sampling in numpy, ``RolloutSampler``), so no stale checkpoint is reused.
-TRAINER_VERSION = 2
+#: (2: rollout sampling in numpy, ``RolloutSampler``; 3: time limits terminal when the time is
+#: observed, constrained PPO without the token price), so no stale checkpoint is reused.
+TRAINER_VERSION = 3
 
 
 def cache_root() -> Path:
@@ -45,7 +46,8 @@ class TrainSpec:
     steps: int
     seed: int
     history_encoder: str = "pool"
-    cost_limit: float | None = None  # constrained only; None: RARRL's own cost
+    cost_limit: float | None = None  # constrained only; None: see cost_limit_relative
+    cost_limit_relative: float | None = None  # C_max / Full Reasoning's cost; both None: RARRL's
     per_second_discount: bool = False
     update_dtype: str = "float32"
 
@@ -56,9 +58,12 @@ class TrainSpec:
 
 def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
     """The training spec of a scenario's learned-policy entry."""
+    limit = pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None
+    relative = getattr(limit, "relative_to_full", None)
     return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
                      seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
-                     cost_limit=pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None,
+                     cost_limit=None if relative is not None else limit,
+                     cost_limit_relative=relative,
                      per_second_discount=scn.reward.per_second_discount,
                      update_dtype=pcfg.update_dtype)
 

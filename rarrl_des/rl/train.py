@@ -15,10 +15,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 import pandas as pd
 
 from .._io import commit_dir, stage_dir
+from ..policies.baselines import AlwaysDecider
 from ..scenario import Scenario, condition_scenarios, world_config
+from ..sim.rng import episode_seed_key
+from ..sim.world import World
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .fleet import FleetPPOTrainer
@@ -26,7 +30,7 @@ from .ppo import PPOConfig
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
 # callers that import them from this module (tests/test_golden.py).
-from .spec import DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
+from .spec import COST_UNIT_TOKENS, DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
 from .trainer import PPOTrainer
 
 __all__ = ["Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config", "spec_for",
@@ -49,6 +53,27 @@ def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PP
     return PPOConfig(**kw)
 
 
+#: Episodes (train split) over which Full Reasoning's mean cost is measured for a relative C_max.
+FULL_COST_EPISODES = 200
+
+
+def full_reasoning_cost(nominal: Scenario) -> float:
+    """Full Reasoning's (``always``) mean episode cost in kilo-tokens on the nominal world,
+    over ``FULL_COST_EPISODES`` fixed train-split episodes (C_max = x times this)."""
+    cfg = world_config(nominal)
+    costs = [sum(r.tokens for r in World(cfg, episode_seed_key("train", 0, e),
+                                          [AlwaysDecider() for _ in range(cfg.robots)]).run())
+             for e in range(FULL_COST_EPISODES)]
+    return float(np.mean(costs)) / COST_UNIT_TOKENS / cfg.robots
+
+
+def without_token_price(nominal: Scenario) -> Scenario:
+    """The world constrained PPO trains on: the task reward without ``lam_tokens`` (the cost is
+    priced by the Lagrangian alone, not twice)."""
+    return nominal.model_copy(update={"reward": nominal.reward.model_copy(
+        update={"lam_tokens": 0.0})})
+
+
 def train_policy(
     scn: Scenario,
     spec: TrainSpec,
@@ -64,8 +89,12 @@ def train_policy(
     checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
     """
     nominal = condition_scenarios(scn)[0][1]
-    limit = cost_limit if cost_limit is not None else (spec.cost_limit or 0.0)
+    limit = cost_limit if cost_limit is not None else spec.cost_limit
+    if limit is None and spec.cost_limit_relative is not None:
+        limit = spec.cost_limit_relative * full_reasoning_cost(nominal)
+    limit = limit or 0.0
     cfg = ppo_config(spec, cost_limit=limit, **ppo_overrides)
+    world = nominal if spec.kind != "constrained_ppo" else without_token_price(nominal)
     rows: list[dict[str, float]] = []
 
     def callback(diag: dict[str, float]) -> None:
@@ -74,10 +103,10 @@ def train_policy(
             progress(diag)
 
     def make(i: int):
-        return make_env(nominal, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
+        return make_env(world, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
 
     if nominal.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
-        trainer = FleetPPOTrainer(world_config(nominal, variant=spec.variant), cfg,
+        trainer = FleetPPOTrainer(world_config(world, variant=spec.variant), cfg,
                                   callback=callback)
     else:
         trainer = PPOTrainer(make, cfg, callback=callback)

@@ -7,7 +7,7 @@ from typing import Annotated, Literal, Union
 from pydantic import Field
 
 from ..sim.actions import ACTION_NAMES
-from .fields import NonNeg, PosInt, Seed, Strict
+from .fields import NonNeg, Pos, PosInt, Seed, Strict
 
 ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
 
@@ -56,6 +56,12 @@ Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_o
 LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
 
 
+class RelativeCostLimit(Strict):
+    """C_max as a multiple of Full Reasoning's mean episode cost on the nominal world."""
+
+    relative_to_full: Pos
+
+
 class LearnedCfg(_PolicyBase):
     """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
 
@@ -65,7 +71,8 @@ class LearnedCfg(_PolicyBase):
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
     train_seeds: PosInt = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
-    cost_limit: NonNeg | None = None  # constrained: C_max in kilo-tokens per episode
+    # constrained: C_max in kilo-tokens per episode, or relative to Full Reasoning's spend
+    cost_limit: NonNeg | RelativeCostLimit | None = None
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
     update_dtype: Literal["float32", "bfloat16"] = "float32"
     deterministic: bool = True

@@ -54,6 +54,7 @@ from .policy_schema import (
     LearnedCfg,
     NeverCfg,
     PolicyCfg,
+    RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (

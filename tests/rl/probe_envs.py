@@ -124,6 +124,26 @@ class TruncatedEnv(ProbeEnv):
         return 1.0, False, self.t + 1 >= self.horizon, 1.0, 0.0
 
 
+class TimeLimitEnv(ProbeEnv):
+    """Reward 1 every step for 3 steps; observation ``[t / 3, ...]`` shows the time, so the
+    time limit is the MDP's end: the adapter's rule (``rl.env.episode_end``) makes it terminal
+    and the correct value at the limit is 0: V(t) = sum of the rewards left, V(2/3) = 1.
+    (Bootstrapped, the last step's target would be 1 + gamma * V(limit) instead.)"""
+
+    horizon = 3
+
+    def _transition(self, action):
+        from types import SimpleNamespace
+
+        from rarrl_des.rl.env import episode_end
+
+        self._obs[0] = (self.t + 1) / self.horizon
+        cut = self.t + 1 >= self.horizon  # the world's record: the task did not end, time ran out
+        rec = SimpleNamespace(terminated=False, truncated=cut)
+        terminated, truncated = episode_end(rec, time_observed=True)
+        return 1.0, terminated, truncated, 1.0, 0.0
+
+
 class ActionDependentRewardEnv(ProbeEnv):
     """One step; ``REWARDS[action]``. With obs ``[1, ...]`` (half the episodes) the best action
     6 is masked, so the best feasible one is 5; with obs ``[0, ...]`` it is 6."""
@@ -160,6 +180,7 @@ ALL_PROBES = (
     ObsDependentRewardEnv,
     TwoStepEnv,
     TruncatedEnv,
+    TimeLimitEnv,
     ActionDependentRewardEnv,
     CostlyThinkingEnv,
 )

@@ -248,7 +248,9 @@ def test_step_info_contents():
 # -- horizon, deadline, terminal step -------------------------------------------------------
 
 
-def test_horizon_is_truncation_with_a_real_final_observation():
+def test_horizon_is_terminal_when_the_observation_shows_the_time():
+    """The horizon is the task's real end and ``time_used`` shows it: terminal, no bootstrap
+    (the world's record still says the task did not end)."""
     env = make_env(scenario({"kind": "delivery", "horizon": 2}))
     seen = set()
     for ep in range(20):
@@ -257,21 +259,36 @@ def test_horizon_is_truncation_with_a_real_final_observation():
         assert last["action_mask"].tolist() == [True] + [False] * 6
         assert np.array_equal(env.action_masks(), last["action_mask"])
         assert np.array_equal(res["obs"][-1], env.agent.observation())
-        if res["truncated"]:
-            assert not res["terminated"] and len(res["rewards"]) == 2
+        assert res["terminated"] and not res["truncated"]
+        at_horizon = not env.agent.rec.terminated
+        if at_horizon:
+            assert len(res["rewards"]) == 2 and last["episode"]["truncated"] == 1.0
             assert res["obs"][-1][env.feature_names.index("time_used")] == 1.0
             assert last["episode"]["success"] == 0.0 and last["is_success"] is False
-        seen.add(res["truncated"])
+        seen.add(at_horizon)
     assert True in seen
     with pytest.raises(RuntimeError):
         env.step(ACT)
 
 
-def test_deadline_truncates():
+def test_horizon_is_a_bootstrapped_truncation_when_the_time_is_not_observed():
+    env = make_env(scenario({"kind": "delivery", "horizon": 2}), variant="no_budget")
+    assert "time_used" not in env.feature_names
+    seen = set()
+    for ep in range(20):
+        res = run_episode(env, lambda m, t: ACT, seed=ep)
+        at_horizon = not env.agent.rec.terminated
+        assert res["truncated"] == at_horizon and res["terminated"] == (not at_horizon)
+        seen.add(at_horizon)
+    assert True in seen
+
+
+def test_deadline_is_terminal_when_the_time_is_observed():
     env = make_env(scenario({"kind": "delivery", "deadline_s": 3.0}))
     res = run_episode(env, lambda m, t: BOTH2, seed=0)
-    assert res["truncated"] and not res["terminated"]
+    assert res["terminated"] and not res["truncated"]
     assert env.agent.rec.deadline_hit and res["infos"][-1]["episode"]["time_s"] > 3.0
+    assert not env.agent.rec.terminated  # the task itself did not end
 
 
 # -- masks ----------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from .probe_envs import (
     ActionDependentRewardEnv,
     ConstantRewardEnv,
     ObsDependentRewardEnv,
+    TimeLimitEnv,
     TruncatedEnv,
     TwoStepEnv,
     small_config,
@@ -90,6 +91,19 @@ def test_truncation_is_bootstrapped():
     """Reward 1 forever, cut at 3 steps: V = 1/(1-gamma) = 2 (treated as terminal: ~1.4)."""
     t = train(TruncatedEnv, gamma=0.5)
     assert values(t, obs(0.0))[0] == pytest.approx(2.0, abs=0.05)
+
+
+def test_a_time_limit_the_observation_shows_is_terminal_and_valued_0():
+    """Reward 1 for 3 steps, time in the observation, gamma 0.5: V = 1.75, 1.5, 1 (the value
+    at the limit is 0: no bootstrap). Every ended step's GAE target is its reward exactly."""
+    t = train(TimeLimitEnv, gamma=0.5, total_steps=4 * 32 * 80)
+    np.testing.assert_allclose(values(t, obs(0.0, 1 / 3, 2 / 3)), [1.75, 1.5, 1.0], atol=0.05)
+    t.collect_rollout()
+    t.compute_advantages()
+    buf = t.buf
+    ended = buf.terminated
+    assert ended.any() and not buf.truncated.any()
+    np.testing.assert_allclose(buf.returns[ended], buf.rewards[ended], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("update_dtype", ["float32", "bfloat16"])
