@@ -16,7 +16,7 @@ import torch
 from scipy.stats import chisquare
 
 from rarrl_des.policies.learned import LearnedDecider, run_batched
-from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler, masked_log_joint
+from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler, factored_choice, masked_log_joint
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim import rng as R
@@ -99,6 +99,38 @@ def test_numpy_and_batched_decisions_are_the_torch_ones(robots, encoder):
     batched = [[r.as_dict() for r in recs] for recs in run_batched(cfg, seeds, policy, batch=7)]
     assert fast == ref
     assert batched == ref
+
+
+def test_numpy_factored_choice_is_the_torch_factored_mode():
+    rng = np.random.default_rng(5)
+    head = rng.normal(0.0, 2.0, (2000, 7))
+    masks = rng.random((2000, 7)) < 0.5
+    masks[:, 0] = True
+    masks[:50, 1:] = False  # nothing to think with
+    joint = masked_log_joint(head, masks)
+    actions, margin = factored_choice(joint)
+    ref = OrchestrationPolicy.factored_mode(torch.from_numpy(joint)).numpy()
+    assert np.array_equal(actions, ref)
+    assert (actions[:50] == 0).all() and np.isinf(margin[:50]).all()
+    assert masks[np.arange(2000), actions].all()
+    assert (actions > 0).any() and (actions == 0).any()
+
+
+def test_numpy_actor_decisions_are_the_torch_ones_on_random_observations():
+    torch.manual_seed(3)
+    policy = OrchestrationPolicy(44, history=(19, 5, 5)).eval()
+    with torch.no_grad():
+        policy.policy_head.weight.normal_(0.0, 0.3)
+        policy.policy_head.bias.normal_(0.0, 1.0)
+    rng = np.random.default_rng(1)
+    obs = rng.random((500, 44)).astype(np.float32)
+    masks = rng.random((500, 7)) < 0.6
+    masks[:, 0] = True
+    a = policy.fast_actor()
+    with torch.no_grad():
+        ref, _, _ = policy.act(torch.from_numpy(obs), torch.from_numpy(masks), deterministic=True)
+    assert a.decide_batch(obs, masks) == ref.tolist()
+    assert [a.decide(o, m.tolist()) for o, m in zip(obs, masks, strict=True)] == ref.tolist()
 
 
 def test_numpy_actor_follows_parameter_updates_and_defers_near_ties():

@@ -45,8 +45,8 @@ class LearnedDecider:
 
 def run_batched(cfg: WorldConfig, seeds: Sequence[Any], policy: Any,
                 **kw: Any) -> list[list[EpisodeRecord]]:
-    """Run the episodes of ``seeds`` with ``policy`` deciding deterministically (argmax):
-    ``sim.driver.run_episodes`` (its keywords ``batch`` and ``on_error`` in ``kw``) with each
+    """Run the episodes of ``seeds`` with ``policy`` deciding deterministically (the factored
+    order, ``rl.fast.factored_choice``): ``sim.driver.run_episodes`` (its keywords ``batch`` and ``on_error`` in ``kw``) with each
     decision wave one ``NumpyActor.decide_batch``; returns each episode's records, in order.
 
     The decisions are answered through the driver, so with one robot the records are those

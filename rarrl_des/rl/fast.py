@@ -1,6 +1,7 @@
 """The numpy fast paths behind ``OrchestrationPolicy``: the same answers, cheaper.
 
-``NumpyActor`` makes deterministic decisions (argmax of the masked joint) and
+``NumpyActor`` makes deterministic decisions (the factored order: think vs act, then role,
+then level, over the feasible actions: ``factored_choice``) and
 ``RolloutSampler`` samples masked actions and values for the trainers' rollouts; both read the
 policy's current weights (a ``pool`` history encoder folded into the first layer) and are
 tested for equality against the torch reference (``OrchestrationPolicy.joint_logits``,
@@ -67,17 +68,53 @@ def _joint_map() -> np.ndarray:
 _JOINT_MAP = _joint_map()
 
 
+def factored_choice(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The deterministic decision in the factored order, and its margin, for rows of masked
+    joint log-scores [B, 7] (any per-row constant; infeasible at -inf; ACT at 0, then
+    THINK(role r, level l) at ``1 + N_LEVELS * r + l``):
+
+    1. think iff the feasible THINKs' total probability exceeds ACT's (a tie acts);
+    2. then the role with the largest feasible probability (its feasible levels summed);
+    3. then that role's feasible level of larger probability.
+
+    ``margin``: the smallest log-probability gap among the comparisons that decided (inf where
+    nothing was close); callers leave rows with a margin below their tolerance to the torch
+    reference (``OrchestrationPolicy.factored_mode``), so float32 rounding never flips one.
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    n = len(scores)
+    rows = np.arange(n)
+    thinks = scores[:, 1:].reshape(n, N_ROLES, N_LEVELS)
+    with np.errstate(invalid="ignore"):
+        by_role = np.logaddexp.reduce(thinks, axis=2)  # [B, roles]
+        total = np.logaddexp.reduce(by_role, axis=1)  # [B]
+        think = total > scores[:, 0]
+        margin = np.abs(total - scores[:, 0])
+        order = np.argsort(-by_role, axis=1, kind="stable")
+        role = order[:, 0]
+        role_gap = by_role[rows, role] - by_role[rows, order[:, 1]]
+        levels = thinks[rows, role]  # [B, levels]
+        level = levels.argmax(axis=1)  # (N_LEVELS == 2: the first on a tie)
+        level_gap = np.abs(levels[:, 0] - levels[:, 1])
+    # fmin ignores NaN (a gap between two -inf); a row with no feasible THINK has margin inf
+    margin = np.where(think, np.fmin(margin, np.fmin(role_gap, level_gap)), margin)
+    margin[np.isnan(margin)] = np.inf
+    actions = np.where(think, 1 + N_LEVELS * role + level, 0)
+    return actions, margin
+
+
 class NumpyActor:
-    """The deterministic (argmax) decision of an ``OrchestrationPolicy``, in numpy.
+    """The deterministic (factored-order) decision of an ``OrchestrationPolicy``, in numpy.
 
     One decision in torch runs some 25 small operators at batch size 1, each paying torch's
     dispatch overhead; this runs 4 matrix-vector products. The history encoder is folded into
     the first layer (``pool``: the mean over the k pairs is linear, so each pair's columns get
-    ``W / k``), and argmax of the masked joint needs neither the ``log_softmax`` of the think
-    head (common to all 7 actions) nor the renormalisation over the feasible actions.
+    ``W / k``), and the factored-order decision (``factored_choice``) needs neither the
+    ``log_softmax`` of the think head (common to all 7 actions) nor the renormalisation over
+    the feasible actions.
 
-    The float32 arithmetic differs from torch's in the last bits, so where the best two
-    feasible actions are closer than ``tolerance`` (in log-probability) the decision is left
+    The float32 arithmetic differs from torch's in the last bits, so where any comparison of
+    the decision is closer than ``tolerance`` (in log-probability) the decision is left
     to the torch policy itself (``OrchestrationPolicy.predict``). The answers are therefore
     those of ``predict`` unless the two computations differ by more than ``tolerance / 2``,
     orders of magnitude above float32 rounding in a 3 x 256 network (the benchmarks check it
@@ -132,19 +169,15 @@ class NumpyActor:
         scores = out @ _JOINT_MAP
         scores[:, 1:] -= lse[:, None]
         scores[~np.asarray(masks, dtype=bool)] = -math.inf
-        rows = np.arange(n)
-        arg = scores.argmax(axis=1)
-        best = scores[rows, arg]
-        scores[rows, arg] = -math.inf
-        near = best - scores.max(axis=1) < self.tolerance
+        arg, margin = factored_choice(scores)
         actions = arg.tolist()
-        for i in np.flatnonzero(near).tolist():
+        for i in np.flatnonzero(margin < self.tolerance).tolist():
             self.fallbacks += 1
             actions[i] = self.policy.predict(obs[i], masks[i], deterministic=True)
         return actions
 
     def decide(self, obs: np.ndarray, feasible: Sequence[bool]) -> int:
-        """argmax of the masked joint for one observation; ``feasible``: 7 bools."""
+        """The factored-order decision for one observation; ``feasible``: 7 bools."""
         self.decisions += 1
         t0, t1, r0, r1, r2, l0, l1 = self.head(obs).tolist()
         m = max(r0, r1, r2)
@@ -154,19 +187,29 @@ class NumpyActor:
         base = t1 - lse_r - lse_l
         scores = (t0, base + r0 + l0, base + r0 + l1, base + r1 + l0, base + r1 + l1,
                   base + r2 + l0, base + r2 + l1)
-        best = second = -math.inf
-        arg = 0
-        for a in range(N_ACTIONS):
-            if feasible[a]:
-                v = scores[a]
-                if v > best:
-                    best, second, arg = v, best, a
-                elif v > second:
-                    second = v
-        if best - second < self.tolerance:
+        ninf = -math.inf
+        # the factored order of ``factored_choice``, on plain floats (one row)
+        by_role = []
+        for r in range(N_ROLES):
+            a, b = (scores[1 + 2 * r] if feasible[1 + 2 * r] else ninf,
+                    scores[2 + 2 * r] if feasible[2 + 2 * r] else ninf)
+            by_role.append((_lae(a, b), a, b))
+        total = _lae(_lae(by_role[0][0], by_role[1][0]), by_role[2][0])
+        margin = abs(total - t0) if total != ninf else math.inf
+        if total > t0:
+            role = max(range(N_ROLES), key=lambda r: (by_role[r][0], -r))
+            others = [by_role[r][0] for r in range(N_ROLES) if r != role]
+            margin = min(margin, by_role[role][0] - max(others))
+            _, a, b = by_role[role]
+            if a != ninf and b != ninf:
+                margin = min(margin, abs(a - b))
+            action = 1 + N_LEVELS * role + (1 if b > a else 0)
+        else:
+            action = 0
+        if margin < self.tolerance:
             self.fallbacks += 1
             return self.policy.predict(obs, np.asarray(feasible, dtype=bool), deterministic=True)
-        return arg
+        return action
 
 
 def masked_log_joint(head: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -188,6 +231,16 @@ def masked_log_joint(head: np.ndarray, masks: np.ndarray) -> np.ndarray:
     m = joint.max(axis=1, keepdims=True)
     joint -= m + np.log(np.exp(joint - m).sum(axis=1, keepdims=True))
     return joint
+
+
+def _lae(a: float, b: float) -> float:
+    """log(exp(a) + exp(b)) of two floats (-inf allowed)."""
+    if a == -math.inf:
+        return b
+    if b == -math.inf:
+        return a
+    m = max(a, b)
+    return m + math.log1p(math.exp(-abs(a - b)))
 
 
 #: ``RolloutSampler`` batches up to this many rows run their matrix products in numpy.

@@ -241,11 +241,27 @@ class OrchestrationPolicy(nn.Module):
         """Sample (or take the mode of) the masked joint: ``(action [B], logp [B], value [B])``."""
         joint = self.joint_logits(obs, mask)
         if deterministic:
-            action = joint.argmax(dim=-1)
+            action = self.factored_mode(joint)
         else:
             action = self.sample(joint, generator)
         logp = joint.gather(1, action[:, None]).squeeze(-1)
         return action, logp, self.value(obs)
+
+    @staticmethod
+    def factored_mode(joint: torch.Tensor) -> torch.Tensor:
+        """The deterministic decision [B] from the masked joint [B, 7], in the factored order:
+        think iff the feasible THINKs' probability exceeds ACT's (a tie acts), then the role
+        of largest feasible probability (levels summed), then its feasible level of larger
+        probability (the first on ties). Not the joint argmax: a policy may put most of its
+        mass on thinking spread over several THINKs and still have ACT as the single most
+        likely action."""
+        n = joint.shape[0]
+        thinks = joint[:, 1:].reshape(n, N_ROLES, N_LEVELS)
+        by_role = torch.logsumexp(thinks, dim=2)
+        think = torch.logsumexp(by_role, dim=1) > joint[:, 0]
+        role = by_role.argmax(dim=1)
+        level = thinks[torch.arange(n), role].argmax(dim=1)
+        return torch.where(think, 1 + N_LEVELS * role + level, torch.zeros_like(role))
 
     @staticmethod
     def sample(joint: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -275,7 +291,7 @@ class OrchestrationPolicy(nn.Module):
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(1, -1)
         joint = self.joint_logits(o, m)
         if deterministic:
-            return int(joint.argmax(dim=-1).item())
+            return int(self.factored_mode(joint).item())
         return int(self.sample(joint).item())
 
     def fast_actor(self) -> NumpyActor | None:

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from rarrl_des.rl.fast import factored_choice
 from rarrl_des.rl.networks import HistoryEncoder, HistorySpec, OrchestrationPolicy
+from rarrl_des.sim.actions import action_index
 
 OBS_DIM = 10
 HIST = HistorySpec(offset=2, k=3, pair_dim=2)  # features 2..7 are 3 pairs of 2
@@ -77,14 +79,55 @@ def test_masked_actions_are_never_sampled_and_frequencies_match(policy):
     )
 
 
-def test_deterministic_is_the_feasible_mode(policy):
+def _head_policy(p_think: float, roles: list[float], levels: list[float]) -> OrchestrationPolicy:
+    """A policy whose head gives these factored probabilities whatever the observation."""
+    p = OrchestrationPolicy(4, actor_hidden=(8,), critic_hidden=(8,))
+    with torch.no_grad():
+        p.policy_head.weight.zero_()
+        p.policy_head.bias.copy_(torch.log(torch.tensor(
+            [1 - p_think, p_think, *roles, *levels])))
+    return p
+
+
+def test_deterministic_decisions_take_the_factored_order_not_the_joint_argmax():
+    """P(think) 0.7 spread over six THINKs (about 0.12 each) against P(act) 0.3: the joint
+    argmax acts, the factored order thinks, with the likeliest role, then level."""
+    p = _head_policy(0.7, [0.2, 0.3, 0.5], [0.45, 0.55])
+    obs = torch.zeros(1, 4)
+    all_ok = torch.ones(1, 7, dtype=torch.bool)
+    with torch.no_grad():
+        joint = p.joint_logits(obs, all_ok)
+        assert int(joint.argmax(-1)) == 0
+        a, _, _ = p.act(obs, all_ok, deterministic=True)
+    assert int(a) == action_index(2, 2)  # planner+verifier (role 2), level 2
+    assert p.predict(obs[0].numpy(), all_ok[0].numpy()) == action_index(2, 2)
+
+
+def test_the_factored_order_counts_only_feasible_actions():
+    p = _head_policy(0.7, [0.2, 0.3, 0.5], [0.45, 0.55])
+    obs = torch.zeros(1, 4)
+    # role 2's level 2 masked: role 2 keeps 0.5 * 0.45, role 1 keeps 0.3: role 1, level 2
+    m = torch.ones(1, 7, dtype=torch.bool)
+    m[0, action_index(2, 2)] = False
+    assert p.predict(obs[0].numpy(), m[0].numpy()) == action_index(1, 2)
+    # only one cheap THINK left, worth 0.7 * 0.2 * 0.45 < 0.3: act
+    m = torch.zeros(1, 7, dtype=torch.bool)
+    m[0, 0] = m[0, action_index(0, 1)] = True
+    assert p.predict(obs[0].numpy(), m[0].numpy()) == 0
+    # P(think) == P(act) exactly: a tie acts (and has margin 0: the fast path defers it)
+    ninf = -math.inf
+    actions, margin = factored_choice(np.array([[math.log(0.5), math.log(0.5)] + [ninf] * 5]))
+    assert actions.tolist() == [0] and margin.tolist() == [0.0]
+
+
+def test_deterministic_is_feasible_and_predict_agrees(policy):
     gen = torch.Generator().manual_seed(4)
     obs = torch.randn(256, OBS_DIM, generator=gen)
     masks = random_masks(256, gen)
     with torch.no_grad():
         a, _, _ = policy.act(obs, masks, deterministic=True)
         joint = policy.joint_logits(obs, masks)
-    assert torch.equal(a, joint.argmax(-1))
+    assert torch.equal(a, OrchestrationPolicy.factored_mode(joint))
     assert masks.gather(1, a[:, None]).all()
     assert policy.predict(obs[0].numpy(), masks[0].numpy()) == int(a[0])
     probs = policy.action_probs(obs[:3].numpy(), masks[:3].numpy())
