@@ -9,7 +9,12 @@ the backend or the number of workers. Constrained PPO without an explicit ``cost
 C_max = the episode cost that RARRL (the scenario's ``ppo`` entry of the same variant and
 seed, trained first) reached in training.
 
-torch is imported only where a policy is trained or loaded (``_train``, ``learned_policy``):
+A cached entry is checked before it is used (``entry_problem``: the weights against their
+SHA-256, the observation they fit, ``train_log.csv``); a damaged one is trained again, with a
+note naming its folder. An unwritable cache fails before anything is trained.
+
+torch is imported only where a policy is trained, checked or loaded (``_train``,
+``entry_problem``, ``learned_policy``):
 the worker processes of a run without learned policies, and ``rarrl-des --help``, never load
 it (about 3 s).
 """
@@ -17,6 +22,7 @@ it (about 3 s).
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,8 +30,9 @@ from typing import Any
 
 import pandas as pd
 
+from .._io import check_writable
 from .._pool import imap_unordered
-from ..errors import CheckpointError
+from ..errors import CheckpointError, UserError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
@@ -109,16 +116,62 @@ class Training:
     limit_from: Path | None = None  # the RARRL checkpoint whose final cost is C_max
 
 
-def _todo(jobs: Sequence[TrainJob]) -> tuple[list[Path], list[Training]]:
-    """Each job's checkpoint, and the trainings missing (once per checkpoint, RARRL partners
-    of constrained PPO included)."""
+def entry_problem(path: Path, feature_names: Sequence[str]) -> str | None:
+    """What is wrong with a cached training folder (None: it is complete and fits)."""
+    # torch: imported only when a cached policy is checked (see the module docstring)
+    from .checkpoint import load_checkpoint
+
+    if not path.is_file():
+        return f"{path.name} missing"
+    try:
+        log = pd.read_csv(path.parent / "train_log.csv")
+    except (OSError, ValueError) as e:
+        return f"train_log.csv unreadable ({type(e).__name__})"
+    if "cost_mean" not in log.columns or log.empty:
+        return "train_log.csv incomplete"
+    try:
+        load_checkpoint(path, expected_obs_features=list(feature_names))
+    except CheckpointError as e:
+        return str(e).replace(f"checkpoint {path}: ", "")
+    return None
+
+
+def check_cache() -> None:
+    """Fail before anything is trained or simulated if the cache cannot be written."""
+    root = cache_root()
+    try:
+        check_writable(root / "checkpoints", "training cache")
+    except UserError as e:
+        raise UserError(f"{e} (the training cache: $RARRL_DES_CACHE, default "
+                        "~/.cache/rarrl-des)") from None
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
+          ) -> tuple[list[Path], list[Training]]:
+    """Each job's checkpoint, and the trainings missing or damaged (once per checkpoint, RARRL
+    partners of constrained PPO included); a damaged cache entry is said through ``note``."""
     nominals: dict[int, Scenario] = {}
     paths, todo, seen = [], [], set()
+    names: dict[tuple[int, str], list[str]] = {}
 
-    def add(t: Training) -> None:
-        if str(t.path) not in seen and not t.path.exists():
-            seen.add(str(t.path))
-            todo.append(t)
+    def add(t: Training, job: TrainJob) -> None:
+        if str(t.path) in seen:
+            return
+        seen.add(str(t.path))
+        if t.path.exists() or t.path.parent.exists():
+            key = (id(job.scenario), job.policy.variant)
+            if key not in names:
+                names[key] = world_config(job.nominal, variant=job.policy.variant).feature_names()
+            problem = entry_problem(t.path, names[key])
+            if problem is None:
+                return
+            note(f"note: the cached policy {t.path.parent} is damaged ({problem}): training "
+                 "it again")
+        todo.append(t)
 
     for job in jobs:
         if job.nominal is None:
@@ -136,15 +189,16 @@ def _todo(jobs: Sequence[TrainJob]) -> tuple[list[Path], list[Training]]:
                 and spec.cost_limit_relative is None):
             pspec = replace(spec, kind="ppo")
             partner = cached_checkpoint(job.scenario, pspec, nominal=job.nominal)
-            add(Training(job.scenario, pspec, partner))
-        add(Training(job.scenario, spec, path, partner))
+            add(Training(job.scenario, pspec, partner), job)
+        add(Training(job.scenario, spec, path, partner), job)
     return paths, todo
 
 
 def ensure_trained(jobs: Sequence[TrainJob] | Scenario,
                    progress_factory: ProgressFactory | None = None, *,
                    nominal: Scenario | None = None, workers: int = 1, backend: str = "process",
-                   address: str | None = None) -> Any:
+                   address: str | None = None, note: Callable[[str], None] | None = None
+                   ) -> Any:
     """Train (once, cached) every job that has no checkpoint yet, ``workers`` at a time on
     ``backend`` (``_pool``: "process", "serial" or "ray" at ``address``); returns each job's
     checkpoint, in order.
@@ -152,16 +206,21 @@ def ensure_trained(jobs: Sequence[TrainJob] | Scenario,
     Given a scenario instead (``nominal``: its first condition, if resolved), trains all its
     ``training_jobs`` and returns each learned entry's checkpoint of its first training seed,
     by label. RARRL partners of constrained PPO train first (their cost is its C_max).
+    A cached entry that is damaged (truncated or mismatched ``policy.pt``, missing
+    ``train_log.csv``) is trained again, said through ``note`` (default: stderr) with its
+    path; an unwritable cache fails before anything is trained.
     """
     if isinstance(jobs, Scenario):
         scn_jobs = training_jobs(jobs, nominal=nominal)
         paths = ensure_trained(scn_jobs, progress_factory, workers=workers, backend=backend,
-                               address=address)
+                               address=address, note=note)
         out: dict[str, Path] = {}
         for job, path in zip(scn_jobs, paths, strict=True):
             out.setdefault(job.policy.label, path)
         return out
-    paths, todo = _todo(jobs)
+    paths, todo = _todo(jobs, note or _stderr)
+    if todo:
+        check_cache()
     first = [t for t in todo if t.limit_from is None]
     train_all(first, progress_factory, workers, backend, address)
     train_all([t for t in todo if t.limit_from is not None], progress_factory, workers,

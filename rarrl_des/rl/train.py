@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pandas as pd
 
-from .._io import commit_dir, stage_dir
+from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
 from ..scenario import Scenario, condition_scenarios, world_config
 from ..sim.rng import episode_seed_key
@@ -88,6 +88,7 @@ def train_policy(
     Written into a temporary folder renamed to ``out_dir`` at the end (atomic). Returns the
     checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
     """
+    remove_stale_temporaries(Path(out_dir))  # left by a training killed outright (kill -9)
     nominal = condition_scenarios(scn)[0][1]
     limit = cost_limit if cost_limit is not None else spec.cost_limit
     if limit is None and spec.cost_limit_relative is not None:

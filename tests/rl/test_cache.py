@@ -13,9 +13,11 @@ import pytest
 import torch
 from conftest import SCENARIOS
 
+from rarrl_des.errors import UserError
 from rarrl_des.experiment import run_scenario
 from rarrl_des.rl.cache import TrainJob, ensure_trained, training_jobs
-from rarrl_des.rl.spec import with_train_seeds
+from rarrl_des.rl.spec import spec_for, with_train_seeds
+from rarrl_des.rl.train import train_policy
 from rarrl_des.scenario import load_scenario, scenario_from_dict
 
 #: One PPO update (8 envs x 256 steps): the checkpoints differ by seed, training is quick.
@@ -132,3 +134,60 @@ def test_train_command_trains_several_seeds_into_one_folder_each(tmp_path):
         for name in ("policy.pt", "policy.json", "train_log.csv", "learning_curve.png"):
             assert (out / f"s{s}" / name).is_file(), (s, name)
     assert _state_hash(out / "s0" / "policy.pt") != _state_hash(out / "s1" / "policy.pt")
+
+
+# -- a cache that is not usable, damaged entries, killed trainings (issue 14, item 7) ----------
+
+
+def test_a_cache_that_is_a_file_fails_before_anything_is_trained(tmp_path, monkeypatch):
+    blocker = tmp_path / "cache"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("RARRL_DES_CACHE", str(blocker))
+
+    def no_training(*a, **k):
+        raise AssertionError("trained before the cache was checked")
+
+    monkeypatch.setattr("rarrl_des.rl.cache._train", no_training)
+    with pytest.raises(UserError, match="training cache") as e:
+        ensure_trained(training_jobs(_scenario(train_seeds=1)))
+    assert str(blocker) in str(e.value) and "RARRL_DES_CACHE" in str(e.value)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "no_log", "other_world"])
+def test_a_damaged_cache_entry_is_trained_again_with_a_note(tmp_path, monkeypatch, damage):
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    scn = _scenario(train_seeds=1)
+    (path,) = ensure_trained(training_jobs(scn))
+    good = _state_hash(path)
+    if damage == "truncate":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "no_log":
+        (path.parent / "train_log.csv").unlink()
+    else:  # a checkpoint of another observation (the no_history variant) in its place
+        other = with_train_seeds(scn, 1).model_dump(mode="json")
+        other["policies"][1]["variant"] = "no_history"
+        (opath,) = ensure_trained(training_jobs(scenario_from_dict(
+            other, source=SCENARIOS / "runtime_delivery.yaml")))
+        for name in ("policy.pt", "policy.json"):
+            (path.parent / name).write_bytes((opath.parent / name).read_bytes())
+    notes = []
+    assert ensure_trained(training_jobs(scn), note=notes.append) == [path]
+    assert len(notes) == 1 and str(path.parent) in notes[0] and "damaged" in notes[0]
+    assert _state_hash(path) == good  # the same training again: the same weights
+    assert ensure_trained(training_jobs(scn), note=notes.append) == [path] and len(notes) == 1
+
+
+def test_a_training_killed_outright_leaves_no_temporary_folder_at_the_next_start(tmp_path):
+    scn = _scenario(train_seeds=1)
+    out = tmp_path / "trained"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f".trained.tmp-{dead}-abc123"  # what _io.stage_dir leaves when killed
+    (stale / "sub").mkdir(parents=True)
+    seen = []
+    train_policy(scn, spec_for(scn.policies[1], scn), out,
+                 progress=lambda diag: seen.append(stale.exists()))
+    assert seen and not any(seen)  # gone before the first update, not after the training
+    assert (out / "policy.pt").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["trained"]
