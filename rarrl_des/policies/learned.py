@@ -18,8 +18,11 @@ class LearnedDecider:
     """Asks a trained ``OrchestrationPolicy`` for the action of each decision (masked).
 
     Deterministic decisions go through the policy's numpy copy (``policy.fast_actor()``,
-    same answers as ``policy.predict``, several times cheaper at batch size 1); sampled
-    ones, and policies without a numpy copy, through ``policy.predict``.
+    same answers as ``policy.predict``, several times cheaper at batch size 1), and those of
+    policies without a numpy copy through ``policy.predict``. Sampled decisions draw from the
+    masked joint (``policy.action_probs``) with one uniform of the episode's reserved
+    ``policy`` stream each: reproducible whatever torch's generator, and the same draws for
+    every policy on the same episode (common random numbers).
     """
 
     def __init__(self, policy: Any, name: str, deterministic: bool = True) -> None:
@@ -37,7 +40,12 @@ class LearnedDecider:
         if self._fast is not None:
             return self._fast.decide(ctx.obs(), ctx.feasible)
         self._mask[:] = ctx.feasible
-        return self.policy.predict(ctx.obs(), self._mask, deterministic=self.deterministic)
+        if self.deterministic:
+            return self.policy.predict(ctx.obs(), self._mask, deterministic=True)
+        # sampled: one uniform draw of the episode's policy stream per decision (CRN)
+        probs = self.policy.action_probs(ctx.obs(), self._mask).tolist()
+        a = ctx.policy_stream().choice_index(probs)
+        return a if probs[a] > 0.0 else max(i for i, p in enumerate(probs) if p > 0.0)
 
 
 # --- batched evaluation: many episodes side by side, one forward per wave -------------------

@@ -72,6 +72,11 @@ class DecisionContext:
     def action_mask(self) -> np.ndarray:
         return np.array(self.feasible, dtype=bool)
 
+    def policy_stream(self) -> Any:
+        """The episode's reserved ``policy`` stream: a sampling decider's draws, the same for
+        every policy on the same episode (common random numbers)."""
+        return self._agent().streams.policy
+
 
 class RobotAgent:
     """One robot: its task, budget, guidance and decision loop."""
