@@ -55,6 +55,7 @@ from .policy_schema import (
     LearnedCfg,
     NeverCfg,
     PolicyCfg,
+    RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
     StageRuleCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
