@@ -26,6 +26,7 @@ policies:
     k: [3]
   - kind: heuristic
     threshold: [0.2, 0.4, 0.6, 0.8]
+  - kind: stage_rule   # one action per stage, tuned on validation seeds
 evaluation:
   seeds: 5
   episodes: 200

@@ -23,6 +23,9 @@ fleet:
 reward:
   lam_tokens: 0.5
   t_ref_s: 30.0
+observation:
+  include_latency: true   # recent service times and queue waits over latency_ref_s
+  include_load: true      # the endpoint's queue at the decision, the time left
 policies:
   - kind: never
   - kind: always
@@ -30,6 +33,7 @@ policies:
     k: [3, 5]
   - kind: heuristic
     threshold: [0.2, 0.4, 0.6, 0.8]
+  - kind: stage_rule   # one action per stage, tuned on validation seeds
 evaluation:
   seeds: 3
   episodes: 50

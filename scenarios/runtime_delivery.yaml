@@ -1,30 +1,50 @@
 # Runtime evaluation, delivery (pick-place): the paper's ALFRED runtime table.
 # Question: with calibrated LLM latency in the loop, how much success does each strategy
-# buy per second and per token? Full Reasoning should beat No Reasoning clearly and cost
-# far more LLM time; a good orchestrator gets close to Full at a fraction of the cost.
+# buy per second and per token, and does the best rule stay the best when the provider gets
+# 3x slower? Thinking has a price here: a 12 s deadline, time and tokens in the reward, and a
+# budget drawn per episode between 0.35x and 1x of Full Reasoning's unconstrained spend.
 name: runtime_delivery
 description: >
-  Multi-step delivery (navigate, inspect, pick, deliver) with the calibrated latency model
-  (lognormal, mean 0.82 s, p95 1.34 s), 380 tokens per 512-token call, an 8000-token budget.
+  Multi-step delivery (navigate, inspect, pick, deliver) with a 12 s deadline. An LLM call
+  is a time to first token (lognormal, mean 0.3 s) plus 1.6 ms per completion token: a
+  512-token call averages 380 tokens and 0.81 s (the paper's calibration), a 256-token call
+  288 tokens and 0.67 s. Budget 1200-3400 tokens per episode. Conditions: the calibrated
+  provider, and the same provider 3x slower.
 task:
   kind: delivery
   horizon: 50
+  deadline_s: 12
 budget:
-  tokens: 8000
+  tokens: [1200, 3400]   # 0.35x-1x of Full Reasoning's unconstrained spend (3,400 tokens)
 llm:
-  latency: {dist: lognormal, mean_s: 0.82, p95_s: 1.34}
+  latency:
+    dist: lognormal      # time to first token
+    mean_s: 0.3
+    p95_s: 0.55
+    token_linear: {tpot_s: 0.0016, mean_completion_tokens: 320}
+  tokens:
+    prompt_tokens: {planner: 60, verifier: 60}   # 380 tokens at the 512 cap, 288 at 256
 reward:
   lam_tokens: 0.5   # token cost: 0.5 x (tokens / episode budget)
-  t_ref_s: 30.0     # time cost: lam x (seconds / 30)
+  t_ref_s: 12.0     # time cost: lam x (seconds / 12): a whole deadline costs 1 success
+observation:
+  include_latency: true   # recent service times over latency_ref_s
+  include_load: true      # the endpoint's queue, the time left
 policies:
   - kind: always
   - kind: never
   - kind: fixed
-    k: [3, 5]
+    k: [1, 2, 3, 5]
   - kind: heuristic
     threshold: [0.2, 0.4, 0.6, 0.8]
+  - kind: stage_rule        # one action per stage, tuned on validation seeds
   - kind: constrained_ppo   # C_max: RARRL's own episode cost
   - kind: ppo               # RARRL, trained once on train seeds and cached
+conditions:
+  - name: nominal
+  - name: slow_3x
+    set:
+      llm.latency.inflation: 3.0
 evaluation:
   seeds: 5
   episodes: 50

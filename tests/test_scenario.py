@@ -161,8 +161,8 @@ def test_conditions_override_the_base():
     conds = dict(condition_scenarios(scn))
     assert list(conds) == ["no_shock", "shock"]
     assert conds["no_shock"].budget.shocks == []
-    assert [(s.fraction, s.window_s) for s in conds["shock"].budget.shocks] == [(0.5, (2.0, 6.0))]
-    assert world_config(conds["shock"]).shocks[0].window_s == (2.0, 6.0)
+    assert [(s.fraction, s.window_s) for s in conds["shock"].budget.shocks] == [(0.5, (1.0, 3.0))]
+    assert world_config(conds["shock"]).shocks[0].window_s == (1.0, 3.0)
 
 
 # --- the package: one owner per concept -------------------------------------------------

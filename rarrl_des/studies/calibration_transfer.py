@@ -88,7 +88,9 @@ def measured(opts: S.StudyOpts) -> dict[str, float]:
 
 def worlds(opts: S.StudyOpts) -> tuple[dict[str, Scenario], dict[str, Any]]:
     A = load_scenario(opts.extra.get("abstract") or ABSTRACT)
-    R = load_scenario(opts.extra.get("runtime") or RUNTIME)
+    # R at its nominal condition only: the transfer is between worlds, not providers
+    R = S.modify(load_scenario(opts.extra.get("runtime") or RUNTIME),
+                 lambda d: d.update(conditions=[]))
     m = measured(opts)
     Cw, info = calibrate(A, R, m["latency_mean"], m["latency_std"], m["tokens_per_call"])
     return {"A": A, "C": Cw, "R": R}, info

@@ -14,6 +14,7 @@ description: >
 task:
   kind: delivery
   horizon: 50
+  deadline_s: 12    # as runtime_delivery.yaml
 budget:
   tokens: [2000, 4000]
 llm:
@@ -21,7 +22,10 @@ llm:
   tokens: {model: units, tokens_per_unit: 40}
 reward:
   lam_tokens: 0.5   # as runtime_delivery.yaml
-  t_ref_s: 30.0
+  t_ref_s: 12.0
+observation:        # as runtime_delivery.yaml (a policy trained here is deployed there)
+  include_latency: true
+  include_load: true
 policies:
   - kind: always
   - kind: never
