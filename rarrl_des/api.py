@@ -18,6 +18,7 @@ from .experiment import Results
 from .experiment import run_scenario as run_experiment
 from .experiment.run import ProgressFactory
 from .policies.factory import describe_params
+from .report.requests import write_request_summary
 from .report.rundir import RunContents, SeedPlan, prepare_out_dir, write_run_dir
 from .rl.env import make_env
 from .scenario import Scenario, load_scenario
@@ -35,6 +36,7 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     overwrite: bool = False,
     command: str = "",
+    slo_e2el_ms: float | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scenario`` and summarize.
 
@@ -45,6 +47,8 @@ def run_scenario(
     only if this tool wrote it) before anything runs, episode records stream into it, and it
     is renamed into place at the end; on any error or Ctrl-C it is removed, so the run
     directory either does not exist or is complete. ``command`` is recorded in ``report.md``.
+    The run directory also gets ``requests.parquet`` (one row per LLM call of the test
+    episodes) and ``latency_summary.json`` (``report.requests``; ``slo_e2el_ms``: its goodput).
     """
     if out_dir is None:
         return run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
@@ -53,7 +57,8 @@ def run_scenario(
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
         res = run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
-                             progress=progress, store_dir=tmp, record=True)
+                             progress=progress, store_dir=tmp, record=True, requests=True)
+        write_request_summary(tmp, slo_e2el_ms)
         ev = scenario.evaluation
         contents = RunContents(
             name=scenario.name, description=scenario.description,

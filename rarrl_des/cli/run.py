@@ -24,14 +24,17 @@ def run(
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    slo: Annotated[Optional[str], typer.Option(help="e2el:MS: latency_summary.json's goodput counts the calls that succeeded within MS milliseconds.")] = None,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory."""
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
+    from ..report.requests import parse_slo
     from ..report.tables import console_table
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
+    slo_ms = parse_slo(slo)
     scn = load_scenario(scenario, set_ or ())
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -39,7 +42,8 @@ def run(
     try:
         with progress_bars() as bars:
             res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
-                               progress=bars, overwrite=overwrite, command=command_line())
+                               progress=bars, overwrite=overwrite, command=command_line(),
+                               slo_e2el_ms=slo_ms)
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
         learned = any(p.is_learned for p in scn.policies)

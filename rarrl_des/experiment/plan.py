@@ -48,6 +48,7 @@ class Job:
     episodes: int
     first_episode: int = 0
     record: bool = False
+    requests: bool = False  # keep every LLM call's record (requests.parquet)
 
 
 @dataclass(frozen=True)

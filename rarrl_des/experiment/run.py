@@ -13,6 +13,7 @@ choice changes a record.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -29,7 +30,7 @@ from ..sim.records import EpisodeRecord
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 from .plan import Job, PolicyPlan, RunPlan, evaluation_jobs, make_plan, tuning_jobs
-from .store import EpisodeSink, Results, summary_frame
+from .store import EpisodeSink, Results, request_schema, summary_frame
 from .trace import EpisodeTrace, recorded_steps
 
 __all__ = ["EVAL_BATCH", "JobResult", "evaluate", "prepare_learned", "run_job", "run_jobs",
@@ -50,6 +51,7 @@ class JobResult(NamedTuple):
 
     rows: list[dict[str, Any]]
     trace: EpisodeTrace | None = None
+    requests: list[dict[str, Any]] | None = None  # a ``requests`` job: one row per LLM call
 
 
 def process_plan(plan: RunPlan) -> RunPlan:
@@ -105,6 +107,7 @@ class _JobRun:
     def serial(self, episodes: range, record: int | None = None) -> JobResult:
         """Episodes one at a time; ``record``: the episode whose event log is kept."""
         job, rows, trace = self.job, [], None
+        requests: list[dict[str, Any]] | None = [] if job.requests else None
         for e in episodes:
             try:
                 deciders = [make_decider(self.pp.cfg, self.params, self.trained())
@@ -112,7 +115,7 @@ class _JobRun:
                 for d in deciders:
                     d.reset(None)
                 world = World(self.cfg, episode_seed_key(job.split, job.seed, e), deciders,
-                              record_steps=e == record)
+                              record_steps=e == record, record_requests=job.requests)
                 recs = world.run()
             except UserError:
                 raise
@@ -122,7 +125,11 @@ class _JobRun:
                 trace = EpisodeTrace(job.policy, job.condition, job.split, job.seed, e, recs,
                                      recorded_steps(world))
             rows += self.rows(e, recs)
-        return JobResult(rows, trace)
+            if requests is not None:
+                keys = dict(policy=job.policy, condition=job.condition, split=job.split,
+                            seed=job.seed, episode=e)
+                requests += [{**keys, **r} for r in world.request_rows()]
+        return JobResult(rows, trace, requests)
 
     def batched(self, episodes: range) -> list[dict[str, Any]]:
         """Episodes ``EVAL_BATCH`` side by side (a deterministic policy with a numpy actor)."""
@@ -144,8 +151,8 @@ class _JobRun:
         job = self.job
         episodes = range(job.first_episode, job.first_episode + job.episodes)
         record = job.first_episode if job.record else None
-        if not (self.pp.cfg.is_learned and getattr(self.pp.cfg, "deterministic", False)):
-            return self.serial(episodes, record)
+        if job.requests or not (self.pp.cfg.is_learned and getattr(self.pp.cfg, "deterministic", False)):
+            return self.serial(episodes, record)  # (request records: one by one, same results)
         try:
             policy = self.trained()
         except UserError:
@@ -172,7 +179,8 @@ def run_job(plan: RunPlan, job: Job) -> JobResult:
 
 
 def run_jobs(plan: RunPlan, jobs: list[Job], progress: ProgressFn | None, sink: Sink,
-             traces: dict[str, EpisodeTrace] | None = None) -> None:
+             traces: dict[str, EpisodeTrace] | None = None,
+             request_sink: Sink | None = None) -> None:
     """Run jobs serially or in the process pool, handing each job's rows to ``sink(i, rows)``
     and its recorded episode to ``traces`` (by policy).
 
@@ -181,6 +189,8 @@ def run_jobs(plan: RunPlan, jobs: list[Job], progress: ProgressFn | None, sink: 
     """
     for i, res in imap_unordered(run_job, [(plan, job) for job in jobs], plan.workers):
         sink(i, res.rows)
+        if res.requests is not None and request_sink is not None:
+            request_sink(i, res.requests)
         if res.trace is not None and traces is not None:
             traces[res.trace.policy] = res.trace
         del res
@@ -232,13 +242,16 @@ def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, di
 
 
 def evaluate(plan: RunPlan, chosen: dict[str, dict[str, Any]], sink: Sink,
-             progress: ProgressFactory | None = None, *, record: bool = False
-             ) -> dict[str, EpisodeTrace]:
-    """Every policy on the test seeds of every condition; returns the recorded episodes."""
+             progress: ProgressFactory | None = None, *, record: bool = False,
+             request_sink: Sink | None = None) -> dict[str, EpisodeTrace]:
+    """Every policy on the test seeds of every condition; returns the recorded episodes.
+    ``request_sink``: also hand it every LLM call's record (``sim.records.request_rows``)."""
     jobs = evaluation_jobs(plan, chosen, record=record)
+    if request_sink is not None:
+        jobs = [replace(j, requests=True) for j in jobs]
     cb = progress("evaluating on test seeds", sum(j.episodes for j in jobs)) if progress else None
     traces: dict[str, EpisodeTrace] = {}
-    run_jobs(plan, jobs, cb, sink, traces)
+    run_jobs(plan, jobs, cb, sink, traces, request_sink)
     return {pp.label: traces[pp.label] for pp in plan.policies if pp.label in traces}
 
 
@@ -251,6 +264,7 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     store_dir: Path | None = None,
     record: bool = False,
+    requests: bool = False,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scn`` and summarize (no run
     directory: ``rarrl_des.api.run_scenario`` writes one).
@@ -258,13 +272,16 @@ def run_scenario(
     ``progress(description, total)`` returns a callback advanced by episodes done.
     ``store_dir``: stream the episode records into this folder and combine them into its
     ``episodes.parquet`` (else they are kept in memory). ``record``: keep the designated
-    episode of each policy (``Results.traces``).
+    episode of each policy (``Results.traces``). ``requests``: keep every test call's record
+    (``Results.requests``; with ``store_dir`` streamed into its ``requests.parquet``).
     """
     plan = make_plan(scn, seeds, episodes, workers)
     prepare_learned(plan, progress)
     chosen = tune(plan, progress)
     sink = EpisodeSink(None if store_dir is None else store_dir / ".episode-parts")
-    traces = evaluate(plan, chosen, sink, progress, record=record)
+    req_sink = (EpisodeSink(None if store_dir is None else store_dir / ".request-parts",
+                            request_schema()) if requests else None)
+    traces = evaluate(plan, chosen, sink, progress, record=record, request_sink=req_sink)
     # scipy (about 2 s): imported by the process that summarizes, not by every worker
     from ..metrics import summarize
 
@@ -274,9 +291,14 @@ def run_scenario(
     if store_dir is None:
         episodes_df = sink.frame()
         summary = summarize(episodes_df, scn.reference_policy, params)
-        return Results(summary=summary, episodes=episodes_df, tuned=tuned, traces=traces)
+        res = Results(summary=summary, episodes=episodes_df, tuned=tuned, traces=traces)
+        res.requests = req_sink.frame() if req_sink is not None else None
+        return res
     path = store_dir / "episodes.parquet"
     sink.combine(path)
     summary = summarize(summary_frame(path), scn.reference_policy, params)
-    return Results(summary=summary, tuned=tuned, episodes_path=path, n_episodes=sink.n_rows,
-                   n_steps=sink.n_steps, traces=traces)
+    res = Results(summary=summary, tuned=tuned, episodes_path=path, n_episodes=sink.n_rows,
+                  n_steps=sink.n_steps, traces=traces)
+    if req_sink is not None:
+        req_sink.combine(store_dir / "requests.parquet")
+    return res

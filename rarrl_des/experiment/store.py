@@ -18,9 +18,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .._io import atomic_write_path
-from ..sim.records import EpisodeRecord
+from ..sim.records import REQUEST_COLUMNS, EpisodeRecord
 
-__all__ = ["NOT_SUMMARIZED", "EpisodeSink", "Results", "episode_schema", "summary_frame"]
+__all__ = ["NOT_SUMMARIZED", "EpisodeSink", "Results", "episode_schema", "request_schema",
+           "summary_frame"]
 
 #: Episode columns the summary never reads (left out when it reads the records back).
 NOT_SUMMARIZED = ("params", "split")
@@ -42,13 +43,26 @@ def episode_schema(row: dict[str, Any]) -> pa.Schema:
     return pa.schema([(k, declared.get(k, inferred.field(k).type)) for k in row])
 
 
+def request_schema() -> pa.Schema:
+    """The arrow schema of request rows (``requests.parquet``: ``sim.records.REQUEST_COLUMNS``
+    after the job's columns)."""
+    types = {"robot": pa.int64(), "role": pa.string(), "level": pa.int64(),
+             "max_tokens": pa.int64(), "prompt_tokens": pa.int64(),
+             "completion_tokens": pa.int64(), "ok": pa.bool_(), "error": pa.string(),
+             "attempts": pa.int64()}
+    job = [("policy", pa.string()), ("condition", pa.string()), ("split", pa.string()),
+           ("seed", pa.int64()), ("episode", pa.int64())]
+    return pa.schema(job + [(c, types.get(c, pa.float64())) for c in REQUEST_COLUMNS])
+
+
 class EpisodeSink:
     """Collects each job's episode rows as an arrow table: in memory, or as a parquet part
-    in ``parts_dir``. Called as ``sink(i, rows)`` with the job's index ``i``."""
+    in ``parts_dir``. Called as ``sink(i, rows)`` with the job's index ``i``. ``schema``:
+    fixed columns (request rows); default: typed from the first episode row."""
 
-    def __init__(self, parts_dir: Path | None = None) -> None:
+    def __init__(self, parts_dir: Path | None = None, schema: pa.Schema | None = None) -> None:
         self.parts_dir = parts_dir
-        self.schema: pa.Schema | None = None
+        self.schema: pa.Schema | None = schema
         self.tables: dict[int, pa.Table] = {}
         self.parts: dict[int, Path] = {}
         self.n_rows = 0
@@ -63,7 +77,8 @@ class EpisodeSink:
             self.schema = episode_schema(rows[0])
         table = pa.Table.from_pylist(rows, schema=self.schema)
         self.n_rows += table.num_rows
-        self.n_steps += sum(int(r["steps"]) for r in rows)
+        if "steps" in rows[0]:
+            self.n_steps += sum(int(r["steps"]) for r in rows)
         if self.parts_dir is None:
             self.tables[i] = table
             return
@@ -73,6 +88,8 @@ class EpisodeSink:
 
     def frame(self) -> pd.DataFrame:
         """All rows in job order (in-memory sink)."""
+        if not self.tables and self.schema is not None:
+            return self.schema.empty_table().to_pandas()
         return pa.concat_tables([self.tables[i] for i in sorted(self.tables)]).to_pandas()
 
     def combine(self, target: Path) -> None:
@@ -114,6 +131,8 @@ class Results:
         self.out_dir = out_dir
         self.episodes_path = episodes_path
         self.traces = traces or {}
+        #: One row per LLM call of the test episodes, when the run recorded them (in memory).
+        self.requests: pd.DataFrame | None = None
         self.n_episodes = len(episodes) if n_episodes is None and episodes is not None else n_episodes
         self.n_steps = (int(episodes["steps"].sum()) if n_steps is None and episodes is not None
                         else n_steps)

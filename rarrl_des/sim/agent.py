@@ -102,6 +102,8 @@ class RobotAgent:
         self.rec = EpisodeRecord(robot=robot_id, difficulty=self.difficulty,
                                  budget_total=self.budget.total)
         self.steps: list[StepRecord] | None = [] if record_steps else None
+        #: Set to a list to log ``(level, CallResult)`` of every LLM call (request records).
+        self.requests: list[tuple[int, Any]] | None = None
         self.priority = robot_id if cfg.priority_by_robot else 0  # of its LLM calls
         k = cfg.observation.history_k
         self.history: deque[tuple[float, float, float, float, float]] = deque(
@@ -265,6 +267,8 @@ class RobotAgent:
             self.recent_latency.append((res.latency_s, res.wait_s))
             if calls is not None:
                 calls.append((role, res.t_request, res.wait_s, res.latency_s, res.ok))
+            if self.requests is not None:
+                self.requests.append((level, res))
             if not res.ok:
                 rec.n_failed_calls += 1
                 continue

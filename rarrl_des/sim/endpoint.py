@@ -55,6 +55,7 @@ class CallResult:
     attempts: int = 1
     error: str | None = None
     backoff_s: float = 0.0
+    ttft_s: float = math.nan  # time to first token of the last attempt (``split_ttft`` only)
 
 
 class LLMEndpoint:
@@ -106,6 +107,9 @@ class LLMEndpoint:
                 self._limiters.append((SlidingWindowLimiter(faults.tpm, faults.window_s), True))
         #: Set to a list to log ``(time, role, tokens counted)`` of every rate-limit admission.
         self.admission_log: list[tuple[float, str, int]] | None = None
+        #: Set True (request records) to draw through the latency model's ``sample_split``
+        #: (the same draws) and report each call's time to first token in ``ttft_s``.
+        self.split_ttft = False
         self.reset_stats()
 
     # -- statistics ---------------------------------------------------------------------
@@ -195,7 +199,10 @@ class LLMEndpoint:
             yield req
             start = env.now
             prompt, completion = self.tokens.draw(role, max_tokens, self.token_stream)
-            service = self.latency.sample(self.latency_stream, completion)
+            if self.split_ttft:
+                first, service = self.latency.sample_split(self.latency_stream, completion)  # type: ignore[attr-defined]
+            else:
+                service = self.latency.sample(self.latency_stream, completion)
             # Busy-time integral, inlined (see _busy): this is the hot path.
             self._busy_area += self._n_busy * (start - self._busy_t)
             self._busy_t = start
@@ -211,6 +218,8 @@ class LLMEndpoint:
             role, max_tokens, True, t0, start - t0, service, end - t0,
             prompt, completion, prompt + completion,
         )  # fmt: skip
+        if self.split_ttft:
+            r.ttft_s = first
         self._record(r)
         return r
 
@@ -229,6 +238,7 @@ class LLMEndpoint:
         f: EndpointFaults = self.faults  # type: ignore[assignment]
         t0 = env.now
         wait = service = backoff = 0.0
+        first = math.nan
         prompt_spent = completion = 0
         attempt = 0
         # What the token bucket counts per attempt: prompt + max_tokens.
@@ -236,7 +246,7 @@ class LLMEndpoint:
         while True:
             error, retry_after = self._admit(role, worst)
             if error is None:
-                error, w, s, prompt, c = yield from self._attempt(role, max_tokens, priority)
+                error, w, s, prompt, c, first = yield from self._attempt(role, max_tokens, priority)
                 wait += w
                 if s is not None:
                     service += s
@@ -254,7 +264,7 @@ class LLMEndpoint:
             backoff += d
         r = CallResult(
             role, max_tokens, error is None, t0, wait, service, env.now - t0,
-            prompt_spent, completion, prompt_spent + completion, attempt, error, backoff,
+            prompt_spent, completion, prompt_spent + completion, attempt, error, backoff, first,
         )  # fmt: skip
         self._record(r)
         return r
@@ -286,8 +296,9 @@ class LLMEndpoint:
         """One admitted attempt (a SimPy sub-process): queue for a slot, then serve it, or
         fail it (outage when the slot comes free, transient error, timeout).
 
-        Returns ``(error, wait, service, prompt, completion)``; ``service`` is None when the
-        attempt never reached the model (an outage).
+        Returns ``(error, wait, service, prompt, completion, ttft)``; ``service`` is None when
+        the attempt never reached the model (an outage); ``ttft`` is NaN unless ``split_ttft``
+        (and then NaN for a failed attempt).
         """
         env = self.env
         f: EndpointFaults = self.faults  # type: ignore[assignment]
@@ -298,18 +309,24 @@ class LLMEndpoint:
             yield req
             start = env.now
             if f.outages and self._in_outage(start):
-                return "outage", start - now, None, 0, 0
+                return "outage", start - now, None, 0, 0, math.nan
             prompt, c = self.tokens.draw(role, max_tokens, self.token_stream)
-            s = self.latency.sample(self.latency_stream, c)
+            first = math.nan
+            if self.split_ttft:
+                first, s = self.latency.sample_split(self.latency_stream, c)  # type: ignore[attr-defined]
+            else:
+                s = self.latency.sample(self.latency_stream, c)
             if f.p_transient > 0.0 and self.fault_stream.random() < f.p_transient:  # type: ignore[union-attr]
                 s *= f.transient_fraction
                 error = "transient"
             if f.timeout_s is not None and s > f.timeout_s:
                 s = f.timeout_s
                 error = "timeout"
+            if error is not None:
+                first = math.nan
             self._busy(start, 1)
             try:
                 yield env.timeout(s)
             finally:
                 self._busy(env.now, -1)
-        return error, start - now, s, prompt, c
+        return error, start - now, s, prompt, c, first

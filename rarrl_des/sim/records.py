@@ -1,9 +1,11 @@
-"""What an episode leaves behind: one record per robot, and optionally its event log."""
+"""What an episode leaves behind: one record per robot, and optionally its event log and its
+LLM requests."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 
 @dataclass(slots=True)
@@ -81,3 +83,23 @@ class StepRecord:
             out.append(("think", t0 + wait, t0 + latency, role))
         out.append(("execute", self.exec_start, self.t_end, self.executed))
         return out
+
+
+#: Columns of a request record (one row of ``requests.parquet`` per LLM call), after the
+#: job's ``policy, condition, split, seed, episode``.
+REQUEST_COLUMNS = ("robot", "role", "level", "max_tokens", "t_request_s", "wait_s", "service_s",
+                   "ttft_s", "latency_s", "prompt_tokens", "completion_tokens", "ok", "error",
+                   "attempts", "backoff_s")
+
+
+def request_rows(robot: int, calls: list[tuple[int, Any]]) -> list[dict[str, Any]]:
+    """One robot's logged calls ``(level, CallResult)`` as request records (``REQUEST_COLUMNS``).
+
+    ``ttft_s`` is the time to the first token of the call's last attempt where the latency
+    model has one (``token_linear``), else NaN; ``error`` is ``""`` on success.
+    """
+    return [{"robot": robot, "role": r.role, "level": level, "max_tokens": r.max_tokens,
+             "t_request_s": r.t_request, "wait_s": r.wait_s, "service_s": r.service_s,
+             "ttft_s": r.ttft_s, "latency_s": r.latency_s, "prompt_tokens": r.prompt_tokens,
+             "completion_tokens": r.completion_tokens, "ok": r.ok, "error": r.error or "",
+             "attempts": r.attempts, "backoff_s": r.backoff_s} for level, r in calls]

@@ -15,7 +15,7 @@ import simpy
 
 from .agent import RobotAgent
 from .config import WorldConfig, think_limits
-from .records import EpisodeRecord
+from .records import EpisodeRecord, request_rows
 from .rng import EpisodeStreams, SeedKey
 
 
@@ -28,6 +28,7 @@ class World:
         seed: np.random.SeedSequence | SeedKey,
         deciders: list[Any],
         record_steps: bool = False,
+        record_requests: bool = False,
     ) -> None:
         if len(deciders) != cfg.robots:
             raise ValueError(f"need {cfg.robots} deciders, got {len(deciders)}")
@@ -46,6 +47,10 @@ class World:
                        limits=limits)
             for i in range(cfg.robots)
         ]
+        if record_requests:
+            self.endpoint.split_ttft = hasattr(self.endpoint.latency, "sample_split")
+            for ag in self.agents:
+                ag.requests = []
         self.done = simpy.AllOf(self.env, [ag.finished for ag in self.agents])
         for ag in self.agents:
             self.env.process(ag.run())
@@ -56,6 +61,10 @@ class World:
         """Run to the end of the episode (every robot finished)."""
         self.env.run(until=self.done)
         return self.finish_records()
+
+    def request_rows(self) -> list[dict[str, Any]]:
+        """Every LLM call of the episode, robot by robot (``record_requests`` only)."""
+        return [row for ag in self.agents for row in request_rows(ag.robot_id, ag.requests or [])]
 
     def finish_records(self) -> list[EpisodeRecord]:
         """The robots' records with the episode's fleet-level figures filled in."""
