@@ -26,6 +26,7 @@ from .experiment.plan import make_plan
 from .experiment.preview import Preview, check_fits, learned_records, preview
 from .experiment.run import ProgressFactory, run_plan
 from .policies.factory import describe_params
+from .report.requests import write_request_summary
 from .report.rundir import RunContents, SeedPlan, prepare_out_dir, write_run_dir
 from .rl.env import make_env
 from .scenario import Scenario, load_scenario
@@ -52,6 +53,7 @@ def run_scenario(
     command: str = "",
     eval_overrides: Sequence[str] = (),
     on_plan: Callable[[Preview], None] | None = None,
+    slo_e2el_ms: float | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scenario`` and summarize.
 
@@ -67,6 +69,8 @@ def run_scenario(
     only if this tool wrote it) before anything runs, episode records stream into it, and it
     is renamed into place at the end; on any error or Ctrl-C it is removed, so the run
     directory either does not exist or is complete. ``command`` is recorded in ``report.md``.
+    The run directory also gets ``requests.parquet`` (one row per LLM call of the test
+    episodes) and ``latency_summary.json`` (``report.requests``; ``slo_e2el_ms``: its goodput).
     """
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)
@@ -79,7 +83,8 @@ def run_scenario(
         return run_plan(plan, progress=progress)
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
-        res = run_plan(plan, progress=progress, store_dir=tmp, record=True)
+        res = run_plan(plan, progress=progress, store_dir=tmp, record=True, requests=True)
+        write_request_summary(tmp, slo_e2el_ms)
         ev = scenario.evaluation
         contents = RunContents(
             name=scenario.name, description=scenario.description,

@@ -37,6 +37,7 @@ def run(
     eval_set: EvalSetOpt = None,
     checkpoint: Annotated[Optional[list[str]], typer.Option(metavar="[LABEL=]PATH", help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    slo: Annotated[Optional[str], typer.Option(help="e2el:MS: latency_summary.json's goodput counts the calls that succeeded within MS milliseconds.")] = None,
 ) -> None:
     """Run every policy x condition x seed of a scenario: table, figures, run directory.
 
@@ -46,10 +47,12 @@ def run(
     # imported when the command runs (see the module docstring)
     from ..api import load_scenario, run_scenario
     from ..report.console import console_table
+    from ..report.requests import parse_slo
     from ..rl.spec import with_train_seeds
 
     freeze_import_heap()  # a CLI process: keep the import heap out of the cycle collector
 
+    slo_ms = parse_slo(slo)
     scn = load_scenario(scenario, set_ or ())
     if checkpoint:
         from ..scenario import with_overrides  # (lazy: see the module docstring)
@@ -65,7 +68,7 @@ def run(
         with progress_bars() as bars:
             res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
                                progress=bars, overwrite=overwrite, command=command_line(),
-                               eval_overrides=eval_set or (),
+                               eval_overrides=eval_set or (), slo_e2el_ms=slo_ms,
                                on_plan=lambda pv: say_plan(pv.lines() + notes))
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")

@@ -67,6 +67,7 @@ class Job:
     first_episode: int = 0
     record: bool = False
     train_seed: int = -1
+    requests: bool = False  # keep every LLM call's record (requests.parquet)
 
 
 @dataclass(frozen=True)
