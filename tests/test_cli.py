@@ -187,3 +187,17 @@ def test_help_has_no_type_noise():
         assert r.returncode == 0, r.stderr
         assert "<bool>" not in r.stdout and "list[str]" not in r.stdout, (command, r.stdout)
     assert "--set KEY=VALUE" in cli("run", "--help").stdout
+
+
+def test_validate_recognises_a_sweep_file(tmp_path):
+    sweep = ROOT / "scenarios" / "sweeps" / "latency_sweep.yaml"
+    r = cli("validate", str(sweep))
+    assert r.returncode == 0, r.stderr
+    assert "ok (a sweep: 12 cells of delivery" in r.stdout
+    assert "plan: 12 cells, 2,880 test episodes in all" in r.stderr  # 4 policies x 3 seeds x 20 x 12 cells
+    bad = tmp_path / "bad_sweep.yaml"
+    bad.write_text(sweep.read_text().replace("base: ../runtime_delivery.yaml",
+                                             f"base: {ROOT / 'scenarios' / 'runtime_delivery.yaml'}")
+                   .replace("llm.latency.inflation", "llm.latency.inflaton"))
+    line = one_line_error(cli("validate", str(bad)))
+    assert "inflaton" in line and "Field required" not in line

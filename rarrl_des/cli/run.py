@@ -113,8 +113,40 @@ def _retrain_notes(path: Path, scn, set_: list[str]) -> list[str]:
     return retrain_notes(trainings(scn), trainings(load_scenario(path)))
 
 
+def _is_sweep_file(path: Path) -> bool:
+    """A YAML mapping with ``base`` and no ``task``: a sweep file (``rarrl-des sweep``)."""
+    # imported when the command runs (see the module docstring)
+    from ..scenario.strict_yaml import load_yaml
+
+    try:
+        data = load_yaml(path.read_text()).data
+    except Exception:  # noqa: BLE001 - not readable here: the scenario loader says why
+        return False
+    return isinstance(data, dict) and "base" in data and "task" not in data
+
+
+def _validate_sweep(path: Path, overrides: bool) -> None:
+    """Validate a sweep file and every cell; say how big it is."""
+    # imported when the command runs (see the module docstring)
+    from ..errors import UserError
+    from ..sweep.cells import load_sweep
+
+    if overrides:
+        raise UserError(f"{path}: a sweep file: --set and --eval-set apply to scenario files")
+    sw = load_sweep(path)
+    cells = sw.cells()
+    base = sw.base
+    episodes = sum(len(c.scenario.policies) * max(1, len(c.scenario.conditions))
+                   * c.scenario.evaluation.seeds * c.scenario.evaluation.episodes for c in cells)
+    out_console.print(f"{path}: ok (a sweep: {len(cells):,} cells of {base.task.kind}, "
+                      f"policies: {', '.join(p.label for p in base.policies)})",
+                      markup=False, highlight=False)
+    say_plan([f"{len(cells):,} cells, {episodes:,} test episodes in all (plus tuning); run it "
+              f"with `rarrl-des sweep {path}`"])
+
+
 def validate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (or a sweep file).")],
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
 ) -> None:
@@ -125,6 +157,8 @@ def validate(
     from ..experiment.preview import preview
     from ..scenario import load_scenario
 
+    if _is_sweep_file(scenario):
+        return _validate_sweep(scenario, bool(set_ or eval_set))
     scn = load_scenario(scenario, set_ or ())
     plan = make_plan(scn, eval_overrides=eval_set or ())  # builds every world
     conds = list(plan.conditions)
