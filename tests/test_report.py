@@ -365,3 +365,32 @@ def test_the_console_trace_names_failed_and_retried_calls_the_shock_and_the_end(
     assert lines[4].startswith("robot 0: deadline reached after 2 steps, 3.00 s, 300 tokens, "
                                "2 LLM calls (1 failed)")
     assert lines[-1] == "deadline: 3 s"
+
+
+def test_heatmaps_share_a_colour_scale_and_colour_an_all_zero_map(tmp_path, monkeypatch):
+    """vmin/vmax fix the scale (one per metric across policies): the same value has the same
+    colour in two maps; a map of zeros is coloured (a colour of the map), not blank."""
+    import matplotlib as mpl
+
+    from rarrl_des.report.figures import charts
+
+    cells = [(a, b) for a in (1, 2) for b in (1, 2)]
+    low = pd.DataFrame([{"x": a, "y": b, "v": 0.5} for a, b in cells])
+    high = pd.DataFrame([{"x": a, "y": b, "v": 0.5 if a == 1 else 1.0} for a, b in cells])
+    seen = {}
+
+    def spy(ax, z, cm, norm, fmt):
+        seen.setdefault("norms", []).append((norm.vmin, norm.vmax))
+        seen.setdefault("colours", []).append([cm(norm(v)) for v in z.ravel()])
+
+    monkeypatch.setattr(charts, "_annotate_cells", spy)
+    for name, df in (("low", low), ("high", high)):
+        plot_heatmap(df, "x", "y", "v", tmp_path / f"{name}.png", "x", "y", name,
+                     vmin=0.5, vmax=1.0)
+    plot_heatmap(low.assign(v=0.0), "x", "y", "v", tmp_path / "zero.png", "x", "y", "zero")
+    assert seen["norms"][:2] == [(0.5, 1.0), (0.5, 1.0)]
+    assert seen["colours"][0][0] == seen["colours"][1][0]  # 0.5: the same colour in both
+    lo, hi = seen["norms"][2]
+    assert lo < 0.0 < hi  # a one-value range widened around it
+    viridis = mpl.colormaps["viridis"]
+    assert all(c == viridis(0.5) for c in seen["colours"][2])  # coloured, mid-scale

@@ -92,9 +92,13 @@ def _plot_metric(sub: pd.DataFrame, axes: list[str], metric: tuple[str, str, flo
         return [p]
     x, y = axes
     paths = []
+    # One colour scale per metric across the policies' maps (of cell means, as drawn).
+    means = sub.groupby(["policy", x, y])[name].mean() * scale
+    vmin, vmax = float(means.min()), float(means.max())
     for pol in dict.fromkeys(sub["policy"]):
         p = folder / f"{name}__{_slug(pol)}{suffix}.png"
         figures.plot_heatmap(sub[sub["policy"] == pol], x, y, name, p, x, y,
-                             f"{label}: {pol}{title}", fmt=fmt, scale=scale, cbar_label=label)
+                             f"{label}: {pol}{title}", fmt=fmt, scale=scale, cbar_label=label,
+                             vmin=vmin, vmax=vmax)
         paths.append(p)
     return paths

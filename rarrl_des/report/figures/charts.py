@@ -101,10 +101,14 @@ def plot_heatmap(
     cbar_label: str | None = None,
     scale: float = 1.0,
     center: float | None = None,
+    vmin: float | None = None,
+    vmax: float | None = None,
 ) -> Path:
     """A heat map of ``value`` over two swept axes (mean over repeated cells), every cell
     annotated with ``fmt``; empty cells are grey. ``center`` switches to a diverging map
-    centred on that value (e.g. 0 for a difference)."""
+    centred on that value (e.g. 0 for a difference). ``vmin``/``vmax`` (after ``scale``) fix
+    the colour scale, e.g. one scale for every policy's map of a metric; a range of one value
+    (all zero, say) is widened so its cells are coloured, not blank."""
     require(df, [x, y, value], "plot_heatmap")
     grid = df.pivot_table(index=y, columns=x, values=value, aggfunc="mean", sort=True) * scale
     z = grid.to_numpy(dtype=float)
@@ -112,6 +116,13 @@ def plot_heatmap(
     fig, ax = new_figure(max(5.5, 1.8 + 0.9 * n_x), max(4.0, 1.4 + 0.55 * n_y))
     masked = np.ma.masked_invalid(z)
     kw: dict[str, Any] = {"cmap": cmap}
+    finite = z[np.isfinite(z)]
+    lo = vmin if vmin is not None else (float(finite.min()) if finite.size else 0.0)
+    hi = vmax if vmax is not None else (float(finite.max()) if finite.size else 1.0)
+    if hi <= lo:  # one value everywhere: a range around it, or every cell is blank
+        pad = max(abs(lo) * 0.1, 1e-9) if lo else 1.0
+        lo, hi = lo - pad, hi + pad
+    kw.update(vmin=lo, vmax=hi)
     if center is not None:
         finite = z[np.isfinite(z)]
         span = float(np.max(np.abs(finite - center))) if finite.size else 1.0

@@ -25,7 +25,10 @@ from .style import (
 
 __all__ = ["plot_metric_bars", "plot_tsr_vs_tokens"]
 
-_LABEL_OFFSETS = [((6, 5), "left"), ((6, -12), "left"), ((-6, 5), "right"), ((-6, -12), "right")]
+#: Where a marker's label may go (points from the marker, alignment), nearest first.
+_LABEL_OFFSETS = [(6, 4, "left"), (6, -12, "left"), (-6, 4, "right"), (-6, -12, "right"),
+                  (6, 16, "left"), (6, -24, "left"), (-6, 16, "right"), (-6, -24, "right"),
+                  (6, 28, "left"), (6, -36, "left"), (-6, 28, "right"), (-6, -36, "right")]
 
 
 def plot_tsr_vs_tokens(
@@ -54,8 +57,6 @@ def plot_tsr_vs_tokens(
                     yerr=None if yerr is None else yerr[i], fmt=markers[str(row["condition"])],
                     color=color, markersize=8, markeredgecolor="black", markeredgewidth=0.6,
                     ecolor=color, elinewidth=1.2, capsize=3, zorder=3)
-        if annotate:
-            _label_point(ax, row, (x[i], y[i]), conditions)
     if len(conditions) > 1:  # how each policy moves from one condition to the next
         for pol in policies:
             idx = [i for c in conditions
@@ -65,6 +66,8 @@ def plot_tsr_vs_tokens(
     ax.set_xlabel("tokens per episode")
     ax.set_ylabel("task success rate, TSR (%)")
     _tsr_limits(ax, x, y, xerr, yerr)
+    if annotate:
+        _place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
     ax.grid(alpha=0.3)
     leg = ax.legend(handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
                     title="policy", fontsize=8, title_fontsize=9, loc="lower right")
@@ -76,16 +79,44 @@ def plot_tsr_vs_tokens(
     return save(fig, path)
 
 
-def _label_point(ax: Any, row: pd.Series, xy: tuple[float, float], conditions: list) -> None:
-    """The policy's name beside its marker (one offset per condition: near-coincident
-    markers stay legible)."""
-    k = conditions.index(row["condition"]) % len(_LABEL_OFFSETS)
-    (dx, dy), ha = _LABEL_OFFSETS[k]
+def _label_of(row: pd.Series, conditions: list) -> str:
     label = str(row["policy"])
     if 1 < len(conditions) <= 3:  # beyond that the marker legend says it
         label += f" ({row['condition']})"
-    ax.annotate(label, xy, xytext=(dx, dy), textcoords="offset points", fontsize=8,
-                color="0.15", ha=ha)
+    return label
+
+
+def _place_labels(ax: Any, items: list[tuple[float, float, str]], fontsize: float = 8) -> None:
+    """Each label beside its marker, at the first of a few offsets where its box overlaps
+    no label placed before and no marker (else where it overlaps least): near-coincident
+    points (two learned policies, say) keep legible labels."""
+    scale = ax.figure.dpi / 72.0  # points -> pixels
+    points = [ax.transData.transform((px, py)) for px, py, _ in items]
+    marker = 6 * scale
+    taken = [(u - marker, v - marker, u + marker, v + marker) for u, v in points]
+    for (u, v), (px, py, label) in zip(points, items, strict=True):
+        w, h = 0.6 * fontsize * len(label) * scale, 1.25 * fontsize * scale
+        best, best_cost = None, float("inf")
+        for k, (dx, dy, ha) in enumerate(_LABEL_OFFSETS):
+            x0 = u + dx * scale - (w if ha == "right" else 0.0)
+            box = (x0, v + dy * scale, x0 + w, v + dy * scale + h)
+            cost = sum(_overlap(box, t) for t in taken) + 0.01 * k
+            if cost < best_cost:
+                best, best_cost = (dx, dy, ha, box), cost
+            if cost < 1.0:
+                break
+        dx, dy, ha, box = best
+        taken.append(box)
+        ax.annotate(label, (px, py), xytext=(dx, dy), textcoords="offset points",
+                    fontsize=fontsize, color="0.15", ha=ha,
+                    arrowprops=None if abs(dy) < 14 else {"arrowstyle": "-", "color": "0.6",
+                                                          "lw": 0.6})
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """The area two boxes ``(x0, y0, x1, y1)`` share."""
+    return (max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+            * max(0.0, min(a[3], b[3]) - max(a[1], b[1])))
 
 
 def _tsr_limits(ax: Any, x: np.ndarray, y: np.ndarray, xerr: np.ndarray | None,
