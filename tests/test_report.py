@@ -394,3 +394,32 @@ def test_heatmaps_share_a_colour_scale_and_colour_an_all_zero_map(tmp_path, monk
     assert lo < 0.0 < hi  # a one-value range widened around it
     viridis = mpl.colormaps["viridis"]
     assert all(c == viridis(0.5) for c in seen["colours"][2])  # coloured, mid-scale
+
+
+def test_the_learning_curve_draws_return_tokens_and_the_validation_evaluation(tmp_path,
+                                                                            monkeypatch):
+    from rarrl_des.report.figures import charts
+
+    drawn = []
+    real = charts.new_grid
+
+    def spy(*a, **kw):
+        fig, axes = real(*a, **kw)
+        drawn.append(axes)
+        return fig, axes
+
+    monkeypatch.setattr(charts, "new_grid", spy)
+    log = pd.DataFrame({"global_step": [2048, 4096, 6144], "return_mean": [-0.2, 0.1, 0.3],
+                        "tsr": [0.5, 0.7, 0.8], "tokens_mean": [900.0, 700.0, 650.0],
+                        "val_tsr": [0.45, float("nan"), 0.78]})
+    charts.plot_learning_curve(log, tmp_path / "with.png", "t")
+    charts.plot_learning_curve(log.drop(columns=["val_tsr"]), tmp_path / "without.png", "t")
+    with_val, without = ([[ln.get_label() for ln in ax.get_lines()] for ax in axes[0]]
+                         for axes in drawn)
+    assert [ax.get_ylabel() for ax in drawn[0][0]] == ["episode return", "TSR (%)",
+                                                       "tokens per episode"]
+    assert with_val == [["training rollouts"], ["training rollouts", "validation seeds"],
+                        ["training rollouts"]]
+    assert without == [["training rollouts"]] * 3
+    val_line = drawn[0][0][1].get_lines()[1]
+    assert list(val_line.get_xdata()) == [2048, 6144]  # the NaN update is not drawn

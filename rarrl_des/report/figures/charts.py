@@ -10,7 +10,7 @@ import matplotlib as mpl
 import numpy as np
 import pandas as pd
 
-from .style import MARKERS, column, in_order, new_figure, policy_colors, require, save
+from .style import MARKERS, column, in_order, new_figure, new_grid, policy_colors, require, save
 
 __all__ = ["plot_heatmap", "plot_learning_curve", "plot_lines"]
 
@@ -79,11 +79,46 @@ def _x_ticks(ax: Any, xs: pd.Series, categories: list[str] | None, logx: bool) -
         ax.minorticks_off()
 
 
+#: The learning curve's panels: (training-log column, axis label, scale).
+_CURVE_PANELS = (("return_mean", "episode return", 1.0), ("tsr", "TSR (%)", 100.0),
+                 ("tokens_mean", "tokens per episode", 1.0))
+
+
+def _validation_column(log: pd.DataFrame, metric: str) -> str | None:
+    """The validation-seed evaluation column of ``metric`` in a training log, if it has one
+    (``val_tsr``, ``validation_tsr``, ``val_return_mean``, ...)."""
+    base = metric.removesuffix("_mean")
+    for c in log.columns:
+        name = str(c)
+        for prefix in ("val_", "validation_", "eval_"):
+            if name.startswith(prefix) and name[len(prefix):].removesuffix("_mean") == base:
+                return name
+    return None
+
+
 def plot_learning_curve(log: pd.DataFrame, path: str | os.PathLike[str], title: str) -> Path:
-    """Training TSR against environment steps, from a training log (``rl.train``)."""
-    curve = log.melt(id_vars=["global_step"], value_vars=["tsr"], var_name="metric")
-    return plot_lines(curve, "global_step", "value", "metric", path, "environment steps",
-                      "training TSR (%)", yscale=100.0, title=title)
+    """Return, TSR and tokens against environment steps, from a training log (``rl.train``):
+    the training rollouts' means and, where the log has them, the evaluation on validation
+    seeds (a ``val_<metric>`` column, drawn as points)."""
+    require(log, ["global_step"], "plot_learning_curve")
+    panels = [p for p in _CURVE_PANELS if p[0] in log.columns]
+    fig, axes = new_grid(4.2 * max(1, len(panels)), 3.8, ncols=max(1, len(panels)))
+    steps = log["global_step"].to_numpy(dtype=float)
+    for ax, (col, label, scale) in zip(axes[0], panels, strict=False):
+        ax.plot(steps, log[col].to_numpy(dtype=float) * scale, color="#1f77b4", lw=1.4,
+                label="training rollouts")
+        val = _validation_column(log, col)
+        if val is not None:
+            v = pd.to_numeric(log[val], errors="coerce").to_numpy(dtype=float) * scale
+            ok = np.isfinite(v)
+            ax.plot(steps[ok], v[ok], color="#d62728", marker="o", ms=4, lw=1.0,
+                    label="validation seeds")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle(title, fontsize=11)
+    return save(fig, path)
 
 
 def plot_heatmap(
