@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -44,7 +45,8 @@ def plot_timeline(
     """A Gantt chart of one episode per policy: one row per policy (one per robot when the
     steps come from several robots), spans from ``StepRecord.segments()`` coloured by kind —
     executing, waiting in the LLM queue, thinking (planner / verifier) — over wall-clock
-    seconds. Failed actions are hatched. The episode's end is marked: a green star for a
+    seconds. Failed actions are hatched, and so are failed LLM calls (a timeout or an error,
+    before their retry). The episode's end is marked: a green star for a
     success, a red cross for a failure, a black bar when ``outcomes`` does not say; a dashed
     line marks a budget shock when ``shock_times`` gives one, a dotted red line the
     deadline (``deadline_s``) when the world has one."""
@@ -79,16 +81,12 @@ def plot_timeline(
     ax.set_ylabel("policy")
     ax.grid(axis="x", alpha=0.3)
     handles = _legend_handles(seen)
-    ax.legend(
-        handles=handles,
-        loc="upper center",
-        bbox_to_anchor=(0.5, -0.12 - 0.35 / len(rows)),
-        ncol=min(4, max(1, len(handles))),
-        fontsize=8,
-        frameon=False,
-    )
+    ncol = min(4, max(1, len(handles)))
+    legend_in = 0.12 + 0.24 * math.ceil(len(handles) / ncol)  # the legend's height, inches
+    fig.set_size_inches(11.0, fig.get_size_inches()[1] + legend_in)
+    fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
     ax.set_title(title or "Episode timeline")
-    return save(fig, path)
+    return save(fig, path, rect=(0, legend_in / fig.get_size_inches()[1], 1, 1))
 
 
 def _rows(steps_by_policy: Mapping[str, Sequence[Any]]) -> list[tuple[str, str, list]]:
@@ -111,6 +109,7 @@ def _draw_spans(ax: Any, i: int, steps: list, seen: set[str]) -> float:
     y0 = i - _HEIGHT / 2
     spans: dict[str, list[tuple[float, float]]] = {}
     failed_spans: list[tuple[float, float]] = []
+    failed_calls: list[tuple[float, float]] = []
     t_max = 0.0
     for s in steps:
         for kind, start, end, label in s.segments():
@@ -124,6 +123,9 @@ def _draw_spans(ax: Any, i: int, steps: list, seen: set[str]) -> float:
             if kind == "execute" and getattr(s, "failed", False):
                 failed_spans.append((start, end - start))
             t_max = max(t_max, end)
+        for _role, t0, wait, latency, ok in getattr(s, "calls", ()):
+            if not ok and latency > wait:  # a failed or timed-out call (then retried or not)
+                failed_calls.append((t0 + wait, latency - wait))
     for key, bars in spans.items():
         ax.broken_barh(bars, (y0, _HEIGHT), facecolors=SPAN_COLORS[key],
                        edgecolor="white" if key == "execute" else "none", linewidth=0.4)
@@ -132,6 +134,10 @@ def _draw_spans(ax: Any, i: int, steps: list, seen: set[str]) -> float:
         ax.broken_barh(failed_spans, (y0, _HEIGHT), facecolors="none", edgecolor="#08306b",
                        hatch="///", linewidth=0.0)
         seen.add("failed")
+    if failed_calls:
+        ax.broken_barh(failed_calls, (y0, _HEIGHT), facecolors="none", edgecolor="black",
+                       hatch="xx", linewidth=0.0)
+        seen.add("failed call")
     return t_max
 
 
@@ -157,6 +163,9 @@ def _legend_handles(seen: set[str]) -> list[Any]:
     if "failed" in seen:
         handles.append(Patch(facecolor=SPAN_COLORS["execute"], edgecolor="#08306b",
                              hatch="///", label="failed action"))
+    if "failed call" in seen:
+        handles.append(Patch(facecolor=SPAN_COLORS["think"], edgecolor="black", hatch="xx",
+                             label="failed LLM call (timeout or error)"))
     if "success" in seen:
         handles.append(Line2D([], [], ls="", marker="*", markersize=12, color="#2ca02c",
                               markeredgecolor="black", label="end: success"))
