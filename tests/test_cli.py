@@ -201,3 +201,15 @@ def test_validate_recognises_a_sweep_file(tmp_path):
                    .replace("llm.latency.inflation", "llm.latency.inflaton"))
     line = one_line_error(cli("validate", str(bad)))
     assert "inflaton" in line and "Field required" not in line
+
+
+def test_calibrate_writes_under_runs_by_default(tmp_path):
+    trace = tmp_path / "data" / "lat.csv"
+    trace.parent.mkdir()
+    trace.write_text("latency_s\n" + "\n".join(f"{0.5 + 0.01 * i:.3f}" for i in range(60)) + "\n")
+    r = cli("calibrate", str(trace), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in trace.parent.iterdir()) == ["lat.csv"]  # nothing beside it
+    made = list((tmp_path / "runs").iterdir())
+    assert len(made) == 1 and made[0].name.startswith("calibrate-lat-")
+    assert (made[0] / "latency_block.yaml").is_file()

@@ -44,13 +44,17 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
 def calibrate(
     latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds.")],
     column: Annotated[Optional[str], typer.Option(help="Column holding the latencies.")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <trace>_calibration/).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/calibrate-<trace>-<time>/).")] = None,
     dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, empirical).")] = None,
 ) -> None:
     """Fit lognormal, gamma and Weibull to measured LLM latencies; print a scenario block."""
     # imported when the command runs (see the module docstring)
+    import time
+
     from ..calibrate import run_calibrate
 
+    if out is None:  # under runs/, as every command's output: never into the repository
+        out = Path("runs") / f"calibrate-{latencies.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console)
 
 
