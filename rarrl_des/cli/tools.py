@@ -44,15 +44,19 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
 def calibrate(
     latencies: Annotated[Path, typer.Argument(help="CSV (or one number per line) of measured latencies in seconds, or an llmperf .json (its failures become an llm.faults block).")],
     column: Annotated[Optional[str], typer.Option(help="Column holding the latencies (llmperf: end_to_end_latency_s or ttft_s).")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <trace>_calibration/).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/calibrate-<trace>-<time>/).")] = None,
     dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, shifted_lognormal, shifted_gamma, shifted_weibull, mixture, empirical).")] = None,
     token_dependent: Annotated[bool, typer.Option("--token-dependent", help="llmperf only: fit latency = TTFT + ITL x completion_tokens (TTFT and ITL each a fitted distribution).")] = False,
 ) -> None:
     """Fit lognormal, gamma, Weibull (each also shifted) and a two-lognormal mixture to measured
     LLM latencies; pick by BIC, check p50/p90/p95/p99; print a scenario block."""
     # imported when the command runs (see the module docstring)
+    import time
+
     from ..calibrate import run_calibrate
 
+    if out is None:  # under runs/, as every command's output: never into the repository
+        out = Path("runs") / f"calibrate-{latencies.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console,
                   token_dependent=token_dependent)
 
