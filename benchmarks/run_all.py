@@ -13,6 +13,8 @@ Benchmarks (docs/benchmarks.md explains each and the figures of record):
     training  bench_training.py    our PPO vs Stable-Baselines3 PPO (>= 1.5x, equal return)
     eval      bench_eval.py        learned policy vs never, episodes/s (>= 50%)
     fleet     bench_fleet.py       1-256 robots: sim s per s, memory, cost per decision
+    worlds    bench_worlds.py      PPOTrainer's env steps/CPU s with N = 8 and 32 worlds
+    profile   profile_training.py  py-spy of a 300k-step training, CPU s by phase
     baselines bench_sim.py         decision steps/s of each baseline strategy
     sweep     bench_sweep.py       sweep backends (serial, process, ray), if present
 
@@ -45,6 +47,8 @@ BENCHES: dict[str, tuple[str, dict, dict]] = {
                  dict(steps=4096, repeats=1, eval_episodes=50)),
     "eval": ("bench_eval", dict(episodes=1000, repeats=7), dict(episodes=150, repeats=3)),
     "fleet": ("bench_fleet", dict(repeats=3), dict(robots=(1, 16, 64), repeats=1, png=None)),
+    "worlds": ("bench_worlds", dict(steps=32768, repeats=3), dict(steps=4096, repeats=1)),
+    "profile": ("profile_training", dict(steps=300_000, rate=20), dict(steps=8192, rate=50)),
 }
 SUBPROCESS: dict[str, tuple[str, list[str], list[str]]] = {
     "baselines": ("bench_sim.py", ["--episodes", "2000", "--repeats", "5"],

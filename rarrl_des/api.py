@@ -35,6 +35,8 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     overwrite: bool = False,
     command: str = "",
+    train_backend: str = "process",
+    train_address: str | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scenario`` and summarize.
 
@@ -45,15 +47,19 @@ def run_scenario(
     only if this tool wrote it) before anything runs, episode records stream into it, and it
     is renamed into place at the end; on any error or Ctrl-C it is removed, so the run
     directory either does not exist or is complete. ``command`` is recorded in ``report.md``.
+    ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
+    "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
     if out_dir is None:
         return run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
-                              progress=progress)
+                              progress=progress, train_backend=train_backend,
+                              train_address=train_address)
     out = Path(out_dir)
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
         res = run_experiment(scenario, seeds=seeds, episodes=episodes, workers=workers,
-                             progress=progress, store_dir=tmp, record=True)
+                             progress=progress, store_dir=tmp, record=True,
+                             train_backend=train_backend, train_address=train_address)
         ev = scenario.evaluation
         contents = RunContents(
             name=scenario.name, description=scenario.description,

@@ -23,6 +23,8 @@ def run(
     episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     train_seeds: Annotated[Optional[int], typer.Option(min=1, help="Training seeds of every learned policy, trained in parallel (default: each entry's train_seeds, 1).")] = None,
+    backend: Annotated[str, typer.Option(help="Where missing learned policies train, --workers at a time: process (this machine) or ray.")] = "process",
+    address: Annotated[Optional[str], typer.Option(help="--backend ray: the cluster's address (default: a local Ray instance).")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
 ) -> None:
@@ -43,7 +45,8 @@ def run(
     try:
         with progress_bars() as bars:
             res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
-                               progress=bars, overwrite=overwrite, command=command_line())
+                               progress=bars, overwrite=overwrite, command=command_line(),
+                               train_backend=backend, train_address=address)
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")
         learned = any(p.is_learned for p in scn.policies)

@@ -191,9 +191,11 @@ def run_jobs(plan: RunPlan, jobs: list[Job], progress: ProgressFn | None, sink: 
             progress(jobs[i].episodes)
 
 
-def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> None:
+def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None, *,
+                    backend: str = "process", address: str | None = None) -> None:
     """Load every checkpoint the scenario names (a missing, corrupt or misfitting file is one
-    error naming the scenario file and the policy entry), then train the missing policies."""
+    error naming the scenario file and the policy entry), then train the missing policies,
+    ``plan.workers`` at a time on ``backend`` (every training seed of every entry)."""
     scn = plan.scenario
     if not any(pp.cfg.is_learned for pp in plan.policies):
         return
@@ -206,7 +208,7 @@ def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> N
                 raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
                                       f"({pp.label}): {e}") from None
     ensure_trained(training_jobs(scn, nominal=plan.conditions[plan.nominal]), progress,
-                   workers=plan.workers)
+                   workers=plan.workers, backend=backend, address=address)
 
 
 def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, dict[str, Any]]:
@@ -255,6 +257,8 @@ def run_scenario(
     progress: ProgressFactory | None = None,
     store_dir: Path | None = None,
     record: bool = False,
+    train_backend: str = "process",
+    train_address: str | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scn`` and summarize (no run
     directory: ``rarrl_des.api.run_scenario`` writes one).
@@ -262,10 +266,11 @@ def run_scenario(
     ``progress(description, total)`` returns a callback advanced by episodes done.
     ``store_dir``: stream the episode records into this folder and combine them into its
     ``episodes.parquet`` (else they are kept in memory). ``record``: keep the designated
-    episode of each policy (``Results.traces``).
+    episode of each policy (``Results.traces``). ``train_backend`` / ``train_address``: where
+    the missing learned policies train (``prepare_learned``).
     """
     plan = make_plan(scn, seeds, episodes, workers)
-    prepare_learned(plan, progress)
+    prepare_learned(plan, progress, backend=train_backend, address=train_address)
     chosen = tune(plan, progress)
     sink = EpisodeSink(None if store_dir is None else store_dir / ".episode-parts")
     traces = evaluate(plan, chosen, sink, progress, record=record)

@@ -18,8 +18,8 @@ from typing import Any
 from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
-__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TrainSpec", "cache_root",
-           "cached_checkpoint", "spec_for", "with_train_seeds"]
+__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TRAIN_STEPS_PER_CPU_S",
+           "TrainSpec", "cache_root", "cached_checkpoint", "spec_for", "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
@@ -29,6 +29,14 @@ DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_
 #: (2: rollout sampling in numpy, ``RolloutSampler``; 3: time limits terminal when the time is
 #: observed, constrained PPO without the token price), so no stale checkpoint is reused.
 TRAINER_VERSION = 3
+
+
+#: Environment steps one training does per CPU second, for estimates of training time (the run
+#: plan). Measured on runtime_delivery, 8 worlds, on an Intel Xeon @ 2.00GHz (AVX2 + AVX512F,
+#: no AVX512-BF16) at load 6-8 on 2 cores: 1,323-1,599 (``python benchmarks/bench_worlds.py
+#: --steps 16384 --repeats 2``, N = 8), 1,488 (``bench_training.py --steps 16384``); an idle
+#: Zen 4 gave 4,410 (docs/benchmarks.md 3). The figure of a loaded 2-core machine, rounded.
+TRAIN_STEPS_PER_CPU_S = 1400
 
 
 def cache_root() -> Path:

@@ -191,3 +191,16 @@ def test_a_training_killed_outright_leaves_no_temporary_folder_at_the_next_start
     assert seen and not any(seen)  # gone before the first update, not after the training
     assert (out / "policy.pt").is_file()
     assert [p.name for p in tmp_path.iterdir()] == ["trained"]
+
+
+def test_run_with_an_unknown_training_backend_is_one_line_before_anything_runs(tmp_path):
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1",
+           "RARRL_DES_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "run",
+                        str(SCENARIOS / "runtime_delivery.yaml"), "--backend", "nope",
+                        "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--backend 'nope'" in lines[0], r.stderr
+    assert not (tmp_path / "run").exists() and not (tmp_path / "cache").exists()
