@@ -82,7 +82,10 @@ class PPOConfig:
     lr: float = 3e-4
     """Adam learning rate."""
     anneal_lr: bool = True
-    """Decay the learning rate linearly to 0 over the updates."""
+    """Decay the learning rate linearly to ``lr_floor x lr`` over the updates."""
+    lr_floor: float = 0.1
+    """Where annealing ends, as a fraction of ``lr``: not 0, so the last updates still learn
+    (issue 12: annealed to 0, training stopped before the plateau)."""
     gamma: float = 0.99
     """Discount per decision step (or per second of wall-clock time, see ``per_second_discount``)."""
     gae_lambda: float = 0.95

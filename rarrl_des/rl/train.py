@@ -2,7 +2,10 @@
 
 Trains through the step-level adapter on the scenario's nominal world (its first condition),
 on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train_log.csv`` and
-``train_spec.json`` into a folder; returns the checkpoint and the training log (the caller
+``train_spec.json`` into a folder; returns the checkpoint and the training log (one row per
+update: the trainer's diagnostics plus ``val_return`` / ``val_tsr``, the policy's
+deterministic return and TSR on validation-seed episodes every ``VALIDATION_EVERY`` updates
+and after the last, NaN between; the caller
 that owns the folder draws the learning curve). Which policies exist already and training the
 missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
 """
@@ -10,6 +13,7 @@ missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +24,7 @@ import pandas as pd
 
 from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
+from ..policies.learned import run_batched
 from ..scenario import Scenario, condition_scenarios, world_config
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
@@ -67,6 +72,25 @@ def full_reasoning_cost(nominal: Scenario) -> float:
     return float(np.mean(costs)) / COST_UNIT_TOKENS / cfg.robots
 
 
+#: Every this many updates (and after the last), the policy plays ``VALIDATION_EPISODES``
+#: validation-seed episodes deterministically: the ``val_return`` / ``val_tsr`` columns of
+#: ``train_log.csv`` (NaN between), which the learning curve draws. They change no weight.
+VALIDATION_EVERY = 5
+VALIDATION_EPISODES = 32
+
+
+def validation_return(policy: Any, cfg: Any, base_seed: int,
+                      episodes: int = VALIDATION_EPISODES) -> tuple[float, float]:
+    """(mean return, TSR) of ``policy``'s deterministic decisions on the first ``episodes``
+    validation episodes of seed ``base_seed`` (NaN for a policy without a numpy actor)."""
+    if policy.fast_actor() is None:  # a GRU encoder: no batched path
+        return math.nan, math.nan
+    seeds = [episode_seed_key("validation", base_seed, e) for e in range(episodes)]
+    recs = [r for ep in run_batched(cfg, seeds, policy) for r in ep]
+    return (float(np.mean([r.return_ for r in recs])),
+            float(np.mean([r.success for r in recs])))
+
+
 def without_token_price(nominal: Scenario) -> Scenario:
     """The world constrained PPO trains on: the task reward without ``lam_tokens`` (the cost is
     priced by the Lagrangian alone, not twice)."""
@@ -97,9 +121,16 @@ def train_policy(
     cfg = ppo_config(spec, cost_limit=limit, **ppo_overrides)
     world = nominal if spec.kind != "constrained_ppo" else without_token_price(nominal)
     rows: list[dict[str, float]] = []
+    val_cfg = world_config(world, variant=spec.variant)
 
     def callback(diag: dict[str, float]) -> None:
-        rows.append(dict(diag))
+        diag = dict(diag)
+        last = diag["update"] >= cfg.num_updates
+        diag["val_return"], diag["val_tsr"] = math.nan, math.nan
+        if diag["update"] % VALIDATION_EVERY == 0 or last:
+            diag["val_return"], diag["val_tsr"] = validation_return(
+                trainer.policy, val_cfg, nominal.evaluation.base_seed)
+        rows.append(diag)
         if progress is not None:
             progress(diag)
 

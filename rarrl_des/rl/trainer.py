@@ -116,7 +116,8 @@ class PPOLoop:
         self.update_idx += 1
         lr = cfg.lr
         if cfg.anneal_lr:
-            lr = cfg.lr * (1.0 - (self.update_idx - 1) / cfg.num_updates)
+            done = (self.update_idx - 1) / cfg.num_updates
+            lr = cfg.lr * (1.0 - (1.0 - cfg.lr_floor) * done)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 

@@ -113,8 +113,9 @@ def test_diagnostics_and_callback():
     for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac"):
         assert math.isfinite(d[k]), k
     assert math.isnan(d["explained_variance"])  # every return is 1: Var[returns] = 0
-    # lr annealed linearly from lr towards 0
-    np.testing.assert_allclose([x["lr"] for x in diags], cfg.lr * (1 - np.arange(5) / 5))
+    # lr annealed linearly from lr towards lr_floor x lr (0.1: never to 0)
+    assert cfg.lr_floor == 0.1
+    np.testing.assert_allclose([x["lr"] for x in diags], cfg.lr * (1 - 0.9 * np.arange(5) / 5))
 
 
 def test_callback_returning_false_stops_training():

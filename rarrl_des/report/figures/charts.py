@@ -80,8 +80,11 @@ def _x_ticks(ax: Any, xs: pd.Series, categories: list[str] | None, logx: bool) -
 
 
 def plot_learning_curve(log: pd.DataFrame, path: str | os.PathLike[str], title: str) -> Path:
-    """Training TSR against environment steps, from a training log (``rl.train``)."""
-    curve = log.melt(id_vars=["global_step"], value_vars=["tsr"], var_name="metric")
+    """Training TSR against environment steps, from a training log (``rl.train``), and the
+    periodic validation-seed TSR (``val_tsr``) where the log has it."""
+    metrics = ["tsr"] + (["val_tsr"] if "val_tsr" in log and log["val_tsr"].notna().any() else [])
+    curve = log.melt(id_vars=["global_step"], value_vars=metrics, var_name="metric").dropna(
+        subset=["value"])
     return plot_lines(curve, "global_step", "value", "metric", path, "environment steps",
                       "training TSR (%)", yscale=100.0, title=title)
 

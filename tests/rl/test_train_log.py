@@ -1,0 +1,50 @@
+"""The training log's periodic validation-seed evaluation: what the learning curve draws."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from conftest import SCENARIOS
+
+from rarrl_des.rl.env import make_env
+from rarrl_des.rl.spec import spec_for
+from rarrl_des.rl.train import (
+    VALIDATION_EVERY,
+    load_policy,
+    ppo_config,
+    train_policy,
+    validation_return,
+)
+from rarrl_des.rl.trainer import PPOTrainer
+from rarrl_des.scenario import condition_scenarios, load_scenario, scenario_from_dict, world_config
+
+
+def _scenario(steps: int):
+    d = load_scenario(SCENARIOS / "runtime_delivery.yaml").model_dump(mode="json")
+    d["policies"] = [{"kind": "ppo", "train_steps": steps}]
+    d["evaluation"]["reference"] = None
+    d["conditions"] = []
+    return scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+
+
+def test_the_log_has_a_validation_column_every_few_updates_and_after_the_last(tmp_path):
+    steps = 2048 * (VALIDATION_EVERY + 1)  # updates 1..6: validation after 5 and 6
+    scn = _scenario(steps)
+    spec = spec_for(scn.policies[0], scn)
+    trained = train_policy(scn, spec, tmp_path / "t")
+    log = trained.log
+    has = log["val_tsr"].notna().tolist()
+    assert has == [False] * (VALIDATION_EVERY - 1) + [True, True]
+    # the last value is the saved policy's, recomputed independently from the checkpoint
+    nominal = condition_scenarios(scn)[0][1]
+    policy, _ = load_policy(trained.checkpoint, scn)
+    ret, tsr = validation_return(policy, world_config(nominal), nominal.evaluation.base_seed)
+    assert math.isclose(log["val_return"].iloc[-1], ret, rel_tol=1e-12)
+    assert math.isclose(log["val_tsr"].iloc[-1], tsr, rel_tol=1e-12)
+    # the validation changes no weight: the same training without it gives the same policy
+    trainer = PPOTrainer(lambda i: make_env(nominal, split="train", seed=spec.seed * 1000 + i),
+                         ppo_config(spec))
+    plain = trainer.train()
+    for k, v in plain.state_dict().items():
+        assert torch.equal(v, policy.state_dict()[k]), k
