@@ -54,6 +54,8 @@ def run_scenario(
     eval_overrides: Sequence[str] = (),
     on_plan: Callable[[Preview], None] | None = None,
     slo_e2el_ms: float | None = None,
+    train_backend: str = "process",
+    train_address: str | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scenario`` and summarize.
 
@@ -71,6 +73,8 @@ def run_scenario(
     directory either does not exist or is complete. ``command`` is recorded in ``report.md``.
     The run directory also gets ``requests.parquet`` (one row per LLM call of the test
     episodes) and ``latency_summary.json`` (``report.requests``; ``slo_e2el_ms``: its goodput).
+    ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
+    "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)
@@ -79,11 +83,13 @@ def run_scenario(
     (on_plan or _log_plan)(pv)
     if progress is None:
         progress = periodic_progress(log.info)
+    train = dict(train_backend=train_backend, train_address=train_address)
     if out is None:
-        return run_plan(plan, progress=progress)
+        return run_plan(plan, progress=progress, **train)
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
-        res = run_plan(plan, progress=progress, store_dir=tmp, record=True, requests=True)
+        res = run_plan(plan, progress=progress, store_dir=tmp, record=True, requests=True,
+                       **train)
         write_request_summary(tmp, slo_e2el_ms)
         ev = scenario.evaluation
         contents = RunContents(

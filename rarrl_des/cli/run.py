@@ -33,6 +33,8 @@ def run(
     episodes: Annotated[Optional[int], typer.Option(min=1, help="Episodes per seed (default: the scenario's).")] = None,
     workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes (default: the scenario's).")] = None,
     train_seeds: Annotated[Optional[int], typer.Option(min=1, help="Training seeds of every learned policy, trained in parallel (default: each entry's train_seeds, 1).")] = None,
+    backend: Annotated[str, typer.Option(help="Where missing learned policies train, --workers at a time: process (this machine) or ray.")] = "process",
+    address: Annotated[Optional[str], typer.Option(help="--backend ray: the cluster's address (default: a local Ray instance).")] = None,
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
     checkpoint: Annotated[Optional[list[str]], typer.Option(metavar="[LABEL=]PATH", help="Use this trained policy (a `rarrl-des train` folder or its policy.pt) instead of the cached one: [LABEL=]PATH, LABEL needed when the scenario has several learned policies (repeatable).")] = None,
@@ -69,6 +71,7 @@ def run(
             res = run_scenario(scn, out, seeds=seeds, episodes=episodes, workers=workers,
                                progress=bars, overwrite=overwrite, command=command_line(),
                                eval_overrides=eval_set or (), slo_e2el_ms=slo_ms,
+                               train_backend=backend, train_address=address,
                                on_plan=lambda pv: say_plan(pv.lines() + notes))
     except KeyboardInterrupt:
         kept = (f"{out} was left as it was" if out.exists() else f"{out} was not created")

@@ -229,9 +229,11 @@ def run_jobs(plan: RunPlan, jobs: Iterable[Job], progress: ProgressFn | None, si
             progress(n)
 
 
-def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> None:
+def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None, *,
+                    backend: str = "process", address: str | None = None) -> None:
     """Load every checkpoint the scenario names (a missing, corrupt or misfitting file is one
-    error naming the scenario file and the policy entry), then train the missing policies."""
+    error naming the scenario file and the policy entry), then train the missing policies,
+    ``plan.workers`` at a time on ``backend`` (every training seed of every entry)."""
     scn = plan.scenario
     if not any(pp.cfg.is_learned for pp in plan.policies):
         return
@@ -244,7 +246,7 @@ def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None) -> N
                 raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
                                       f"({pp.label}): {e}") from None
     ensure_trained(training_jobs(scn, nominal=plan.scenario_of(plan.tuning_condition)), progress,
-                   workers=plan.workers)
+                   workers=plan.workers, backend=backend, address=address)
 
 
 def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, dict[str, Any]]:
@@ -345,6 +347,8 @@ def run_scenario(
     record: bool = False,
     eval_overrides: Sequence[str] = (),
     requests: bool = False,
+    train_backend: str = "process",
+    train_address: str | None = None,
 ) -> Results:
     """Run every policy x condition x seed x episode of ``scn`` and summarize (no run
     directory: ``rarrl_des.api.run_scenario`` writes one).
@@ -354,12 +358,13 @@ def run_scenario(
     """
     plan = make_plan(scn, seeds, episodes, workers, eval_overrides)
     return run_plan(plan, progress=progress, store_dir=store_dir, record=record,
-                    requests=requests)
+                    requests=requests, train_backend=train_backend, train_address=train_address)
 
 
 def run_plan(plan: RunPlan, *, progress: ProgressFactory | None = None,
              store_dir: Path | None = None, record: bool = False,
-             requests: bool = False) -> Results:
+             requests: bool = False, train_backend: str = "process",
+             train_address: str | None = None) -> Results:
     """Train what is missing, tune, evaluate and summarize a plan.
 
     ``progress(description, total)`` returns a callback advanced by episodes done.
@@ -367,9 +372,11 @@ def run_plan(plan: RunPlan, *, progress: ProgressFactory | None = None,
     ``episodes.parquet`` (else they are kept in memory). ``record``: keep the designated
     episode of each policy (``Results.traces``). ``requests``: keep every test call's record
     (``Results.requests``; with ``store_dir`` streamed into its ``requests.parquet``).
+    ``train_backend`` / ``train_address``: where the missing learned policies train
+    (``prepare_learned``).
     """
     scn = plan.scenario
-    prepare_learned(plan, progress)
+    prepare_learned(plan, progress, backend=train_backend, address=train_address)
     chosen = tune(plan, progress)
     sink = EpisodeSink(None if store_dir is None else store_dir / ".episode-parts")
     req_sink = (EpisodeSink(None if store_dir is None else store_dir / ".request-parts",

@@ -45,6 +45,14 @@ def rollout_steps(steps: int) -> int:
     return max(1, steps // batch) * batch
 
 
+#: Environment steps one training does per CPU second, for estimates of training time (the run
+#: plan). Measured on runtime_delivery, 8 worlds, on an Intel Xeon @ 2.00GHz (AVX2 + AVX512F,
+#: no AVX512-BF16) at load 6-8 on 2 cores: 1,323-1,599 (``python benchmarks/bench_worlds.py
+#: --steps 16384 --repeats 2``, N = 8), 1,488 (``bench_training.py --steps 16384``); an idle
+#: Zen 4 gave 4,410 (docs/benchmarks.md 3). The figure of a loaded 2-core machine, rounded.
+TRAIN_STEPS_PER_CPU_S = 1400
+
+
 def cache_root() -> Path:
     """Where trained policies are cached (``$RARRL_DES_CACHE`` or ~/.cache/rarrl-des)."""
     env = os.environ.get("RARRL_DES_CACHE")
