@@ -6,11 +6,13 @@
 # of TSR, time, tokens and queue wait over inflation x concurrency, one per policy.
 name: latency_sweep
 description: >
-  runtime_delivery (calibrated GPT-4o-mini latency, 8000-token budget) with four robots
-  sharing one endpoint and a 30 s wall-clock deadline; the baselines only (no PPO training).
+  runtime_delivery (its nominal condition: 0.81 s per level-2 call, 1200-3400 token budget)
+  with four robots sharing one endpoint and a 30 s wall-clock deadline; the baselines only
+  (no PPO training).
   Grid: latency inflation 1x-3x by 1, 2 or 4 concurrent endpoint slots (12 cells).
 base: ../runtime_delivery.yaml
 set:
+  conditions: []   # the grid sets the inflation; runtime_delivery's slow_3x would override it
   policies:
     - kind: never
     - kind: always
