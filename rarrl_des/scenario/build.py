@@ -8,6 +8,7 @@ zero while a model is set up) becomes a ``ScenarioError`` naming the file and th
 from __future__ import annotations
 
 from ..errors import DataFileError, ScenarioError
+from ..sim.background import BackgroundLoad
 from ..sim.config import ObservationSpec, ShockSpec, WorldConfig
 from ..sim.endpoint import LLMEndpoint
 from ..sim.faults import EndpointFaults
@@ -15,7 +16,7 @@ from ..sim.latency import LatencyModel
 from ..sim.latency_build import make_latency_model
 from ..sim.robot import ActionDurations
 from ..sim.tokens import TokenCostModel, TokenModel, UnitCostModel
-from ..traces import load_latency_samples
+from ..traces import load_arrivals, load_latency_samples
 from .schema import FaultsCfg, Scenario
 
 __all__ = ["world_config"]
@@ -51,10 +52,15 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None) -> 
     faults = _faults(scn.llm.faults) if scn.llm.faults is not None else None
     concurrency, discipline = scn.llm.concurrency, scn.llm.discipline
 
+    background = _background(scn)
+
     def make_endpoint(env, streams):
-        return LLMEndpoint(env, latency, tokens, streams.llm_latency, streams.llm_tokens,
-                           concurrency=concurrency, discipline=discipline, faults=faults,
-                           fault_stream=streams.faults)
+        ep = LLMEndpoint(env, latency, tokens, streams.llm_latency, streams.llm_tokens,
+                         concurrency=concurrency, discipline=discipline, faults=faults,
+                         fault_stream=streams.faults)
+        if background is not None:
+            background.start(env, ep, streams.background)
+        return ep
 
     obs = scn.observation
     durations = ActionDurations(
@@ -120,6 +126,21 @@ def _token_model(scn: Scenario) -> TokenCostModel:
         raise ScenarioError(f"{_where(scn)}: llm.tokens: {e}") from None
     except ArithmeticError as e:
         raise ScenarioError(f"{_where(scn)}: llm.tokens: {_not_computable(e)}") from None
+
+
+def _background(scn: Scenario) -> BackgroundLoad | None:
+    """``llm.background`` as a ``BackgroundLoad`` (the trace read once per world config)."""
+    bg = scn.llm.background
+    if bg is None:
+        return None
+    if bg.rate_per_s is not None:
+        return BackgroundLoad(rate_per_s=bg.rate_per_s, cv=bg.cv,
+                              mean_completion_tokens=bg.completion_tokens)
+    try:
+        trace = load_arrivals(scn.resolve_path(bg.trace))  # type: ignore[arg-type]
+    except DataFileError as e:  # name the scenario file and the field too
+        raise DataFileError(f"{_where(scn)}: llm.background.trace: {e}") from None
+    return BackgroundLoad(trace.times_s, trace.completion_tokens, time_scale=bg.time_scale)
 
 
 def _faults(f: FaultsCfg) -> EndpointFaults:

@@ -2,7 +2,7 @@
 
 Split from ``schema`` (which imports these models) so that the LLM endpoint's keys have one
 module. ``llm_hash_view`` keeps the world hash of a scenario that uses none of the keys added
-for measured providers (``shift_s``, ``components``, ``token_linear.itl``) what it was
+for measured providers (``shift_s``, ``components``, ``token_linear.itl``, ``background``) what it was
 before they existed, so cached policies stay valid.
 """
 
@@ -36,7 +36,7 @@ from .fields import (
     sim_default,
 )
 
-__all__ = ["ComponentCfg", "FaultsCfg", "HeavyTailCfg", "LLMCfg", "LatencyCfg", "ParametricCfg",
+__all__ = ["BackgroundCfg", "ComponentCfg", "FaultsCfg", "HeavyTailCfg", "LLMCfg", "LatencyCfg", "ParametricCfg",
            "TokenLinearCfg", "TokensCfg", "llm_hash_view"]
 
 #: Keys added after the world hash was defined; left out of it while they are unset.
@@ -45,6 +45,8 @@ _NEW_LATENCY_KEYS = ("shift_s", "components")
 
 def llm_hash_view(llm: dict[str, Any]) -> dict[str, Any]:
     """``llm`` (a JSON dump) without the newer keys that are unset (see the module docstring)."""
+    if llm.get("background") is None:
+        llm.pop("background", None)
     lat = llm["latency"]
     for k in _NEW_LATENCY_KEYS:
         if lat.get(k) is None:
@@ -188,9 +190,28 @@ class FaultsCfg(Strict):
         return v
 
 
+class BackgroundCfg(Strict):
+    """Other tenants' requests on the shared endpoint (``sim.background``): a replayed
+    arrival trace, or Gamma arrivals with a set rate and CV."""
+
+    trace: str | None = None
+    time_scale: Factor = 1.0
+    rate_per_s: Annotated[Float, Field(gt=0.0, le=1e6)] | None = None
+    cv: CV = 1.0
+    completion_tokens: Annotated[Int, Field(ge=0, le=1_000_000)] = 150
+
+    @model_validator(mode="after")
+    def _one_source(self) -> BackgroundCfg:
+        if (self.trace is None) == (self.rate_per_s is None):
+            raise ValueError("give 'trace' (an arrival trace) or 'rate_per_s' (Gamma arrivals), "
+                             "not both")
+        return self
+
+
 class LLMCfg(Strict):
     concurrency: PosInt = sim_default(LLMEndpoint, "concurrency")
     discipline: Literal["fifo", "priority"] = sim_default(LLMEndpoint, "discipline")
     latency: LatencyCfg = LatencyCfg()
     tokens: TokensCfg = TokensCfg()
     faults: FaultsCfg | None = None
+    background: BackgroundCfg | None = None

@@ -36,6 +36,7 @@ from .fields import (
     sim_default,
 )
 from .llm_schema import (
+    BackgroundCfg,
     ComponentCfg,
     FaultsCfg,
     HeavyTailCfg,
@@ -69,7 +70,7 @@ from .task_schema import (
 )
 
 __all__ = [
-    "LEARNED_KINDS", "POLICY_MODELS", "AlwaysCfg", "BudgetCfg", "ComponentCfg", "ParametricCfg", "ConditionCfg", "DecompositionCfg",
+    "LEARNED_KINDS", "POLICY_MODELS", "AlwaysCfg", "BackgroundCfg", "BudgetCfg", "ComponentCfg", "ParametricCfg", "ConditionCfg", "DecompositionCfg",
     "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
     "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
     "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
@@ -288,6 +289,9 @@ class Scenario(Strict):
         lat = d["llm"]["latency"]
         if lat.get("path"):
             lat["path"] = str(self.resolve_path(lat["path"]).resolve())
+        bg = d["llm"].get("background")
+        if bg and bg.get("trace"):
+            bg["trace"] = str(self.resolve_path(bg["trace"]).resolve())
         for p in d["policies"]:
             if p.get("checkpoint"):
                 p["checkpoint"] = str(self.resolve_path(p["checkpoint"]).resolve())

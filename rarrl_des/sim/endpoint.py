@@ -160,6 +160,16 @@ class LLMEndpoint:
         self._busy_t = now
         self._n_busy += delta
 
+    def slot_request(self, priority: int = 0) -> simpy.Event:
+        """A request for a slot (``with endpoint.slot_request(p) as req: yield req``): what
+        ``sim.background`` queues with; a robot's call does the same inside ``call``."""
+        res = self._resource
+        return res.request(priority=priority) if self._prio else res.request()  # type: ignore[call-arg]
+
+    def add_busy(self, delta: int) -> None:
+        """``delta`` more (or fewer) busy slots from now (for the utilization)."""
+        self._busy(self.env.now, delta)
+
     def _record(self, r: CallResult) -> None:
         s = self.stats
         s.n_calls += 1

@@ -15,7 +15,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 #: Stream purposes, in spawn order. Appending a purpose keeps earlier streams unchanged.
-PURPOSES = ("layout", "outcomes", "durations", "llm_latency", "llm_tokens", "shocks", "faults", "policy")
+PURPOSES = ("layout", "outcomes", "durations", "llm_latency", "llm_tokens", "shocks", "faults", "policy",
+            "background")
 
 #: Scalars drawn per refill of a block. Part of the streams' definition: a stream that serves
 #: two kinds of draws (the gamma latency model: normals and uniforms) interleaves its blocks
