@@ -87,3 +87,33 @@ def test_bad_slo_is_one_line_exit_2(tmp_path, monkeypatch, capsys, slo):
                               "--out", tmp_path / "r", "--slo", slo)
     assert code == 2 and "--slo" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
+
+
+# --- rarrl-des trace --chrome-trace ---------------------------------------------------------
+
+
+def test_chrome_trace_tracks_robots_and_slots(tmp_path, monkeypatch, capsys):
+    from rarrl_des.experiment import trace_episode
+    out = tmp_path / "ep.json"
+    code, _, err = main_cli(monkeypatch, capsys, "trace", SCENARIOS / "fleet_contention.yaml",
+                            "--policy", "always", "--chrome-trace", out)
+    assert code == 0, err
+    doc = json.loads(out.read_text())
+    spans = [e for e in doc["traceEvents"] if e["ph"] == "X"]
+    scn = load_scenario(SCENARIOS / "fleet_contention.yaml")
+    recs, steps = trace_episode(scn, "always")
+    calls = sorted((t0 + w, t0 + lat) for s in steps for _, t0, w, lat, _ in s.calls)
+    service = [e for e in spans if e["pid"] == 2]
+    assert len(service) == len(calls) == sum(r.n_calls for r in recs)
+    assert {e["tid"] for e in service} <= set(range(scn.llm.concurrency))
+    for slot in {e["tid"] for e in service}:  # a slot serves one call at a time
+        mine = sorted((e["ts"], e["ts"] + e["dur"]) for e in service if e["tid"] == slot)
+        # (ts and dur are each rounded to 1e-3 us)
+        assert all(a[1] <= b[0] + 2.5e-3 for a, b in zip(mine, mine[1:], strict=False))
+    got = sorted((e["ts"], e["ts"] + e["dur"]) for e in service)
+    np.testing.assert_allclose(got, np.array(calls) * 1e6, atol=1e-2)  # microseconds
+    assert {e["tid"] for e in spans if e["pid"] == 1} == {r.robot for r in recs}
+    assert {e["cat"] for e in spans if e["pid"] == 1} == {"queue", "think", "execute"}
+    code, _, err = main_cli(monkeypatch, capsys, "trace", SCENARIOS / "fleet_contention.yaml",
+                            "--policy", "always", "--chrome-trace", tmp_path)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "folder" in err

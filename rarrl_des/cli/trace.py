@@ -22,10 +22,12 @@ def trace(
     condition: Annotated[Optional[str], typer.Option(help="Condition name (default: the first).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
+    chrome_trace: Annotated[Optional[Path], typer.Option("--chrome-trace", help="Also write the episode as a Chrome / Perfetto trace (JSON): a track per robot and per endpoint slot.")] = None,
 ) -> None:
     """Draw one episode and dump its event log (and a timeline with --out)."""
     # imported when the command runs (see the module docstring)
     from ..experiment import trace_episode
+    from ..report.chrome_trace import write_chrome_trace
     from ..report.episode import write_episode
     from ..scenario import load_scenario
 
@@ -40,6 +42,8 @@ def trace(
         csv, png = write_episode(out, policy, steps, bool(recs[0].success),
                                  title=f"{policy}, seed {seed}, episode {episode}")
         console.print(f"wrote {csv} and {png}")
+    if chrome_trace is not None:
+        console.print(f"wrote {write_chrome_trace(chrome_trace, steps, scn.llm.concurrency)}")
 
 
 def _step_line(s: Any) -> str:

@@ -1,0 +1,72 @@
+"""One episode as a Chrome trace (``chrome://tracing``, https://ui.perfetto.dev): complete
+events (``ph: "X"``, microseconds) on one track per robot (queue, think, execute spans) and
+one per endpoint slot (the calls in service).
+
+The slot of a call is not recorded by the simulation; it is reconstructed: calls are placed,
+in order of their start of service, on the lowest-numbered slot free at that time (any
+schedule within the endpoint's ``concurrency`` is one the FIFO endpoint could have run). A
+retried call's span runs from its first service to its answer (backoff included). Other
+tenants' requests (``llm.background``) are not in the event log and get no track.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .._io import atomic_write_text
+from ..errors import UserError
+
+__all__ = ["chrome_trace", "write_chrome_trace"]
+
+_ROBOTS_PID, _ENDPOINT_PID = 1, 2
+_US = 1e6
+
+
+def _x(name: str, cat: str, start: float, end: float, pid: int, tid: int,
+       args: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {"name": name, "cat": cat, "ph": "X", "ts": round(start * _US, 3),
+            "dur": round(max(end - start, 0.0) * _US, 3), "pid": pid, "tid": tid,
+            "args": args or {}}
+
+
+def _meta(pid: int, tid: int | None, name: str) -> dict[str, Any]:
+    if tid is None:
+        return {"name": "process_name", "ph": "M", "pid": pid, "args": {"name": name}}
+    return {"name": "thread_name", "ph": "M", "pid": pid, "tid": tid, "args": {"name": name}}
+
+
+def chrome_trace(steps: list[Any], concurrency: int) -> dict[str, Any]:
+    """The trace document of an episode's recorded steps (``sim.records.StepRecord``)."""
+    events: list[dict[str, Any]] = [_meta(_ROBOTS_PID, None, "robots"),
+                                    _meta(_ENDPOINT_PID, None, "LLM endpoint")]
+    robots = sorted({s.robot for s in steps})
+    events += [_meta(_ROBOTS_PID, r, f"robot {r}") for r in robots]
+    calls = []
+    for s in steps:
+        for kind, start, end, label in s.segments():
+            events.append(_x(label, kind, start, end, _ROBOTS_PID, s.robot,
+                             {"step": s.step, "action": s.action}))
+        for role, t0, wait, latency, ok in s.calls:
+            calls.append((t0 + wait, t0 + latency, role, s.robot, ok))
+    free_at = [0.0] * max(int(concurrency), 1)
+    for start, end, role, robot, ok in sorted(calls):
+        slot = next((i for i, t in enumerate(free_at) if t <= start + 1e-9),
+                    min(range(len(free_at)), key=free_at.__getitem__))
+        free_at[slot] = end
+        events.append(_x(f"{role} (robot {robot})", "service", start, end, _ENDPOINT_PID, slot,
+                         {"robot": robot, "ok": ok}))
+    events += [_meta(_ENDPOINT_PID, i, f"slot {i}") for i in range(len(free_at))]
+    return {"traceEvents": events, "displayTimeUnit": "ms"}
+
+
+def write_chrome_trace(path: Path, steps: list[Any], concurrency: int) -> Path:
+    """Write ``chrome_trace(steps, concurrency)`` as JSON (atomically; one-line errors)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: --chrome-trace names a folder; give a file name")
+    try:
+        return atomic_write_text(path, json.dumps(chrome_trace(steps, concurrency)))
+    except OSError as e:
+        raise UserError(f"{path}: cannot write the trace ({e.strerror or e})") from None
