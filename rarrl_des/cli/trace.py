@@ -27,12 +27,14 @@ def trace(
     params: Annotated[Optional[list[str]], typer.Option("--params", metavar="KEY=VALUE", help="A tunable policy's parameter, e.g. --params k=5 (repeatable; with a scenario file; default: the first candidate).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
+    chrome_trace: Annotated[Optional[Path], typer.Option("--chrome-trace", help="Also write the episode as a Chrome / Perfetto trace (JSON): a track per robot and per endpoint slot.")] = None,
 ) -> None:
     """Replay one episode: its event log (every LLM call, failed and retried ones, the budget
     shock, why it ended) and, with --out, trace.csv and a timeline."""
     # imported when the command runs (see the module docstring)
     from ..experiment.replay import replay_episode
     from ..policies.factory import describe_params
+    from ..report.chrome_trace import write_chrome_trace
     from ..report.episode import trace_lines, write_episode
 
     scn, chosen, overrides, source = _what_to_replay(target, policy, params, set_ or ())
@@ -49,6 +51,8 @@ def trace(
                                  shock_s=None if shock != shock else shock,
                                  deadline_s=tr.deadline_s)
         echo(f"wrote {csv} and {png}")
+    if chrome_trace is not None:
+        echo(f"wrote {write_chrome_trace(chrome_trace, tr.steps, scn.llm.concurrency)}")
 
 
 def _what_to_replay(target: Path, policy: str, params: list[str] | None,
