@@ -40,6 +40,12 @@ IN_FLIGHT = 4
 _HEAP_FROZEN = False
 
 
+def check_backend(backend: str, what: str = "--backend") -> None:
+    """One line (``UserError``) for a backend that is not one of ``BACKENDS``."""
+    if backend not in BACKENDS:
+        raise UserError(f"{what} {backend!r}: expected one of {list(BACKENDS)}")
+
+
 def freeze_import_heap() -> None:
     """Move what this process holds now (imported modules: pandas, pyarrow, torch, ...) out of
     the cyclic garbage collector's view, once (``gc.freeze``).
@@ -157,8 +163,7 @@ def imap_unordered(
     yields a ``TaskFailed`` instead of stopping everything (a worker that died counts as
     raising).
     """
-    if backend not in BACKENDS:
-        raise UserError(f"backend {backend!r}: expected one of {list(BACKENDS)}")
+    check_backend(backend, "backend")
     tasks = enumerate(args)
     head = list(itertools.islice(tasks, 2))  # one task, or none: no pool
     tasks = itertools.chain(head, tasks)

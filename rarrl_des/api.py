@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from . import envs as _envs  # noqa: F401 - registers the gymnasium ids of the shipped tasks
+from ._pool import check_backend
 from ._progress import periodic_progress
 from .experiment import Results
 from .experiment.plan import make_plan
@@ -39,6 +40,18 @@ log = logging.getLogger("rarrl_des")
 def _log_plan(pv: Preview) -> None:
     for line in pv.lines():
         log.info("plan: %s", line)
+
+
+def _contents(plan, res: Results, command: str) -> RunContents:
+    """What the run directory of ``plan``'s results holds (``report.rundir``)."""
+    scenario, ev = plan.scenario, plan.scenario.evaluation
+    return RunContents(
+        name=scenario.name, description=scenario.description,
+        scenario_yaml=scenario.to_yaml(), summary=res.summary, command=command,
+        seeds=SeedPlan(ev.base_seed, plan.seeds, plan.episodes,
+                       ev.validation_seeds, ev.validation_episodes),
+        tuned={k: describe_params(v) for k, v in res.tuned.items()}, traces=res.traces,
+        chosen=res.tuned, learned=learned_records(plan), eval_overrides=plan.eval_overrides)
 
 
 def run_scenario(
@@ -76,6 +89,7 @@ def run_scenario(
     ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
     "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
+    check_backend(train_backend)  # before the plan is said
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)
     out = None if out_dir is None else Path(out_dir)
@@ -91,16 +105,8 @@ def run_scenario(
         res = run_plan(plan, progress=progress, store_dir=tmp, record=True, requests=True,
                        **train)
         write_request_summary(tmp, slo_e2el_ms)
-        ev = scenario.evaluation
-        contents = RunContents(
-            name=scenario.name, description=scenario.description,
-            scenario_yaml=scenario.to_yaml(), summary=res.summary, command=command,
-            seeds=SeedPlan(ev.base_seed, plan.seeds, plan.episodes,
-                           ev.validation_seeds, ev.validation_episodes),
-            tuned={k: describe_params(v) for k, v in res.tuned.items()}, traces=res.traces,
-            chosen=res.tuned, learned=learned_records(plan),
-            eval_overrides=tuple(eval_overrides))
-        res.out_dir = write_run_dir(contents, out, overwrite=overwrite, tmp=tmp)
+        res.out_dir = write_run_dir(_contents(plan, res, command), out, overwrite=overwrite,
+                                    tmp=tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

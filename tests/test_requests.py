@@ -117,3 +117,34 @@ def test_chrome_trace_tracks_robots_and_slots(tmp_path, monkeypatch, capsys):
     code, _, err = main_cli(monkeypatch, capsys, "trace", SCENARIOS / "fleet_contention.yaml",
                             "--policy", "always", "--chrome-trace", tmp_path)
     assert code == 2 and len(err.strip().splitlines()) == 1 and "folder" in err
+
+
+def test_batched_learned_episodes_record_the_calls_one_by_one_episodes_do(tmp_path, monkeypatch):
+    """A deterministic learned policy's episodes run side by side even when their calls are
+    recorded, and record exactly the calls (and rows) of the same episodes run one by one."""
+    from dataclasses import replace
+
+    from conftest import save_random_checkpoint
+
+    from rarrl_des.experiment import make_plan
+    from rarrl_des.experiment.jobs import _JobRun
+    from rarrl_des.experiment.plan import Job
+
+    base = load_scenario(SCENARIOS / "fleet_contention.yaml", [*SETS, "fleet.robots=1"])
+    ckpt = save_random_checkpoint(base, tmp_path)[0]  # (a fleet's robots share one policy)
+    scn = load_scenario(SCENARIOS / "fleet_contention.yaml",
+                        [*SETS, f"policies=[{{kind: ppo, name: rl, checkpoint: {ckpt}}}]",
+                         "evaluation.reference=rl"])
+    plan = make_plan(scn, seeds=1, episodes=6, workers=1)
+    job = Job(next(iter(plan.conditions)), "rl", (), "test", 0, 6, requests=True)
+    one_by_one = _JobRun(plan, job).serial(range(6))
+    serial_calls: list = []
+    serial = _JobRun.serial
+    monkeypatch.setattr(_JobRun, "serial",
+                        lambda self, *a, **k: serial_calls.append(a) or serial(self, *a, **k))
+    batched = _JobRun(plan, job).run()
+    assert serial_calls == []  # side by side, not one by one
+    assert batched.requests and batched.requests == one_by_one.requests
+    assert batched.rows == one_by_one.rows
+    plain = _JobRun(plan, replace(job, requests=False)).run()
+    assert plain.requests is None and plain.rows == batched.rows

@@ -34,9 +34,11 @@ def trace(
     # imported when the command runs (see the module docstring)
     from ..experiment.replay import replay_episode
     from ..policies.factory import describe_params
-    from ..report.chrome_trace import write_chrome_trace
+    from ..report.chrome_trace import check_trace_path, write_chrome_trace
     from ..report.episode import trace_lines, write_episode
 
+    if chrome_trace is not None:
+        check_trace_path(chrome_trace)  # before anything runs or is printed
     scn, chosen, overrides, source = _what_to_replay(target, policy, params, set_ or ())
     tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
                               params=chosen, eval_overrides=overrides)

@@ -18,7 +18,7 @@ from typing import Any
 from .._io import atomic_write_text
 from ..errors import UserError
 
-__all__ = ["chrome_trace", "write_chrome_trace"]
+__all__ = ["check_trace_path", "chrome_trace", "write_chrome_trace"]
 
 _ROBOTS_PID, _ENDPOINT_PID = 1, 2
 _US = 1e6
@@ -61,11 +61,16 @@ def chrome_trace(steps: list[Any], concurrency: int) -> dict[str, Any]:
     return {"traceEvents": events, "displayTimeUnit": "ms"}
 
 
+def check_trace_path(path: Path) -> None:
+    """One line (``UserError``) for a trace path that names a folder: before any work."""
+    if Path(path).is_dir():
+        raise UserError(f"{path}: --chrome-trace names a folder; give a file name")
+
+
 def write_chrome_trace(path: Path, steps: list[Any], concurrency: int) -> Path:
     """Write ``chrome_trace(steps, concurrency)`` as JSON (atomically; one-line errors)."""
     path = Path(path)
-    if path.is_dir():
-        raise UserError(f"{path}: --chrome-trace names a folder; give a file name")
+    check_trace_path(path)
     try:
         return atomic_write_text(path, json.dumps(chrome_trace(steps, concurrency)))
     except OSError as e:

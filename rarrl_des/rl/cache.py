@@ -31,7 +31,7 @@ from typing import Any
 import pandas as pd
 
 from .._io import check_writable
-from .._pool import BACKENDS, imap_unordered
+from .._pool import check_backend, imap_unordered
 from ..errors import CheckpointError, UserError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
@@ -218,8 +218,7 @@ def ensure_trained(jobs: Sequence[TrainJob] | Scenario,
         for job, path in zip(scn_jobs, paths, strict=True):
             out.setdefault(job.policy.label, path)
         return out
-    if backend not in BACKENDS:  # before anything is checked or trained
-        raise UserError(f"--backend {backend!r}: expected one of {list(BACKENDS)}")
+    check_backend(backend)  # before anything is checked or trained
     paths, todo = _todo(jobs, note or _stderr)
     if todo:
         check_cache()

@@ -85,10 +85,12 @@ class WorldDriver:
 
     __slots__ = ("world", "env", "agents", "deciders", "pending")
 
-    def __init__(self, cfg: WorldConfig, seed: Any, record_steps: bool = False) -> None:
+    def __init__(self, cfg: WorldConfig, seed: Any, record_steps: bool = False,
+                 record_requests: bool = False) -> None:
         self.pending: list[ExternalDecider] = []
         self.deciders = [ExternalDecider(i, self.pending) for i in range(cfg.robots)]
-        self.world = World(cfg, seed, self.deciders, record_steps=record_steps)
+        self.world = World(cfg, seed, self.deciders, record_steps=record_steps,
+                           record_requests=record_requests)
         self.env = self.world.env
         self.agents: list[RobotAgent] = self.world.agents
         for d in self.deciders:
@@ -130,6 +132,7 @@ def run_episodes(
     decide_batch: DecideBatch,
     batch: int = 64,
     on_error: OnError = None,
+    requests: list[list[dict[str, Any]]] | None = None,
 ) -> list[list[EpisodeRecord]]:
     """Play the episodes of ``seeds``, every decision answered by ``decide_batch``; each
     episode's records, in order.
@@ -139,19 +142,22 @@ def run_episodes(
     and runs each world on, right after its answers, to its next requests; a world whose
     episode ends gives its place to the next episode. The records do not depend on
     ``batch``. ``on_error(i, exc)`` is called when episode ``i`` raises (it may raise
-    something else); the exception is re-raised after it.
+    something else); the exception is re-raised after it. ``requests``: a list that receives
+    each episode's LLM call records (``World.request_rows``), in order.
     """
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
     out: list[list[EpisodeRecord]] = [[] for _ in seeds]
+    if requests is not None:
+        requests[:] = [[] for _ in seeds]
     live: list[tuple[int, WorldDriver]] = []  # (episode index, its driver)
     next_i = 0
     while live or next_i < len(seeds):
         while len(live) < batch and next_i < len(seeds):
             i, next_i = next_i, next_i + 1
             with _reported(on_error, i):
-                drv = WorldDriver(cfg, seeds[i])
-            _run_on(i, drv, live, out, on_error)
+                drv = WorldDriver(cfg, seeds[i], record_requests=requests is not None)
+            _run_on(i, drv, live, out, on_error, requests)
         if not live:
             continue
         waiting = [w for _, drv in live for w in drv.pending]
@@ -165,21 +171,24 @@ def run_episodes(
                 for w in list(drv.pending):  # (answer removes w from pending)
                     drv.answer(w, actions[k])
                     k += 1
-            _run_on(i, drv, still, out, on_error)
+            _run_on(i, drv, still, out, on_error, requests)
         live = still
     return out
 
 
 def _run_on(i: int, drv: WorldDriver, live: list[tuple[int, WorldDriver]],
-            out: list[list[EpisodeRecord]], on_error: OnError) -> None:
+            out: list[list[EpisodeRecord]], on_error: OnError,
+            requests: list[list[dict[str, Any]]] | None) -> None:
     """Run episode ``i`` on to its next requests: back into ``live`` while a robot waits,
-    its records into ``out[i]`` once it has ended."""
+    its records into ``out[i]`` (and its calls into ``requests[i]``) once it has ended."""
     with _reported(on_error, i):
         waits = bool(drv.advance())
     if waits:
         live.append((i, drv))
     else:
         out[i] = drv.records()
+        if requests is not None:
+            requests[i] = drv.world.request_rows()
 
 
 @contextmanager
