@@ -193,7 +193,7 @@ def test_validate_recognises_a_sweep_file(tmp_path):
     sweep = ROOT / "scenarios" / "sweeps" / "latency_sweep.yaml"
     r = cli("validate", str(sweep))
     assert r.returncode == 0, r.stderr
-    assert "ok (a sweep: 12 cells of delivery" in r.stdout
+    assert "ok (a sweep of delivery" in r.stdout
     assert "plan: 12 cells, 2,880 test episodes in all" in r.stderr  # 4 policies x 3 seeds x 20 x 12 cells
     bad = tmp_path / "bad_sweep.yaml"
     bad.write_text(sweep.read_text().replace("base: ../runtime_delivery.yaml",
@@ -213,3 +213,15 @@ def test_calibrate_writes_under_runs_by_default(tmp_path):
     made = list((tmp_path / "runs").iterdir())
     assert len(made) == 1 and made[0].name.startswith("calibrate-lat-")
     assert (made[0] / "latency_block.yaml").is_file()
+
+
+def test_a_sweep_too_big_is_refused_before_any_cell_is_built(tmp_path):
+    big = tmp_path / "big.yaml"
+    values = ", ".join(str(1 + i / 1000) for i in range(1000))
+    big.write_text(f"name: big\nbase: {ROOT / 'scenarios' / 'runtime_delivery.yaml'}\n"
+                   f"grid:\n  llm.latency.inflation: [{values}]\n"
+                   f"  evaluation.base_seed: [{', '.join(str(i) for i in range(1000))}]\n")
+    for command in ("validate", "sweep"):
+        line = one_line_error(cli(command, str(big), cwd=tmp_path, timeout=60))
+        assert "grid: 1,000,000 cells, more than the 10,000 a sweep may have" in line
+    assert not (tmp_path / "runs").exists()

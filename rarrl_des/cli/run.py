@@ -130,19 +130,16 @@ def _validate_sweep(path: Path, overrides: bool) -> None:
     # imported when the command runs (see the module docstring)
     from ..errors import UserError
     from ..sweep.cells import load_sweep
+    from .tools import sweep_plan
 
     if overrides:
         raise UserError(f"{path}: a sweep file: --set and --eval-set apply to scenario files")
-    sw = load_sweep(path)
-    cells = sw.cells()
-    base = sw.base
-    episodes = sum(len(c.scenario.policies) * max(1, len(c.scenario.conditions))
-                   * c.scenario.evaluation.seeds * c.scenario.evaluation.episodes for c in cells)
-    out_console.print(f"{path}: ok (a sweep: {len(cells):,} cells of {base.task.kind}, "
-                      f"policies: {', '.join(p.label for p in base.policies)})",
-                      markup=False, highlight=False)
-    say_plan([f"{len(cells):,} cells, {episodes:,} test episodes in all (plus tuning); run it "
-              f"with `rarrl-des sweep {path}`"])
+    lines = sweep_plan(path)
+    base = load_sweep(path).base
+    out_console.print(f"{path}: ok (a sweep of {base.task.kind}, policies: "
+                      f"{', '.join(p.label for p in base.policies)})", markup=False,
+                      highlight=False)
+    say_plan(lines + [f"run it with `rarrl-des sweep {path}`"])
 
 
 def validate(

@@ -13,6 +13,35 @@ import typer
 
 from .common import console, echo, out_console, progress_bars, say_plan
 
+#: Most cells a sweep may have: each cell is a run (with its own tuning) whose identity and
+#: results the sweep holds in memory, and 10,000 cells already take hours on a few cores.
+MAX_SWEEP_CELLS = 10_000
+
+
+def sweep_plan(path: Path, episodes: int | None = None, seeds: int | None = None) -> list[str]:
+    """Refuse a sweep of more than ``MAX_SWEEP_CELLS`` cells (counted before any cell is
+    built), then validate every cell and say how much it will run."""
+    # imported when the command runs (see the module docstring)
+    import math
+
+    from ..errors import UserError
+    from ..sweep.cells import load_sweep
+    from ..sweep.spec import read_spec
+
+    p, _text, spec = read_spec(path)
+    lists = spec.grid or spec.zip_ or {}
+    n = (math.prod(len(v) for v in lists.values()) if spec.grid is not None
+         else len(spec.list_ or []) if spec.list_ is not None else len(next(iter(lists.values()))))
+    if n > MAX_SWEEP_CELLS:
+        raise UserError(f"{p}: {spec.kind}: {n:,} cells, more than the {MAX_SWEEP_CELLS:,} a "
+                        "sweep may have (each cell is a run with its own tuning); split it "
+                        "into several sweeps or use fewer values")
+    cells = load_sweep(path).cells(episodes=episodes, seeds=seeds)
+    total = sum(len(c.scenario.policies) * max(1, len(c.scenario.conditions))
+                * c.scenario.evaluation.seeds * c.scenario.evaluation.episodes for c in cells)
+    return [f"{len(cells):,} cells, {total:,} test episodes in all (plus tuning); cells already "
+            "in the sweep folder are not run again"]
+
 
 def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | None) -> list[str]:
     """The trainings ``reproduce`` will do (the cache it uses: $RARRL_DES_CACHE or OUT/cache)."""
@@ -73,6 +102,7 @@ def sweep(
     # imported when the command runs (see the module docstring)
     from ..sweep import sweep_command
 
+    say_plan(sweep_plan(sweep_file, episodes, seeds))
     with progress_bars() as bars:
         sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
                       episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars,
