@@ -113,6 +113,7 @@ def test_train_writes_checkpoint_log_and_curve(tmp_path):
     assert r.returncode == 2 and "--policy" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow  # trains a policy
 def test_train_writes_into_the_cache_that_run_reads(tmp_path):
     """`train S` then `run S` trains nothing twice; the rounding of --steps is stated;
     `run --checkpoint DIR` uses a given checkpoint (and trains nothing)."""
@@ -177,6 +178,7 @@ def test_trace_of_a_run_directory_replays_the_recorded_episode(small_run, tmp_pa
     assert r.returncode == 2 and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow  # runs the scenario twice
 def test_eval_set_changes_only_the_evaluation_worlds(small_run, tmp_path):
     """--eval-set: baselines tuned on the scenario as it is (the plain run's choice), every
     condition evaluated under the change (the same episodes as --set for untuned policies)."""
