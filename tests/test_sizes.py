@@ -68,3 +68,22 @@ def test_workers_beyond_the_cpus_are_capped_with_a_note(tmp_path):
     lines = r.stderr.splitlines()
     assert lines[0].startswith("plan: ")
     assert "evaluating on test seeds: 0/" in r.stderr
+
+
+def test_the_api_says_its_plan_first_and_logs_progress(tmp_path, caplog):
+    import logging
+
+    from rarrl_des.api import run_scenario
+
+    events = []
+    scn = load_scenario(SHOCK, [BASELINES])
+    run_scenario(scn, tmp_path / "a", seeds=1, episodes=2,
+                 on_plan=lambda pv: events.append(("plan", pv.test_episodes)),
+                 progress=lambda desc, total: events.append((desc, total)) or (lambda n: None))
+    assert events[0] == ("plan", 2 * 4 * 1 * 2)
+    assert [e[0] for e in events[1:]] == ["tuning on validation seeds", "evaluating on test seeds"]
+    with caplog.at_level(logging.INFO, logger="rarrl_des"):
+        run_scenario(scn, seeds=1, episodes=2)  # defaults: the plan and progress are logged
+    said = [r.getMessage() for r in caplog.records if r.name == "rarrl_des"]
+    assert said[0].startswith("plan: ") and any(m.startswith("evaluating on test seeds: 0/16")
+                                                 for m in said)
