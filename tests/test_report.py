@@ -423,3 +423,22 @@ def test_the_learning_curve_draws_return_tokens_and_the_validation_evaluation(tm
     assert without == [["training rollouts"]] * 3
     val_line = drawn[0][0][1].get_lines()[1]
     assert list(val_line.get_xdata()) == [2048, 6144]  # the NaN update is not drawn
+
+
+def test_paired_changes_are_paired_means_with_t_intervals():
+    from scipy import stats
+
+    from rarrl_des.report.figures.change import paired_changes
+
+    base = [1, 1, 0, 1, 0, 1, 1, 0]
+    shock = [1, 0, 0, 1, 0, 0, 1, 1]
+    rows = [{"policy": "p", "condition": c, "seed": 0, "episode": e, "robot": 0, "success": v}
+            for c, vals in (("a", base), ("b", shock)) for e, v in enumerate(vals)]
+    rows.append({"policy": "p", "condition": "b", "seed": 0, "episode": 99, "robot": 0,
+                 "success": 1})  # unmatched: not paired, left out
+    out = paired_changes(pd.DataFrame(rows), "a").iloc[0]
+    d = np.array(shock, float) - np.array(base, float)
+    half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    assert out["n"] == 8 and out["change"] == pytest.approx(100 * d.mean())
+    assert (out["ci_low"], out["ci_high"]) == pytest.approx((100 * (d.mean() - half),
+                                                             100 * (d.mean() + half)))

@@ -89,6 +89,10 @@ def _draw_changes(ax, changes: pd.DataFrame, policies: list, others: list,
             err = None if np.isnan(lo) else [[lo], [hi]]
             ax.barh(y, r["change"], xerr=err, color=colors[str(pol)], edgecolor="black",
                     linewidth=0.5, capsize=3, height=0.7)
+            ci = "" if err is None else f" [{r['ci_low']:+.1f}, {r['ci_high']:+.1f}]"
+            ax.annotate(f"{r['change']:+.1f}{ci}", (0.0, y - 0.36), xytext=(4, 0),
+                        textcoords="offset points", xycoords=("axes fraction", "data"),
+                        va="bottom", fontsize=7.5, color="0.2")  # above the bar
             labels.append(f"{pol}" if len(others) == 1 else f"{pol} · {cond}")
             y += 1
         y += 0.5 if len(others) > 1 else 0
