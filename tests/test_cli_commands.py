@@ -95,6 +95,7 @@ def test_report_errors_are_one_line(small_run, tmp_path):
     assert r.returncode == 2 and "not a policy of this run" in r.stderr
 
 
+@pytest.mark.slow  # trains a policy
 def test_train_writes_checkpoint_log_and_curve(tmp_path):
     out = tmp_path / "train"
     r = cli("train", str(SCENARIOS / "runtime_delivery.yaml"), "--steps", "2048", "--out", str(out))

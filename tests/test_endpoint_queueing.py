@@ -167,6 +167,7 @@ def queue_runs():
     return dict(map(_run_case, CASES.items()))
 
 
+@pytest.mark.slow  # its fixture simulates every queue case (minutes)
 @pytest.mark.parametrize(("c", "rho"), sorted(CASES))
 def test_mean_wait_matches_erlang_c(queue_runs, c, rho):
     run = queue_runs[(c, rho)]

@@ -225,6 +225,7 @@ _SETTINGS = dict(deadline=None, derandomize=os.environ.get("RARRL_FUZZ_RANDOM") 
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
+@pytest.mark.slow  # 60 mutated scenarios, each validated or run
 @settings(max_examples=int(os.environ.get("RARRL_FUZZ_EXAMPLES", "60")), **_SETTINGS)
 @given(mutants())
 def test_mutated_scenarios_are_rejected_cleanly_or_run(case):

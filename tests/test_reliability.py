@@ -870,6 +870,7 @@ def test_kill_9_mid_run_then_rerun_gives_identical_results(tmp_path):
 # --- long runs: streamed records, bounded memory ---------------------------------------------
 
 
+@pytest.mark.slow  # runs the same episodes twice at two job sizes
 def test_streamed_records_equal_in_memory_records(tmp_path, monkeypatch):
     """Records streamed to parquet parts (small jobs) give the same table and summary as a
     run held in memory; the summary is computed without the columns it never reads."""

@@ -307,6 +307,7 @@ def test_ctrl_c_keeps_finished_cells_process_backend(study, tmp_path):
 # --- backends ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # spawns a process pool and runs the sweep twice
 def test_process_backend_gives_identical_results(study, tmp_path):
     d, path, ref = study
     df = S.run_sweep(S.load_sweep(path), tmp_path / "p", backend="process", workers=2, plots=False)

@@ -64,6 +64,7 @@ def test_bootstrap_interval_widens_with_the_spread_between_training_seeds():
     assert stratified_bootstrap_ci(apart) == (lo_a, hi_a)  # deterministic
 
 
+@pytest.mark.slow  # a coverage study of many bootstraps
 def test_bootstrap_interval_covers_the_true_mean_about_95_percent():
     """1,000 datasets of 5 training seeds whose TSRs vary (p_seed ~ U[0.6, 0.8]): the
     interval covers the population mean 0.7 in about 95% of them (percentile bootstrap with
