@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from conftest import BASELINES, SCENARIOS
 
 from rarrl_des._pool import cpu_count, imap_unordered
@@ -57,6 +58,7 @@ def test_a_run_that_cannot_fit_is_refused_with_its_size(tmp_path):
     assert time.perf_counter() - t0 < 60 and not (tmp_path / "huge").exists()
 
 
+@pytest.mark.slow  # starts a process pool
 def test_workers_beyond_the_cpus_are_capped_with_a_note(tmp_path):
     r = cli("run", str(SHOCK), "--set", BASELINES, "--seeds", "1", "--episodes", "2",
             "--workers", "1000", "--out", str(tmp_path / "r"))
