@@ -36,7 +36,7 @@ from ..errors import CheckpointError, UserError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
-from .spec import TrainSpec, cache_root, cached_checkpoint, spec_for
+from .spec import TrainSpec, cache_root, cached_checkpoint, check_randomize, spec_for
 
 __all__ = ["ProgressFactory", "TrainJob", "Training", "cache_root", "cached_checkpoint",
            "checkpoint_for", "ensure_trained", "final_cost", "learned_policy",
@@ -157,6 +157,7 @@ def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
     nominals: dict[int, Scenario] = {}
     paths, todo, seen = [], [], set()
     names: dict[tuple[int, str], list[str]] = {}
+    checked: set[int] = set()
 
     def add(t: Training, job: TrainJob) -> None:
         if str(t.path) in seen:
@@ -184,6 +185,9 @@ def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
                 raise CheckpointError(f"{path}: checkpoint not found "
                                       f"(policies[{job.policy.label}].checkpoint)")
             continue
+        if id(job.scenario) not in checked:
+            check_randomize(job.scenario)
+            checked.add(id(job.scenario))
         spec, partner = job.spec, None
         if (spec.kind == "constrained_ppo" and spec.cost_limit is None
                 and spec.cost_limit_relative is None):

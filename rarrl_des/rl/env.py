@@ -33,6 +33,7 @@ plays for ``ss`` (common random numbers), e.g. ``rng.episode_seed_sequence("test
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +94,7 @@ class OrchestrationEnv(gym.Env):
         variant: str = "full",
         episode_key: str = "episode",
         render_mode: str | None = None,
+        worlds: Sequence[WorldConfig] = (),
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
@@ -103,6 +105,10 @@ class OrchestrationEnv(gym.Env):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
         self.cfg = cfg
+        #: Worlds to draw each episode's from (``training.randomize``), else ``cfg`` always.
+        self.worlds = tuple(worlds)
+        if any(w.feature_names() != cfg.feature_names() for w in self.worlds):
+            raise ValueError("every world of `worlds` must have the observation of `cfg`")
         self.split = split
         self.split_id = SPLITS[split]
         self.variant = variant
@@ -139,7 +145,10 @@ class OrchestrationEnv(gym.Env):
         elif not isinstance(ss, np.random.SeedSequence):
             ss = np.random.SeedSequence(ss)
         self.episode_seed = ss
-        drv = self.driver = WorldDriver(self.cfg, ss, record_steps=self.record_steps)
+        cfg = self.cfg
+        if self.worlds:  # drawn after the episode's seed: without worlds, nothing changes
+            cfg = self.worlds[int(self.np_random.integers(len(self.worlds)))]
+        drv = self.driver = WorldDriver(cfg, ss, record_steps=self.record_steps)
         self.agent = drv.agents[0]
         if not drv.advance():  # pragma: no cover - the loop decides before its first step
             raise RuntimeError("the episode ended before its first decision")

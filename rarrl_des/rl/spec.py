@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict
+from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
 __all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TRAIN_STEPS_PER_CPU_S",
-           "TrainSpec", "cache_root", "cached_checkpoint", "spec_for", "with_train_seeds"]
+           "TrainSpec", "cache_root", "cached_checkpoint", "check_randomize", "spec_for", "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
@@ -58,6 +58,7 @@ class TrainSpec:
     cost_limit_relative: float | None = None  # C_max / Full Reasoning's cost; both None: RARRL's
     per_second_discount: bool = False
     update_dtype: str = "float32"
+    randomize: tuple[tuple[str, float, float], ...] = ()  # the scenario's training.randomize
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
@@ -73,7 +74,9 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      cost_limit=None if relative is not None else limit,
                      cost_limit_relative=relative,
                      per_second_discount=scn.reward.per_second_discount,
-                     update_dtype=pcfg.update_dtype)
+                     update_dtype=pcfg.update_dtype,
+                     randomize=tuple((k, float(lo), float(hi))
+                                     for k, (lo, hi) in sorted(scn.training.randomize.items())))
 
 
 def cached_checkpoint(scn: Scenario, spec: TrainSpec, *, nominal: Scenario | None = None) -> Path:
@@ -94,3 +97,16 @@ def with_train_seeds(scn: Scenario, n: int) -> Scenario:
         if p["kind"] in LEARNED_KINDS:
             p["train_seeds"] = n
     return scenario_from_dict(d, source=scn.source)
+
+
+def check_randomize(scn: Scenario) -> None:
+    """Fail before training if a ``training.randomize`` path or end is not a valid scenario
+    value (a ``ScenarioError`` naming the file and the key)."""
+    base = scn.model_dump(mode="json")
+    where = f"{scn.source or '<scenario>'}: training.randomize"
+    for path, ends in scn.training.randomize.items():
+        for v in ends:
+            d = json.loads(json.dumps(base))
+            set_path(d, path, float(v), where=where)
+            d["training"] = {}
+            scenario_from_dict(d, source=scn.source)

@@ -12,6 +12,8 @@ missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
 
 from __future__ import annotations
 
+import copy
+import itertools
 import json
 import math
 import shutil
@@ -25,7 +27,8 @@ import pandas as pd
 from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
 from ..policies.learned import run_batched
-from ..scenario import Scenario, condition_scenarios, world_config
+from ..scenario import Scenario, condition_scenarios, scenario_from_dict, set_path, world_config
+from ..scenario.policy_schema import RANDOMIZE_POINTS
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
@@ -91,6 +94,24 @@ def validation_return(policy: Any, cfg: Any, base_seed: int,
             float(np.mean([r.success for r in recs])))
 
 
+def training_worlds(world: Scenario, spec: TrainSpec) -> list[Scenario]:
+    """The worlds training draws its episodes from: ``world``, or for ``training.randomize``
+    the grid of ``RANDOMIZE_POINTS`` evenly spaced values of each range (all combinations)."""
+    if not spec.randomize:
+        return [world]
+    axes = [(path, np.linspace(lo, hi, RANDOMIZE_POINTS) if hi > lo else np.array([lo]))
+            for path, lo, hi in spec.randomize]
+    base = world.model_dump(mode="json")
+    where = f"{world.source or '<scenario>'}: training.randomize"
+    out = []
+    for values in itertools.product(*(a for _, a in axes)):
+        d = copy.deepcopy(base)
+        for (path, _), v in zip(axes, values, strict=True):
+            set_path(d, path, float(v), where=where)
+        out.append(scenario_from_dict(d, source=world.source))
+    return out
+
+
 def without_token_price(nominal: Scenario) -> Scenario:
     """The world constrained PPO trains on: the task reward without ``lam_tokens`` (the cost is
     priced by the Lagrangian alone, not twice)."""
@@ -134,14 +155,7 @@ def train_policy(
         if progress is not None:
             progress(diag)
 
-    def make(i: int):
-        return make_env(world, variant=spec.variant, split="train", seed=spec.seed * 1000 + i)
-
-    if nominal.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
-        trainer = FleetPPOTrainer(world_config(world, variant=spec.variant), cfg,
-                                  callback=callback)
-    else:
-        trainer = PPOTrainer(make, cfg, callback=callback)
+    trainer = _trainer(world, spec, cfg, callback)
     try:
         policy = trainer.train()
         feature_names = (trainer.feature_names if nominal.fleet.robots > 1
@@ -156,6 +170,23 @@ def train_policy(
     log = pd.DataFrame(rows)
     path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit))
     return Trained(path, log)
+
+
+def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
+             callback: Callable[[dict[str, float]], None]) -> Any:
+    """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any)."""
+    worlds = training_worlds(world, spec)
+    cfgs = [world_config(w, variant=spec.variant) for w in worlds] if len(worlds) > 1 else []
+    if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
+        # (with training.randomize: the grid's worlds, one per fleet world in turn)
+        return FleetPPOTrainer(cfgs or world_config(world, variant=spec.variant), cfg,
+                               callback=callback)
+
+    def make(i: int):
+        return make_env(world, variant=spec.variant, split="train", seed=spec.seed * 1000 + i,
+                        worlds=cfgs)
+
+    return PPOTrainer(make, cfg, callback=callback)
 
 
 def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ..sim.actions import ACTION_NAMES
 from .fields import NonNeg, Pos, PosInt, Seed, Strict
@@ -80,6 +80,27 @@ class LearnedCfg(_PolicyBase):
     @property
     def is_learned(self) -> bool:
         return True
+
+
+class TrainingCfg(Strict):
+    """How learned policies train, beyond their own entries: domain randomisation."""
+
+    #: ``--set`` path -> [low, high]: each training episode (train split) draws the value
+    #: uniformly from ``RANDOMIZE_POINTS`` evenly spaced points of the range (the worlds are
+    #: built once, not per episode); e.g. ``llm.latency.inflation: [1, 3]``.
+    randomize: dict[str, tuple[float, float]] = {}
+
+    @field_validator("randomize")
+    @classmethod
+    def _ranges(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+        for path, (lo, hi) in v.items():
+            if not lo <= hi:
+                raise ValueError(f"{path}: low {lo} > high {hi}")
+        return v
+
+
+#: Points of each ``training.randomize`` range (the grid of worlds training draws from).
+RANDOMIZE_POINTS = 5
 
 
 POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, LearnedCfg)

@@ -55,6 +55,7 @@ from .policy_schema import (
     NeverCfg,
     PolicyCfg,
     RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
+    TrainingCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (
@@ -314,6 +315,7 @@ class Scenario(Strict):
     policies: list[PolicyCfg] = Field(min_length=1)
     conditions: list[ConditionCfg] = []
     evaluation: EvaluationCfg = EvaluationCfg()
+    training: TrainingCfg = TrainingCfg()
 
     _source: Path | None = PrivateAttr(default=None)
 
@@ -364,8 +366,8 @@ class Scenario(Strict):
         return tuple(sorted(allowed))
 
     def world_hash(self) -> str:
-        """Hash of everything that defines the world (not policies or evaluation)."""
-        d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation"})
+        """Hash of everything that defines the world (not policies, evaluation or training)."""
+        d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation", "training"})
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_yaml(self) -> str:
