@@ -9,6 +9,7 @@ and the ratio of medians measured in the same run.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
@@ -116,3 +117,11 @@ def table(header: list[str], rows: list[list[object]]) -> str:
 
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
+
+
+def print_result(res: dict, as_json: bool = False) -> None:
+    """A benchmark's command-line output: the machine, its Markdown, its data as JSON."""
+    print(machine())
+    print(res["markdown"])
+    if as_json:
+        print(json.dumps(res["data"], indent=2))

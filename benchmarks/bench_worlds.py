@@ -14,12 +14,19 @@ TRAIN_STEPS_PER_CPU_S`` (N = 8, the default).
 from __future__ import annotations
 
 import argparse
-import json
 
 try:
-    from _common import DELIVERY, cpu_time, limit_threads, machine, med, ratio, table
+    from _common import DELIVERY, cpu_time, limit_threads, med, print_result, ratio, table
 except ImportError:  # imported as benchmarks.bench_worlds
-    from benchmarks._common import DELIVERY, cpu_time, limit_threads, machine, med, ratio, table
+    from benchmarks._common import (
+        DELIVERY,
+        cpu_time,
+        limit_threads,
+        med,
+        print_result,
+        ratio,
+        table,
+    )
 
 limit_threads()
 
@@ -67,11 +74,7 @@ def main() -> None:
     ap.add_argument("--worlds", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    res = run(args.steps, args.repeats, tuple(args.worlds))
-    print(machine())
-    print(res["markdown"])
-    if args.json:
-        print(json.dumps(res["data"], indent=2))
+    print_result(run(args.steps, args.repeats, tuple(args.worlds)), args.json)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import shutil
 import subprocess
@@ -42,9 +41,9 @@ import time
 from pathlib import Path
 
 try:
-    from _common import DELIVERY, machine, table
+    from _common import DELIVERY, print_result, table
 except ImportError:  # imported as benchmarks.profile_training
-    from benchmarks._common import DELIVERY, machine, table
+    from benchmarks._common import DELIVERY, print_result, table
 
 #: (phase, function names that put a sample in it), first match wins.
 PHASES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -143,11 +142,7 @@ def main() -> None:
     ap.add_argument("--scenario", default=None)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    res = run(args.steps, args.rate, args.scenario)
-    print(machine())
-    print(res["markdown"])
-    if args.json:
-        print(json.dumps(res["data"], indent=2))
+    print_result(run(args.steps, args.rate, args.scenario), args.json)
 
 
 if __name__ == "__main__":
