@@ -127,7 +127,7 @@ def test_the_public_api():
     assert set(api.__all__) <= set(rarrl_des.__all__)
     params = inspect.signature(api.run_scenario).parameters
     assert list(params) == ["scenario", "out_dir", "seeds", "episodes", "workers", "progress",
-                            "overwrite", "command"]
+                            "overwrite", "command", "train_backend", "train_address"]
     assert all(params[p].kind is inspect.Parameter.KEYWORD_ONLY for p in list(params)[2:])
     with pytest.raises(AttributeError):
         rarrl_des.no_such_name  # noqa: B018
