@@ -84,19 +84,24 @@ def factored_choice(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     scores = np.asarray(scores, dtype=np.float64)
     n = len(scores)
     rows = np.arange(n)
-    thinks = scores[:, 1:].reshape(n, N_ROLES, N_LEVELS)
-    with np.errstate(invalid="ignore"):
-        by_role = np.logaddexp.reduce(thinks, axis=2)  # [B, roles]
-        total = np.logaddexp.reduce(by_role, axis=1)  # [B]
-        think = total > scores[:, 0]
-        margin = np.abs(total - scores[:, 0])
-        order = np.argsort(-by_role, axis=1, kind="stable")
-        role = order[:, 0]
-        role_gap = by_role[rows, role] - by_role[rows, order[:, 1]]
-        levels = thinks[rows, role]  # [B, levels]
-        level = levels.argmax(axis=1)  # (N_LEVELS == 2: the first on a tie)
-        level_gap = np.abs(levels[:, 0] - levels[:, 1])
-    # fmin ignores NaN (a gap between two -inf); a row with no feasible THINK has margin inf
+    # in probabilities relative to the row's best (ACT is finite, so the best is): fewer and
+    # cheaper numpy calls than log-sum-exps, the same decisions up to rounding, which the
+    # margin (in log-probability) leaves to the reference
+    p = np.exp(scores - scores.max(axis=1, keepdims=True))
+    thinks = p[:, 1:].reshape(n, N_ROLES, N_LEVELS)
+    by_role = thinks.sum(axis=2)  # [B, roles]
+    total = by_role.sum(axis=1)
+    think = total > p[:, 0]
+    role = by_role.argmax(axis=1)
+    ranked = np.sort(by_role, axis=1)
+    levels = thinks[rows, role]  # [B, levels]
+    level = (levels[:, 1] > levels[:, 0]).astype(np.int64)  # (the first on a tie)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log = np.log
+        margin = np.abs(log(total) - log(p[:, 0]))
+        role_gap = log(ranked[:, -1]) - log(ranked[:, -2])
+        level_gap = np.abs(log(levels[:, 0]) - log(levels[:, 1]))
+    # fmin ignores NaN (a gap between two zeros); a row with no feasible THINK has margin inf
     margin = np.where(think, np.fmin(margin, np.fmin(role_gap, level_gap)), margin)
     margin[np.isnan(margin)] = np.inf
     actions = np.where(think, 1 + N_LEVELS * role + level, 0)
