@@ -58,6 +58,7 @@ from .policy_schema import (
     PolicyCfg,
     RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
     StageRuleCfg,
+    TrainingCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
 from .task_schema import (
@@ -229,6 +230,7 @@ class Scenario(Strict):
     policies: list[PolicyCfg] = Field(min_length=1)
     conditions: list[ConditionCfg] = []
     evaluation: EvaluationCfg = EvaluationCfg()
+    training: TrainingCfg = TrainingCfg()
 
     _source: Path | None = PrivateAttr(default=None)
 
@@ -279,8 +281,8 @@ class Scenario(Strict):
         return tuple(sorted(allowed))
 
     def world_hash(self) -> str:
-        """Hash of everything that defines the world (not policies or evaluation)."""
-        d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation"})
+        """Hash of everything that defines the world (not policies, evaluation or training)."""
+        d = self.model_dump(mode="json", exclude={"name", "description", "policies", "conditions", "evaluation", "training"})
         d["llm"] = llm_hash_view(d["llm"])
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
