@@ -51,7 +51,7 @@ def test_full_reasoning_beats_no_reasoning_on_delivery():
     assert never.llm_time_s.sum() == 0 and never.tokens.sum() == 0
     assert always.llm_time_s.mean() > 3.0 and always.tokens.mean() > 1000
     s = res.summary[res.summary.condition == "nominal"].set_index("policy")
-    assert s.loc["always", "tsr"] - s.loc["never", "tsr"] == gain
+    assert s.loc["always", "tsr"] - s.loc["never", "tsr"] == pytest.approx(gain, abs=1e-12)
     assert s.loc["always", "llm_time_s"] > s.loc["never", "llm_time_s"]
     assert s.loc["always", "p_tsr"] < 1e-6
 
