@@ -291,6 +291,8 @@ def tune_stage_rules(plan: RunPlan, progress: ProgressFactory | None = None
             return [total / n for total, n in zip(sums, counts, strict=True)]
 
         found = coordinate_search(len(stages), candidates, score, max_sweeps=pp.cfg.max_sweeps)
+        if cb is not None:  # the search stopped before its budget: the bar ends full
+            cb((most - found.evaluations) * ev.validation_seeds * ev.validation_episodes)
         chosen[pp.label] = table_params(stages, found.table)
     return chosen
 
