@@ -72,13 +72,14 @@ def run_scenario(
     pv = preview(plan)
     out = None if out_dir is None else Path(out_dir)
     check_fits(pv, out)
-    (on_plan or _log_plan)(pv)
     if progress is None:
         progress = periodic_progress(log.info)
     if out is None:
+        (on_plan or _log_plan)(pv)
         return run_plan(plan, progress=progress)
     tmp = prepare_out_dir(out, overwrite)  # refuse an existing or unwritable folder first
     try:
+        (on_plan or _log_plan)(pv)  # after the checks: a refused run prints only its error
         res = run_plan(plan, progress=progress, store_dir=tmp, record=True)
         ev = scenario.evaluation
         contents = RunContents(

@@ -75,8 +75,11 @@ def one_line(code: int, err: str, expect: int = 2, after_progress: bool = False)
     assert code == expect, (code, err)
     assert "Traceback" not in err
     lines = [ln for ln in err.splitlines() if ln.strip()]
+    while lines and lines[0].startswith("plan: "):  # the run's plan, said before any work
+        lines = lines[1:]
     if after_progress:
-        assert all(" seeds " in ln for ln in lines[:-1]), err
+        lines = [ln for ln in lines if not ln.startswith("plan: ")]
+        assert all(" seeds" in ln for ln in lines[:-1]), err
         lines = lines[-1:]
     assert len(lines) == 1, err
     assert lines[0].startswith("error: "), lines[0]
@@ -807,7 +810,7 @@ def test_ctrl_c_during_train_writes_no_checkpoint(tmp_path):
     reader.start()
     try:
         # The live progress bar shows the first PPO update: training is under way.
-        wait_for(lambda: re.search(r"[1-9]\d*/1000000", "".join(buf)), 120, proc,
+        wait_for(lambda: re.search(r"[1-9]\d*/999424", "".join(buf)), 120, proc,  # whole rollouts
                  "the first training update")
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)
@@ -822,7 +825,7 @@ def test_ctrl_c_during_train_writes_no_checkpoint(tmp_path):
     assert proc.returncode == 130, err[-2000:]
     assert stopped < 5, stopped
     assert "Traceback" not in err
-    assert re.search(r"interrupted after \d+ of 1000000 training steps: no checkpoint was "
+    assert re.search(r"interrupted after \d+ of 999424 training steps: no checkpoint was "
                      r"written \(.*trained was not created\)", err.replace("\n", "")), err[-2000:]
     assert not out.exists() and not list(tmp_path.glob(".trained.*"))
 
