@@ -145,9 +145,9 @@ def test_rejected_best_fit_warns_and_defaults_to_empirical(tmp_path):
 def test_calibrate_json_end_to_end(tmp_path, monkeypatch, capsys):
     src = tmp_path / "lepton_13b.json"
     src.write_bytes((LLMPERF / "lepton_13b.json").read_bytes())
-    code, out, err = main_cli(monkeypatch, capsys, "calibrate", src)
-    assert code == 0, err
     folder = tmp_path / "lepton_13b_calibration"
+    code, out, err = main_cli(monkeypatch, capsys, "calibrate", src, "--out", folder)
+    assert code == 0, err
     assert "150 requests: 20 ok, 130 rate-limited (429), 0 other failures" in out
     llm = (folder / "latency_block.yaml").read_text() + (folder / "faults_block.yaml").read_text()
     scn = scenario_with(tmp_path, "".join(f"  {ln}\n" for ln in llm.splitlines()))
