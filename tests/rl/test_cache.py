@@ -204,3 +204,20 @@ def test_run_with_an_unknown_training_backend_is_one_line_before_anything_runs(t
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "--backend 'nope'" in lines[0], r.stderr
     assert not (tmp_path / "run").exists() and not (tmp_path / "cache").exists()
+
+
+def test_run_with_a_cache_that_is_a_file_is_one_error_line_before_anything_runs(tmp_path):
+    """Issue 14 item 7 at the CLI: ``RARRL_DES_CACHE`` naming a file ends the run with one
+    error line naming it (after the plan), exit 2, before any training or episode; the file
+    and the run directory are left as they were."""
+    blocker = tmp_path / "cache"
+    blocker.write_text("not a folder")
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1", "RARRL_DES_CACHE": str(blocker)}
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "run",
+                        str(SCENARIOS / "runtime_delivery.yaml"), "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("plan:")]
+    assert len(lines) == 1 and "training cache" in lines[0] and str(blocker) in lines[0], r.stderr
+    assert "Traceback" not in r.stderr + r.stdout and "training ppo" not in r.stderr
+    assert blocker.read_text() == "not a folder" and not (tmp_path / "run").exists()
