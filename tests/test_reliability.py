@@ -660,7 +660,7 @@ def test_a_failure_while_writing_leaves_no_run_directory(tmp_path, monkeypatch):
 
 
 def test_an_exception_in_an_episode_names_where_it_happened(tmp_path, monkeypatch, capsys):
-    from rarrl_des.experiment import run as experiment
+    from rarrl_des.experiment import jobs as experiment  # where a job's episodes run
 
     calls = [0]
 
@@ -693,15 +693,15 @@ def test_an_exception_in_an_episode_names_where_it_happened(tmp_path, monkeypatc
 
 def test_user_errors_inside_an_episode_pass_through(tmp_path, monkeypatch):
     from rarrl_des.errors import CheckpointError
-    from rarrl_des.experiment import run as experiment
+    from rarrl_des.experiment import jobs, run_scenario
     from rarrl_des.scenario import load_scenario
 
     def refuse(*a, **k):
         raise CheckpointError("x.pt: file not found")
 
-    monkeypatch.setattr(experiment, "make_decider", refuse)
+    monkeypatch.setattr(jobs, "make_decider", refuse)  # where a job's episodes build deciders
     with pytest.raises(CheckpointError, match="^x.pt: file not found$"):
-        experiment.run_scenario(load_scenario(scenario_file(tmp_path, merged())))
+        run_scenario(load_scenario(scenario_file(tmp_path, merged())))
 
 
 # --- simulation guards ----------------------------------------------------------------------
