@@ -842,8 +842,9 @@ def _complete_or_absent(out: Path, rows: int) -> bool:
 
 @pytest.mark.slow
 def test_kill_9_mid_run_then_rerun_gives_identical_results(tmp_path):
-    args = ["run", DELIVERY, "--set", TWO, "--seeds", "2", "--episodes", "600"]
-    rows = 2 * 2 * 600
+    args = ["run", DELIVERY, "--set", TWO, "--set", "conditions=[]", "--seeds", "2",
+            "--episodes", "600"]
+    rows = 2 * 2 * 600  # policies x seeds x episodes (one condition)
     killed = tmp_path / "killed"
     proc = spawn_cli(*args, "--out", killed)
     try:
@@ -888,6 +889,8 @@ def test_streamed_records_equal_in_memory_records(tmp_path, monkeypatch):
     original = experiment.EpisodeSink.__call__
 
     def spy(self, i, rows):
+        if self.parts_dir is not None and self.parts_dir.name != ".episode-parts":
+            return original(self, i, rows)  # the request records' sink: not counted here
         sizes.append(len(rows))
         original(self, i, rows)
         kept.append(len(self.tables))

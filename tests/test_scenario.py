@@ -265,3 +265,13 @@ def test_the_scenario_package_imports_only_downward():
             elif isinstance(node, (ast.Import, ast.ImportFrom)) and not getattr(node, "level", 0):
                 mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module]
                 assert not any(m.startswith("rarrl_des") for m in mods), (name, mods)
+
+
+def test_prompt_tokens_keep_the_default_of_a_role_left_out_and_refuse_unknown_roles():
+    """Found by the fuzzer: deleting one role's prompt crashed the first episode."""
+    from rarrl_des.sim.tokens import TokenModel
+
+    s = load_scenario(SCENARIOS / "latency_inflation.yaml", ["llm.tokens.prompt_tokens={verifier: 7}"])
+    assert s.llm.tokens.prompt_tokens == {**TokenModel().prompt_tokens, "verifier": 7}
+    with pytest.raises(ScenarioError, match=r"llm.tokens.prompt_tokens: unknown role\(s\) \['critic'\]"):
+        load_scenario(SCENARIOS / "latency_inflation.yaml", ["llm.tokens.prompt_tokens={critic: 7}"])

@@ -3,6 +3,8 @@ median latency, RARRL trained at nominal latency and on the provider."""
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 
 from rarrl_des.studies import study as S
@@ -35,8 +37,13 @@ def test_study_runs_baselines_on_two_providers(tmp_path):
     df = pd.read_csv(tmp_path / "whatif_providers.csv")
     assert list(dict.fromkeys(df["provider"])) == ["anyscale_13b", "replicate_13b"]  # fastest first
     assert set(df["policy"]) == {"never", "always", "fixed", "heuristic"}
-    always = df[df["policy"] == "always"].set_index("provider")
-    assert always.loc["replicate_13b", "llm_time_s"] > 3 * always.loc["anyscale_13b", "llm_time_s"]
+    # Per call (not per episode: the 12 s deadline caps an episode's LLM time), replicate_13b's
+    # median latency (data: ~5.5 s) is several times anyscale_13b's (~1.2 s).
+    median = {}
+    for name in ("replicate_13b", "anyscale_13b"):
+        rows = json.loads((tmp_path / "runs" / f"runtime_delivery-{name}" / "latency_summary.json").read_text())
+        median[name] = next(r["median_e2el_ms"] for r in rows if r["policy"] == "always")
+    assert median["replicate_13b"] > 3 * median["anyscale_13b"], median
     for name in ("whatif_providers.png", "whatif_providers_tsr.md", "seeds.json"):
         assert (tmp_path / name).stat().st_size > 0
     for run in (tmp_path / "runs").iterdir():

@@ -163,6 +163,17 @@ class TokensCfg(Strict):
     unit_ranges: dict[Int, dict[str, tuple[NonNeg, NonNeg]]] | None = None
     tokens_per_unit: Pos = sim_default(UnitCostModel, "tokens_per_unit")
 
+    @field_validator("prompt_tokens")
+    @classmethod
+    def _every_role(cls, v: dict[str, int]) -> dict[str, int]:
+        """A role left out keeps its default prompt (every call has one); an unknown role is
+        refused (it would never be used, so it is a typo)."""
+        default = TokenModel().prompt_tokens
+        unknown = sorted(set(v) - set(default))
+        if unknown:
+            raise ValueError(f"unknown role(s) {unknown}; the roles are {sorted(default)}")
+        return {**default, **v}
+
 
 _EF = EndpointFaults()
 

@@ -78,9 +78,11 @@ def _on_provider(base: Scenario, name: str, llm: dict[str, Any], policies: list[
 def prepared(opts: S.StudyOpts, *, train: bool = True) -> tuple[Scenario | None, list[tuple[str, Scenario]]]:
     """The nominal scenario (RARRL's training world for ``ppo_nominal``; None with
     ``--no-ppo``) and one scenario per provider, sized for the run. ``train``: train (or find
-    cached) the nominal policy now, so that the provider runs can deploy its checkpoint."""
+    cached) the nominal policy now, so that the provider runs can deploy its checkpoint.
+    The scenario's own conditions are dropped: each provider is one (its first, nominal world
+    is where ``ppo_nominal`` trains)."""
     path = S.scenario_paths(opts, [DEFAULT])[0]
-    base = S.prepare(load_scenario(path), opts)
+    base = S.prepare(S.modify(load_scenario(path), lambda d: d.update(conditions=[])), opts)
     names = opts.extra.get("providers") or (QUICK_PROVIDERS if opts.quick else None)
     blocks = provider_blocks(names)
     policies: list[dict] = list(BASELINES)
