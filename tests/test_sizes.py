@@ -89,3 +89,19 @@ def test_the_api_says_its_plan_first_and_logs_progress(tmp_path, caplog):
     said = [r.getMessage() for r in caplog.records if r.name == "rarrl_des"]
     assert said[0].startswith("plan: ") and any(m.startswith("evaluating on test seeds: 0/16")
                                                  for m in said)
+
+
+def test_retrain_notes_compare_seed_by_seed_and_say_it_once():
+    """With several training seeds, an unchanged training is not reported as changed (each seed
+    is compared with the same seed), and a changed one is one note, not one per seed."""
+    from pathlib import Path
+
+    from rarrl_des.experiment.preview import Training, retrain_notes
+
+    def trainings(tag: str, status: str = "to train") -> list[Training]:
+        return [Training("ppo", "ppo", "full", 60_000, s, Path(f"/c/{tag}-s{s}/policy.pt"), status, 1)
+                for s in range(3)]
+
+    assert retrain_notes(trainings("a"), trainings("a", "cached")) == []
+    notes = retrain_notes(trainings("b"), trainings("a", "cached"), "--set")
+    assert len(notes) == 1 and notes[0].startswith("ppo: --set changed") and "cached;" in notes[0]

@@ -199,18 +199,21 @@ def preview(plan: RunPlan) -> Preview:
 
 def retrain_notes(changed: list[Training], unchanged: list[Training],
                   option: str = "--set") -> list[str]:
-    """Why a learned policy trains: ``option`` changed the world it is trained in (its
-    checkpoint differs from the one of the scenario as it is)."""
-    before = {t.label: t for t in unchanged}
-    out = []
+    """Why a learned policy trains: ``option`` changed the world or the settings it is trained
+    with (its checkpoint differs from the one of the scenario as it is, training seed by
+    training seed). One note per policy, whatever its number of training seeds."""
+    before = {(t.label, t.seed): t for t in unchanged}
+    out, noted = [], set()
     for t in changed:
-        old = before.get(t.label)
-        if t.status != "to train" or old is None or old.checkpoint == t.checkpoint:
+        old = before.get((t.label, t.seed))
+        if (t.status != "to train" or old is None or old.checkpoint == t.checkpoint
+                or t.label in noted):
             continue
+        noted.add(t.label)
         had = "cached" if old.status == "cached" else "not cached either"
-        out.append(f"{t.label}: {option} changed the world it is trained in, so it is trained "
-                   f"for it (the policy of the unchanged scenario is {had}; to evaluate that "
-                   "one under the change, use --eval-set instead)")
+        out.append(f"{t.label}: {option} changed the world or the settings it is trained with, "
+                   f"so it is trained for them (the policy of the unchanged scenario is {had}; "
+                   "to evaluate that one under the change, use --eval-set instead)")
     return out
 
 
