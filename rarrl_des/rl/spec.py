@@ -26,12 +26,6 @@ __all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TRAIN_STEPS_PE
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
 DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_coef=0.01)
 
-#: Environment steps one CPU core trains per second (rollout and update together), measured on
-#: the project's 2-core Xeon @ 2.00GHz with ``time.process_time`` for the default PPO settings:
-#: what the plan of a run uses to say roughly how long training will take. Re-measure it when
-#: the trainer changes speed (``benchmarks/``).
-TRAIN_STEPS_PER_CPU_S = 1250.0
-
 #: Part of every cache key: bumped whenever the trainer's results change for the same seed
 #: (2: rollout sampling in numpy, ``RolloutSampler``; 3: time limits terminal when the time is
 #: observed, constrained PPO without the token price), so no stale checkpoint is reused.
