@@ -1,0 +1,128 @@
+"""The headline questions about learning when to think, answered from run directories.
+
+A run with learned policies trained with several seeds (``rarrl-des run ... --train-seeds 5``)
+holds, in ``episodes.parquet``, every policy on the same test episodes (common random
+numbers). The questions of docs/results-learning.md ("Headline questions") compare two cells
+of such a run, *per training seed*, so that the training seeds are the units of the test:
+
+- ``learned - baseline`` in one condition (does RARRL beat the tuned stage rule?);
+- ``learned(a) - learned(b)`` in one condition, paired by training seed (greedy vs sampled);
+- ``metric(cond2) - metric(cond1)`` of one policy (does it think less at 3x?);
+- a difference of differences: a learned policy's change minus a baseline's change between
+  two conditions (does it lose less under the shock than the rule does?).
+
+Each comparison gives the per-seed differences, their mean and a one-sample t-test over the
+seeds (two-sided; NaN below two seeds or with no spread). ``holm_family`` adjusts a family of
+them together (Holm-Bonferroni). Pure functions of DataFrames: no simulation here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from ..metrics import holm
+
+__all__ = ["Comparison", "cell_means", "condition_change", "difference_of_changes",
+           "holm_family", "policy_difference"]
+
+KEY = ["seed", "episode", "robot"]
+
+
+@dataclass
+class Comparison:
+    """One question: per-training-seed differences and a t-test over the seeds."""
+
+    question: str
+    diffs: list[float]
+    p: float = math.nan
+    p_holm: float = math.nan
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.diffs)) if self.diffs else math.nan
+
+    def row(self) -> dict[str, object]:
+        return {"question": self.question, "mean_diff": self.mean,
+                "per_seed": ", ".join(f"{d:+.3g}" for d in self.diffs),
+                "n_train_seeds": len(self.diffs), "p": self.p, "p_holm": self.p_holm,
+                **self.extra}
+
+
+def _ttest(d: list[float]) -> float:
+    a = np.asarray(d, dtype=float)
+    if len(a) < 2 or np.ptp(a) == 0:
+        return math.nan
+    return float(stats.ttest_1samp(a, 0.0).pvalue)
+
+
+def _cell(ep: pd.DataFrame, policy: str, condition: str) -> pd.DataFrame:
+    g = ep[(ep["policy"] == policy) & (ep["condition"] == condition)]
+    if g.empty:
+        raise KeyError(f"no episodes of policy {policy!r} in condition {condition!r}")
+    return g
+
+
+def cell_means(ep: pd.DataFrame, policy: str, condition: str, metric: str) -> pd.Series:
+    """``metric`` of one cell, averaged over the same test episodes, per training seed
+    (index ``train_seed``; a baseline has the one seed ``-1``)."""
+    return _cell(ep, policy, condition).groupby("train_seed")[metric].mean()
+
+
+def _paired(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> float:
+    """Mean of ``a - b`` over the episodes both played."""
+    x, y = a.set_index(KEY)[metric], b.set_index(KEY)[metric]
+    common = x.index.intersection(y.index)
+    return float(x.loc[common].astype(float).mean() - y.loc[common].astype(float).mean())
+
+
+def _per_seed(ep_a: pd.DataFrame, ep_b: pd.DataFrame, metric: str) -> list[float]:
+    """Paired differences per training seed; a side with one seed (a baseline) pairs with
+    every seed of the other."""
+    seeds_a, seeds_b = sorted(ep_a["train_seed"].unique()), sorted(ep_b["train_seed"].unique())
+    seeds = seeds_a if len(seeds_a) >= len(seeds_b) else seeds_b
+    out = []
+    for ts in seeds:
+        a = ep_a[ep_a["train_seed"] == (ts if len(seeds_a) > 1 else seeds_a[0])]
+        b = ep_b[ep_b["train_seed"] == (ts if len(seeds_b) > 1 else seeds_b[0])]
+        out.append(_paired(a, b, metric))
+    return out
+
+
+def policy_difference(ep: pd.DataFrame, a: str, b: str, condition: str,
+                      metric: str = "success", question: str = "") -> Comparison:
+    """``a - b`` in one condition, per training seed (``b`` may be a baseline)."""
+    d = _per_seed(_cell(ep, a, condition), _cell(ep, b, condition), metric)
+    return Comparison(question or f"{a} - {b}, {metric}, {condition}", d, _ttest(d))
+
+
+def condition_change(ep: pd.DataFrame, policy: str, cond1: str, cond2: str,
+                     metric: str = "ri", question: str = "") -> Comparison:
+    """``metric(cond2) - metric(cond1)`` of one policy on the same episodes, per seed."""
+    d = _per_seed(_cell(ep, policy, cond2), _cell(ep, policy, cond1), metric)
+    return Comparison(question or f"{policy}: {metric} {cond2} - {cond1}", d, _ttest(d))
+
+
+def difference_of_changes(ep: pd.DataFrame, learned: str, baseline: str, cond1: str,
+                          cond2: str, metric: str = "success",
+                          question: str = "") -> Comparison:
+    """``[learned(cond2) - learned(cond1)] - [baseline(cond2) - baseline(cond1)]`` per seed:
+    positive when the learned policy loses less (or gains more) than the baseline."""
+    ch_l = _per_seed(_cell(ep, learned, cond2), _cell(ep, learned, cond1), metric)
+    (ch_b,) = _per_seed(_cell(ep, baseline, cond2), _cell(ep, baseline, cond1), metric)
+    d = [x - ch_b for x in ch_l]
+    return Comparison(question or f"{learned} - {baseline}: change of {metric}, "
+                      f"{cond2} - {cond1}", d, _ttest(d),
+                      extra={"baseline_change": ch_b})
+
+
+def holm_family(comparisons: list[Comparison]) -> pd.DataFrame:
+    """Holm-adjust the family's p-values in place; one row per comparison."""
+    for c, p in zip(comparisons, holm([c.p for c in comparisons]), strict=True):
+        c.p_holm = p
+    return pd.DataFrame([c.row() for c in comparisons])

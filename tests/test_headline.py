@@ -1,0 +1,79 @@
+"""The headline comparisons pair by training seed and by episode, on a table built so that
+every answer is known."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rarrl_des.studies.headline import (
+    condition_change,
+    difference_of_changes,
+    holm_family,
+    policy_difference,
+)
+
+
+def _rows(policy, condition, train_seed, success, ri):
+    return [dict(policy=policy, condition=condition, train_seed=train_seed, seed=0, episode=i,
+                 robot=0, success=s, ri=r) for i, (s, r) in enumerate(zip(success, ri, strict=True))]
+
+
+@pytest.fixture
+def episodes():
+    rows = []
+    # baseline: 4 episodes, 2 successes in both conditions (one lost, one won at "slow")
+    rows += _rows("rule", "nominal", -1, [1, 1, 0, 0], [2, 2, 2, 2])
+    rows += _rows("rule", "slow", -1, [0, 1, 1, 0], [2, 2, 2, 2])
+    # learned, 3 training seeds: TSR 3/4, 4/4, 2/4 at nominal; 3/4 each at slow
+    for ts, nom in enumerate([[1, 1, 1, 0], [1, 1, 1, 1], [1, 0, 1, 0]]):
+        rows += _rows("ppo", "nominal", ts, nom, [3, 3, 3, 3])
+        rows += _rows("ppo", "slow", ts, [1, 1, 0, 1], [1, 2, 1, 2])
+        rows += _rows("ppo_sampled", "nominal", ts, [1, 1, 0, 0], [3, 3, 3, 3])
+    return pd.DataFrame(rows)
+
+
+def test_learned_minus_baseline_is_per_training_seed(episodes):
+    c = policy_difference(episodes, "ppo", "rule", "nominal")
+    assert c.diffs == pytest.approx([0.25, 0.5, 0.0])
+    assert c.mean == pytest.approx(0.25)
+    # one-sample t-test of (0.25, 0.5, 0): mean 0.25, sd 0.25, t = sqrt(3)
+    from scipy import stats
+    assert c.p == pytest.approx(2 * stats.t.sf(math.sqrt(3), 2))
+
+
+def test_two_learned_policies_pair_seed_with_seed(episodes):
+    c = policy_difference(episodes, "ppo_sampled", "ppo", "nominal")
+    assert c.diffs == pytest.approx([-0.25, -0.5, 0.0])
+
+
+def test_condition_change_of_one_policy(episodes):
+    c = condition_change(episodes, "ppo", "nominal", "slow", "ri")
+    assert c.diffs == pytest.approx([-1.5, -1.5, -1.5])
+    assert math.isnan(c.p)  # no spread: no t-test
+
+
+def test_difference_of_changes_subtracts_the_baseline_change(episodes):
+    c = difference_of_changes(episodes, "ppo", "rule", "nominal", "slow")
+    # ppo's change: 0, -0.25, +0.25; the rule's: 0
+    assert c.diffs == pytest.approx([0.0, -0.25, 0.25])
+    assert c.extra["baseline_change"] == 0.0
+
+
+def test_holm_adjusts_the_family_and_keeps_nan(episodes):
+    fam = [policy_difference(episodes, "ppo", "rule", "nominal"),
+           policy_difference(episodes, "ppo_sampled", "ppo", "nominal"),
+           condition_change(episodes, "ppo", "nominal", "slow", "ri")]
+    df = holm_family(fam)
+    p = np.array([c.p for c in fam[:2]])
+    order = np.argsort(p)
+    expected = np.maximum.accumulate(np.minimum(1, p[order] * np.array([2, 1])))
+    assert df["p_holm"].iloc[order[0]] == pytest.approx(expected[0])
+    assert df["p_holm"].iloc[order[1]] == pytest.approx(expected[1])
+    assert math.isnan(df["p_holm"].iloc[2])
+
+
+def test_a_missing_cell_is_named(episodes):
+    with pytest.raises(KeyError, match="ppo.*shock"):
+        policy_difference(episodes, "ppo", "rule", "shock")
