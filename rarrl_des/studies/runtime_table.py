@@ -96,7 +96,8 @@ def _shown(s: pd.DataFrame, paper: dict) -> pd.DataFrame:
 
 
 def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
-    """TSR, LLM time and tokens per task and policy (bars, SE, marks vs Constrained PPO)."""
+    """TSR, LLM time and tokens per task and policy in each task's first condition (bars, SE,
+    marks vs Constrained PPO)."""
     fig_df = df[df["policy"].isin(ROWS)].copy()
     fig_df["condition"] = fig_df["task"].map(lambda t: TASK_NAMES.get(t, t))
     fig_df["policy"] = fig_df["policy"].map(paper_name)
@@ -111,6 +112,23 @@ def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
     return figs
 
 
+def _condition_tables(s: pd.DataFrame, scn: Scenario, out: Path) -> list[str]:
+    """One table per condition of the scenario (the first is the paper's; the others, e.g.
+    ``slow_3x``, keep the policies trained and tuned in the nominal world)."""
+    sections = []
+    conditions = list(dict.fromkeys(s["condition"]))
+    for i, cond in enumerate(conditions):
+        sub = s[s["condition"] == cond]
+        n = int(sub["n_episodes"].iloc[0])
+        name = f"runtime_{scn.task.kind}" + ("" if i == 0 else f"_{cond}")
+        label = TASK_NAMES.get(scn.task.kind, scn.task.kind)
+        sections.append(write_table(
+            sub, out, name, shown=_shown(sub, PAPER.get(scn.task.kind, {}) if i == 0 else {}),
+            title=f"{label} ({scn.name}, condition {cond})",
+            legend=f"Mean ± SE over {n} test episodes. " + LEGEND))
+    return sections
+
+
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
     out = opts.out
@@ -120,14 +138,11 @@ def run(opts: S.StudyOpts) -> Path:
         s = res.summary.copy()
         s.insert(0, "task", scn.task.kind)
         frames.append(s)
-        n = int(s["n_episodes"].iloc[0])
-        sections.append(write_table(
-            s, out, f"runtime_{scn.task.kind}", shown=_shown(s, PAPER.get(scn.task.kind, {})),
-            title=f"{TASK_NAMES.get(scn.task.kind, scn.task.kind)} ({scn.name})",
-            legend=f"Mean ± SE over {n} test episodes. " + LEGEND))
+        sections += _condition_tables(s, scn, out)
     df = pd.concat(frames, ignore_index=True)
     write_csv(df, out / "runtime_table.csv")
-    figs = _figures(df, out)
+    first = df.groupby("task", sort=False)["condition"].transform("first")
+    figs = _figures(df[df["condition"] == first], out)
     cmd = S.command_line("runtime_table.py", opts, opts.scenarios)
     return S.write_study_report(
         out, "Runtime evaluation with calibrated latency",
