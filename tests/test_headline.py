@@ -2,6 +2,7 @@
 every answer is known."""
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -77,3 +78,16 @@ def test_holm_adjusts_the_family_and_keeps_nan(episodes):
 def test_a_missing_cell_is_named(episodes):
     with pytest.raises(KeyError, match="ppo.*shock"):
         policy_difference(episodes, "ppo", "rule", "shock")
+
+
+def test_independent_trainings_use_welch(episodes):
+    from scipy import stats
+
+    from rarrl_des.studies.headline import independent_difference
+    c = independent_difference(episodes, "ppo_sampled", "ppo", "nominal")
+    xa, xb = [0.5, 0.5, 0.5], [0.75, 1.0, 0.5]
+    assert c.diffs == pytest.approx([x - 0.75 for x in xa])
+    with warnings.catch_warnings():  # xa is constant: scipy warns, the test is still valid
+        warnings.simplefilter("ignore", RuntimeWarning)
+        expected = stats.ttest_ind(xa, xb, equal_var=False).pvalue
+    assert c.p == pytest.approx(expected)

@@ -19,6 +19,7 @@ them together (Holm-Bonferroni). Pure functions of DataFrames: no simulation her
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,7 +29,7 @@ from scipy import stats
 from ..metrics import holm
 
 __all__ = ["Comparison", "cell_means", "condition_change", "difference_of_changes",
-           "holm_family", "policy_difference"]
+           "holm_family", "independent_difference", "policy_difference"]
 
 KEY = ["seed", "episode", "robot"]
 
@@ -99,6 +100,22 @@ def policy_difference(ep: pd.DataFrame, a: str, b: str, condition: str,
     """``a - b`` in one condition, per training seed (``b`` may be a baseline)."""
     d = _per_seed(_cell(ep, a, condition), _cell(ep, b, condition), metric)
     return Comparison(question or f"{a} - {b}, {metric}, {condition}", d, _ttest(d))
+
+
+def independent_difference(ep: pd.DataFrame, a: str, b: str, condition: str,
+                           metric: str = "success", question: str = "") -> Comparison:
+    """``a - b`` of two learned policies trained independently (training seed ``i`` of one has
+    nothing to do with seed ``i`` of the other): Welch's t-test over their per-seed means;
+    ``diffs`` are the per-seed means of ``a`` minus the mean of ``b``."""
+    xa = cell_means(ep, a, condition, metric).to_numpy(dtype=float)
+    xb = cell_means(ep, b, condition, metric).to_numpy(dtype=float)
+    p = math.nan
+    if min(len(xa), len(xb)) > 1 and (np.ptp(xa) > 0 or np.ptp(xb) > 0):
+        with warnings.catch_warnings():  # one constant side is fine for Welch's test
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = float(stats.ttest_ind(xa, xb, equal_var=False).pvalue)
+    return Comparison(question or f"{a} - {b} (independent trainings), {metric}, {condition}",
+                      list(xa - xb.mean()), p)
 
 
 def condition_change(ep: pd.DataFrame, policy: str, cond1: str, cond2: str,
