@@ -18,7 +18,7 @@ from rarrl_des.studies.headline import (
 
 def _rows(policy, condition, train_seed, success, ri):
     return [dict(policy=policy, condition=condition, train_seed=train_seed, seed=0, episode=i,
-                 robot=0, success=s, ri=r) for i, (s, r) in enumerate(zip(success, ri, strict=True))]
+                 robot=0, success=s, ri=r, tokens=100 * r) for i, (s, r) in enumerate(zip(success, ri, strict=True))]
 
 
 @pytest.fixture
@@ -91,3 +91,17 @@ def test_independent_trainings_use_welch(episodes):
         warnings.simplefilter("ignore", RuntimeWarning)
         expected = stats.ttest_ind(xa, xb, equal_var=False).pvalue
     assert c.p == pytest.approx(expected)
+
+
+def test_merged_runs_rename_the_retuned_rule_and_refuse_a_different_checkpoint(episodes):
+    from rarrl_des.studies.headline import merged_episodes
+    retuned = episodes[episodes["policy"] == "rule"]
+    again = episodes[episodes["policy"] == "ppo"]
+    w = merged_episodes({"delivery": episodes, "delivery_retuned": retuned.replace("rule", "stage_rule"),
+                         "delivery_sampled": again})
+    pols = w["delivery"]["policy"]
+    assert (pols == "stage_rule_retuned").sum() == len(retuned)
+    assert (pols == "ppo").sum() == (episodes["policy"] == "ppo").sum()  # not added twice
+    changed = again.assign(success=1 - again["success"])
+    with pytest.raises(ValueError, match="ppo.*differs"):
+        merged_episodes({"delivery": episodes, "delivery_sampled": changed})

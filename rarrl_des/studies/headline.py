@@ -143,3 +143,116 @@ def holm_family(comparisons: list[Comparison]) -> pd.DataFrame:
     for c, p in zip(comparisons, holm([c.p for c in comparisons]), strict=True):
         c.p_holm = p
     return pd.DataFrame([c.row() for c in comparisons])
+
+
+# --- the family of docs/results-learning.md ("Headline questions") --------------------------
+
+#: Run directories the family reads (``analysis/learning_headline.py`` names each one).
+RUNS = ("delivery", "delivery_sampled", "delivery_rand", "delivery_retuned", "shock",
+        "inspection", "inspection_retuned")
+
+
+def merged_episodes(frames: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
+    """One table per world: the delivery runs (nominal-trained, sampled, randomised training,
+    the rule retuned at 3x) share their test episodes, and so do the inspection runs; a
+    retuned rule is renamed ``stage_rule_retuned``. Policies already present are not added
+    twice (a second run's copy of a cached policy must equal the first: checked)."""
+    def combine(base: str, extra: list[str]) -> pd.DataFrame | None:
+        if base not in frames:
+            return None
+        out = frames[base]
+        for name in extra:
+            if name not in frames:
+                continue
+            e = frames[name]
+            if name.endswith("_retuned"):
+                e = e.assign(policy=e["policy"].where(e["policy"] != "stage_rule",
+                                                      "stage_rule_retuned"))
+            have = set(out["policy"])
+            for pol in dict.fromkeys(e["policy"]):
+                if pol in have and pol != "always":
+                    _check_same(out, e, pol, name)
+            out = pd.concat([out, e[~e["policy"].isin(have)]], ignore_index=True)
+        return out
+
+    merged = {"delivery": combine("delivery", ["delivery_sampled", "delivery_rand",
+                                               "delivery_retuned"]),
+              "shock": frames.get("shock"),
+              "inspection": combine("inspection", ["inspection_retuned"])}
+    return {k: v for k, v in merged.items() if v is not None}
+
+
+def _check_same(a: pd.DataFrame, b: pd.DataFrame, policy: str, name: str) -> None:
+    cols = ["condition", "train_seed", *KEY, "success", "tokens"]
+    x = a[a["policy"] == policy][cols].sort_values(cols[:5]).reset_index(drop=True)
+    y = b[b["policy"] == policy][cols].sort_values(cols[:5]).reset_index(drop=True)
+    common = x.merge(y, on=cols[:5], suffixes=("", "_b"))
+    if not (common["success"].eq(common["success_b"]).all()
+            and common["tokens"].eq(common["tokens_b"]).all()):
+        raise ValueError(f"{name}: policy {policy!r} differs from the first run's on the same "
+                         "episodes (not the same checkpoint?)")
+
+
+def _has(ep: pd.DataFrame, *policies: str) -> bool:
+    return set(policies) <= set(ep["policy"])
+
+
+def _delivery(ep: pd.DataFrame) -> list[Comparison]:
+    q: list[Comparison] = []
+    for cond in ("nominal", "slow_3x"):
+        q.append(policy_difference(ep, "ppo", "stage_rule", cond,
+                                   question=f"delivery {cond}: RARRL - stage rule, TSR"))
+    q.append(condition_change(ep, "ppo", "nominal", "slow_3x", "ri",
+                              question="delivery: RARRL RI slow_3x - nominal"))
+    if _has(ep, "stage_rule_retuned"):
+        q.append(policy_difference(ep, "ppo", "stage_rule_retuned", "slow_3x",
+                                   question="delivery slow_3x: RARRL - stage rule retuned at 3x, TSR"))
+    if _has(ep, "ppo_sampled"):
+        for cond in ("nominal", "slow_3x"):
+            q.append(policy_difference(ep, "ppo_sampled", "ppo", cond,
+                                       question=f"delivery {cond}: sampled - greedy RARRL, TSR"))
+    if _has(ep, "ppo_rand"):
+        for cond in ("nominal", "slow_3x"):
+            q.append(policy_difference(ep, "ppo_rand", "stage_rule", cond,
+                                       question=f"delivery {cond}: RARRL trained at 1-3x - stage rule, TSR"))
+        q.append(condition_change(ep, "ppo_rand", "nominal", "slow_3x", "ri",
+                                  question="delivery: RARRL trained at 1-3x, RI slow_3x - nominal"))
+        q.append(independent_difference(ep, "ppo_rand", "ppo", "slow_3x",
+                                        question="delivery slow_3x: trained at 1-3x - trained at 1x, TSR"))
+    return q
+
+
+def _shock(ep: pd.DataFrame) -> list[Comparison]:
+    q = [policy_difference(ep, "ppo", b, "shock", question=f"shock: RARRL - {b}, TSR")
+         for b in ("heuristic", "stage_rule")]
+    q += [difference_of_changes(ep, "ppo", b, "no_shock", "shock",
+                                question=f"shock: RARRL's TSR change - {b}'s") for b in
+          ("heuristic", "stage_rule")]
+    q.append(condition_change(ep, "ppo", "sham_shock", "shock", "ri_after_shock",
+                              question="shock: RARRL THINKs after the shock time, shock - sham"))
+    if _has(ep, "ppo_sampled"):
+        q.append(policy_difference(ep, "ppo_sampled", "ppo", "no_shock",
+                                   question="shock world, no shock: sampled - greedy RARRL, TSR"))
+    return q
+
+
+def _inspection(ep: pd.DataFrame) -> list[Comparison]:
+    q = [policy_difference(ep, "ppo", "stage_rule", cond,
+                           question=f"inspection {cond}: RARRL - stage rule, TSR")
+         for cond in ("nominal", "slow_3x")]
+    q.append(condition_change(ep, "ppo", "nominal", "slow_3x", "ri",
+                              question="inspection: RARRL RI slow_3x - nominal"))
+    if _has(ep, "stage_rule_retuned"):
+        q.append(policy_difference(ep, "ppo", "stage_rule_retuned", "slow_3x",
+                                   question="inspection slow_3x: RARRL - stage rule retuned at 3x, TSR"))
+    if _has(ep, "ppo_sampled"):
+        q.append(policy_difference(ep, "ppo_sampled", "ppo", "nominal",
+                                   question="inspection nominal: sampled - greedy RARRL, TSR"))
+    return q
+
+
+def family(worlds: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every headline question the given worlds can answer, Holm-adjusted together."""
+    build = {"delivery": _delivery, "shock": _shock, "inspection": _inspection}
+    qs = [c for name, ep in worlds.items() for c in build[name](ep)]
+    return holm_family(qs)

@@ -1,0 +1,76 @@
+"""The headline questions about learning when to think, from multi-seed run directories.
+
+Reads ``episodes.parquet`` of the runs named below (each made by ``rarrl-des run ...
+--train-seeds 5``; docs/results-learning.md, "Headline questions", gives every command),
+answers each question per training seed with a t-test over the seeds, adjusts the family with
+Holm, and prints a Markdown table (also written to ``--md`` and as CSV to ``--csv``):
+
+    python analysis/learning_headline.py --delivery runs/h/delivery --shock runs/h/shock ...
+
+Any run left out drops its questions. The table is ``rarrl_des.studies.headline.family``.
+"""
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+from _cli import guard
+
+from rarrl_des._io import atomic_write_text
+from rarrl_des.errors import UserError
+from rarrl_des.studies import headline
+
+HELP = {
+    "delivery": "runtime_delivery: the baselines and RARRL trained at nominal latency",
+    "delivery_sampled": "the same checkpoints evaluated sampled (policy ppo_sampled)",
+    "delivery_rand": "RARRL trained under training.randomize (policy ppo_rand)",
+    "delivery_retuned": "the stage rule tuned at 3x inflation (condition slow_3x)",
+    "shock": "budget_shock with conditions no_shock, shock and sham_shock",
+    "inspection": "runtime_inspection: the baselines, ppo and ppo_sampled",
+    "inspection_retuned": "the inspection stage rule tuned at 3x (condition slow_3x)",
+}
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    lines = ["| question | mean difference | per training seed | p | p (Holm) |",
+             "|---|---|---|---|---|"]
+    for _, r in df.iterrows():
+        p = "—" if pd.isna(r.p) else f"{r.p:.3g}"
+        ph = "—" if pd.isna(r.p_holm) else f"{r.p_holm:.3g}"
+        lines.append(f"| {r.question} | {r.mean_diff:+.3f} | {r.per_seed} | {p} | {ph} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for name in headline.RUNS:
+        ap.add_argument(f"--{name.replace('_', '-')}", type=Path, help=HELP[name])
+    ap.add_argument("--md", type=Path, help="also write the Markdown table here")
+    ap.add_argument("--csv", type=Path, help="write the table as CSV here")
+    args = ap.parse_args(argv)
+    frames = {}
+    for name in headline.RUNS:
+        d = getattr(args, name)
+        if d is None:
+            continue
+        f = d / "episodes.parquet"
+        if not f.is_file():
+            raise UserError(f"{f}: no such file (--{name.replace('_', '-')} names a run directory)")
+        frames[name] = pd.read_parquet(f)
+    if not frames:
+        raise UserError("name at least one run directory (--delivery, --shock, ...)")
+    try:
+        df = headline.family(headline.merged_episodes(frames))
+    except (KeyError, ValueError) as e:
+        raise UserError(str(e).strip("'\"")) from None
+    text = _markdown(df)
+    print(text)
+    if args.md:
+        atomic_write_text(args.md, text + "\n")
+    if args.csv:
+        atomic_write_text(args.csv, df.to_csv(index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    guard(main)
