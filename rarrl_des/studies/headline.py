@@ -147,7 +147,7 @@ def holm_family(comparisons: list[Comparison]) -> pd.DataFrame:
 
 # --- the family of docs/results-learning.md ("Headline questions") --------------------------
 
-#: Run directories the family reads (``analysis/learning_headline.py`` names each one).
+#: Run directories the family reads (``analysis/headline.py`` names each one).
 RUNS = ("delivery", "delivery_sampled", "delivery_rand", "delivery_retuned", "shock",
         "inspection", "inspection_retuned")
 

@@ -5,7 +5,7 @@ Reads ``episodes.parquet`` of the runs named below (each made by ``rarrl-des run
 answers each question per training seed with a t-test over the seeds, adjusts the family with
 Holm, and prints a Markdown table (also written to ``--md`` and as CSV to ``--csv``):
 
-    python analysis/learning_headline.py --delivery runs/h/delivery --shock runs/h/shock ...
+    python analysis/headline.py --delivery runs/h/delivery --shock runs/h/shock ...
 
 Any run left out drops its questions. The table is ``rarrl_des.studies.headline.family``.
 """
