@@ -291,6 +291,7 @@ def test_script_help(script, monkeypatch, capsys):
     assert e.value.code == 0 and "usage:" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_script_user_error_is_one_line_and_status_2(tmp_path):
     r = subprocess.run([sys.executable, str(REPO / "analysis" / "budget_shock.py"),
                         str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "out")],

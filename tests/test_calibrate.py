@@ -74,6 +74,7 @@ def test_lognormal_params_helper_matches_design():
 # --- parameter recovery and model choice --------------------------------------------------
 
 
+@pytest.mark.slow
 def test_recovers_lognormal_and_picks_it():
     rep = fit_latency(draw("lognormal", 5000, seed=1))
     assert rep.best == "lognormal"
@@ -90,6 +91,7 @@ def test_recovers_lognormal_and_picks_it():
     assert f.ks_pvalue > 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dist", ["gamma", "weibull"])
 def test_recovers_mean_std_and_picks_right_family(dist):
     rep = fit_latency(draw(dist, 5000, seed=2))
@@ -100,6 +102,7 @@ def test_recovers_mean_std_and_picks_right_family(dist):
     assert f.ks_pvalue > 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dist", ["lognormal", "gamma", "weibull"])
 def test_pick_is_reliable_across_seeds(dist):
     # Among the families with location 0 the true one wins; overall, a shifted family (which
@@ -128,6 +131,7 @@ def test_scores_are_consistent():
     assert table["best"].sum() == 1 and table.loc[table["best"], "delta_bic"].item() == 0
 
 
+@pytest.mark.slow
 def test_quantile_table():
     rep = fit_latency(draw("lognormal", 4000, seed=4))
     qt = quantile_table(rep)
@@ -153,6 +157,7 @@ def test_fit_needs_twenty_samples():
 # --- scenario block ------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_latency_block_lognormal_schema_and_values():
     rep = fit_latency(draw("lognormal", 5000, seed=6))
     text = latency_block(rep)
@@ -288,6 +293,7 @@ def test_more_bad_inputs(tmp_path):
 # --- plot and the CLI body -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_plot_fit_writes_png(tmp_path):
     x = draw("weibull", 400, seed=9)
     rep = fit_latency(x, source="w.csv")
@@ -300,6 +306,7 @@ def test_plot_fit_writes_png(tmp_path):
     assert out.read_bytes()[:8] == PNG_MAGIC
 
 
+@pytest.mark.slow
 def test_run_calibrate_outputs(tmp_path):
     trace = tmp_path / "trace.csv"
     trace.write_bytes(DATA.read_bytes())

@@ -124,6 +124,7 @@ def test_shifted_family_recovers_a_floor():
     assert rep.fit("lognormal").rejected  # location 0 cannot follow the floor
 
 
+@pytest.mark.slow
 def test_rejected_best_fit_warns_and_defaults_to_empirical(tmp_path):
     rng = np.random.default_rng(5)
     x = np.concatenate([rng.normal(1.0, 0.02, 300), rng.normal(3.0, 0.05, 200),
@@ -142,6 +143,7 @@ def test_rejected_best_fit_warns_and_defaults_to_empirical(tmp_path):
 # --- end to end on a JSON file ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_calibrate_json_end_to_end(tmp_path, monkeypatch, capsys):
     src = tmp_path / "lepton_13b.json"
     src.write_bytes((LLMPERF / "lepton_13b.json").read_bytes())
@@ -156,6 +158,7 @@ def test_calibrate_json_end_to_end(tmp_path, monkeypatch, capsys):
     world_config(cfg)  # builds
 
 
+@pytest.mark.slow
 def test_token_dependent_fit_recovers_ttft_and_itl(tmp_path):
     rng = np.random.default_rng(3)
     n = 3000
@@ -191,6 +194,7 @@ def test_all_15_shipped_files_are_listed():
     assert len(FILES) == 15 and FILES == sorted(LLMPERF_STUDY.glob("*.json"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_chosen_block_reproduces_quantiles_within_10_percent(path):
     row = target_row(path)
@@ -208,6 +212,7 @@ def test_simulated_quantiles_follow_a_known_model():
     np.testing.assert_allclose(np.quantile(sim, CHECKED_QUANTILES), want, rtol=0.02)
 
 
+@pytest.mark.slow
 def test_provider_blocks_are_generated_and_valid(tmp_path):
     from rarrl_des.studies.provider_blocks import PROVIDERS, provider_llm
     shipped = sorted(PROVIDERS.glob("*.yaml"))

@@ -33,6 +33,7 @@ def one_line_error(r: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_validate_ok():
     r = cli("validate", SHOCK)
     assert r.returncode == 0, r.stderr
@@ -47,6 +48,7 @@ def test_validate_error_is_one_line_with_exit_code_2(tmp_path):
     assert str(bad) in line and "task.p_naw: unknown key (did you mean 'p_nav'?)" in line
 
 
+@pytest.mark.slow
 def test_validate_error_traceback_with_debug(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("- not a mapping\n")
@@ -55,6 +57,7 @@ def test_validate_error_traceback_with_debug(tmp_path):
     assert "Traceback" in r.stderr and "ScenarioError" in r.stderr
 
 
+@pytest.mark.slow
 def test_validate_bad_set_and_missing_file(tmp_path):
     line = one_line_error(cli("validate", SHOCK, "--set", "llm.latency.inflaton=2"))
     assert "budget_shock.yaml" in line and "did you mean 'inflation'" in line
@@ -117,6 +120,7 @@ def test_refusing_an_existing_out_dir_runs_nothing(tmp_path):
     assert started == []
 
 
+@pytest.mark.slow
 def test_trace_prints_the_steps():
     r = cli("trace", SHOCK, "--policy", "never")
     assert r.returncode == 0, r.stderr
@@ -131,11 +135,13 @@ def test_trace_prints_the_steps():
     assert again.stdout == r.stdout  # the same episode, the same log
 
 
+@pytest.mark.slow
 def test_trace_unknown_policy_is_a_user_error():
     line = one_line_error(cli("trace", SHOCK, "--policy", "nope"))
     assert "--policy 'nope': not a policy of this scenario" in line
 
 
+@pytest.mark.slow
 def test_error_text_is_printed_verbatim(tmp_path):
     """Error text is never read as rich markup: '[slow]' must not vanish as a style tag."""
     bad = tmp_path / "c.yaml"
@@ -181,6 +187,7 @@ def test_help_starts_without_the_heavy_libraries():
     assert r.returncode == 0 and "run" in r.stdout and "report" in r.stdout
 
 
+@pytest.mark.slow
 def test_help_has_no_type_noise():
     for command in ("run", "trace", "train", "report", "validate", "sweep", "reproduce"):
         r = cli(command, "--help")
@@ -189,6 +196,7 @@ def test_help_has_no_type_noise():
     assert "--set KEY=VALUE" in cli("run", "--help").stdout
 
 
+@pytest.mark.slow
 def test_validate_recognises_a_sweep_file(tmp_path):
     sweep = ROOT / "scenarios" / "sweeps" / "latency_sweep.yaml"
     r = cli("validate", str(sweep))
@@ -203,6 +211,7 @@ def test_validate_recognises_a_sweep_file(tmp_path):
     assert "inflaton" in line and "Field required" not in line
 
 
+@pytest.mark.slow
 def test_calibrate_writes_under_runs_by_default(tmp_path):
     trace = tmp_path / "data" / "lat.csv"
     trace.parent.mkdir()
@@ -215,6 +224,7 @@ def test_calibrate_writes_under_runs_by_default(tmp_path):
     assert (made[0] / "latency_block.yaml").is_file()
 
 
+@pytest.mark.slow
 def test_a_sweep_too_big_is_refused_before_any_cell_is_built(tmp_path):
     big = tmp_path / "big.yaml"
     values = ", ".join(str(1 + i / 1000) for i in range(1000))

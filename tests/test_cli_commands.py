@@ -31,6 +31,7 @@ def _files(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_report_writes_a_new_report_beside_the_run(small_run, tmp_path):
     before_files = _files(small_run)
     before = pd.read_csv(small_run / "summary.csv")
@@ -62,6 +63,7 @@ def test_report_writes_a_new_report_beside_the_run(small_run, tmp_path):
     assert _files(small_run) == before_files
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["infinite", "truncated", "no column"])
 def test_report_on_damaged_episodes_is_one_line_and_writes_nothing(small_run, tmp_path, damage):
     run = tmp_path / "run"
@@ -87,6 +89,7 @@ def test_report_on_damaged_episodes_is_one_line_and_writes_nothing(small_run, tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary folder left
 
 
+@pytest.mark.slow
 def test_report_errors_are_one_line(small_run, tmp_path):
     r = cli("report", str(tmp_path))
     assert r.returncode == 2 and "not a run directory" in r.stderr
@@ -146,6 +149,7 @@ def test_train_writes_into_the_cache_that_run_reads(tmp_path):
     assert r.returncode == 2 and "not a learned policy" in r.stderr
 
 
+@pytest.mark.slow
 def test_trace_of_a_run_directory_replays_the_recorded_episode(small_run, tmp_path):
     """The replay uses the run's tuned parameters: its totals equal the episodes.parquet row."""
     episodes = pd.read_parquet(small_run / "episodes.parquet")

@@ -38,6 +38,7 @@ def test_same_seed_same_episode(kind):
     assert len({str(r[0]) for r in runs.values()}) == 5
 
 
+@pytest.mark.slow
 def test_same_scenario_same_summary_bytes(tmp_path):
     scn = load_scenario(SCENARIOS / "budget_shock.yaml", FAST)
     a = run_scenario(scn, tmp_path / "a", seeds=2, episodes=8)
@@ -55,6 +56,7 @@ def test_same_scenario_same_summary_bytes(tmp_path):
     assert not c.episodes["time_s"].equals(a.episodes["time_s"])
 
 
+@pytest.mark.slow
 def test_resolved_scenario_reproduces_the_run(tmp_path):
     scn = load_scenario(SCENARIOS / "runtime_delivery.yaml", FAST + ["task.horizon=20"])
     a = run_scenario(scn, tmp_path / "a", seeds=1, episodes=6)

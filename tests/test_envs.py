@@ -26,6 +26,7 @@ def test_every_shipped_task_has_an_id_that_passes_check_env(env_id):
     assert env.observation_space.contains(obs)
 
 
+@pytest.mark.slow
 def test_the_module_prefix_registers_without_an_import_and_without_torch():
     code = ("import sys, gymnasium as gym; env = gym.make('rarrl_des.envs:rarrl-des/Delivery-v0');"
             " env.reset(seed=0); print(env.spec.id, 'torch' in sys.modules)")

@@ -52,6 +52,7 @@ class Counter:
                 monkeypatch.setattr(mod, func.__name__, counted)
 
 
+@pytest.mark.slow
 def test_conditions_resolve_once_and_worlds_build_once_per_condition_and_variant(
         learned_shock, tmp_path, monkeypatch):
     conds = Counter(monkeypatch, load.condition_scenarios)
@@ -63,6 +64,7 @@ def test_conditions_resolve_once_and_worlds_build_once_per_condition_and_variant
     assert {v for _, v in worlds.calls} == {"full", "no_budget"}
 
 
+@pytest.mark.slow
 def test_recorded_timelines_are_the_episodes_a_replay_gives(learned_shock, tmp_path):
     """One recorded episode per policy (last condition, first test seed, episode 0), recorded
     while it was evaluated: the same steps as replaying it, batched learned policy included."""
@@ -80,6 +82,7 @@ def test_recorded_timelines_are_the_episodes_a_replay_gives(learned_shock, tmp_p
     assert (tmp_path / "run" / "timeline.png").is_file()
 
 
+@pytest.mark.slow
 def test_recording_changes_no_result_and_in_memory_runs_record_nothing(learned_shock, tmp_path):
     import torch
 
@@ -92,6 +95,7 @@ def test_recording_changes_no_result_and_in_memory_runs_record_nothing(learned_s
     pd.testing.assert_frame_equal(mem.episodes, disk.episodes)
 
 
+@pytest.mark.slow
 def test_writing_a_run_directory_simulates_only_the_episodes_of_the_run(tmp_path, monkeypatch):
     from rarrl_des.sim import world as sim_world
 

@@ -234,6 +234,7 @@ def test_mutated_scenarios_are_rejected_cleanly_or_run(case):
 
 # Writing the run directory (figures, report) costs some 6 s a case: fewer cases, but an
 # accepted value must not break a figure or the episode table after every episode has run.
+@pytest.mark.slow
 @settings(max_examples=int(os.environ.get("RARRL_FUZZ_DIR_EXAMPLES", "10")), **_SETTINGS)
 @given(mutants())
 def test_accepted_mutants_write_their_run_directory(case):

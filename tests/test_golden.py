@@ -64,7 +64,13 @@ def _compare(name: str, text: str) -> None:
     assert text == path.read_text(), f"{name} differs from the golden file"
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+#: Shipped scenarios whose small run takes over ~5 s (four robots): in the slow set.
+SLOW_GOLDEN = {"fleet_contention"}
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, id=p.stem, marks=[pytest.mark.slow]
+                                               if p.stem in SLOW_GOLDEN else [])
+                                  for p in SHIPPED])
 def test_shipped_scenario_summary_matches_golden(path):
     res = run_scenario(_small(path))
     _compare(f"summaries/{path.stem}.csv", res.summary.to_csv(index=False))

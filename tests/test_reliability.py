@@ -290,6 +290,7 @@ def test_unreadable_scenario_files(tmp_path, monkeypatch, capsys):
     assert str(binary) in line and "cannot read" in line
 
 
+@pytest.mark.slow
 def test_values_at_the_bounds_run_to_the_end(tmp_path, monkeypatch, capsys):
     """Every bound is a value the model still computes: all of them at once run, and the run
     directory (table, episodes, figures, report) is written."""
@@ -352,6 +353,7 @@ def test_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
         cli.main()
 
 
+@pytest.mark.slow
 def test_a_few_cases_as_a_real_process(tmp_path):
     """The same answers from a real ``rarrl-des`` process: exit code 2, one line, no traceback."""
     p = scenario_file(tmp_path, merged(task={"kind": "delivery", "p_nav": 1.5}))
@@ -436,6 +438,7 @@ def ckpt_study(tmp_path):
     return p, pt, js
 
 
+@pytest.mark.slow
 def test_a_fitting_checkpoint_runs(ckpt_study, tmp_path, monkeypatch, capsys):
     p, _pt, _js = ckpt_study
     out = tmp_path / "run"
@@ -516,6 +519,7 @@ class _RunsCode:
         return (exec, (self.code,))
 
 
+@pytest.mark.slow
 def test_a_checkpoint_pickle_that_carries_code_is_refused_and_never_run(ckpt_study, tmp_path):
     import torch
 
@@ -569,6 +573,7 @@ def test_run_directory_in_a_read_only_folder(tmp_path, monkeypatch, capsys):
         ro.chmod(0o700)
 
 
+@pytest.mark.slow
 def test_existing_run_directory_is_refused_unless_overwrite(tmp_path, monkeypatch, capsys):
     p = scenario_file(tmp_path, merged())
     out = tmp_path / "run"
@@ -751,6 +756,7 @@ def _interrupt_run(tmp_path: Path, workers: int, sig: int = signal.SIGINT, delay
     return proc.returncode, err, stopped, kids, out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers,delay", [(1, 1.5), (2, 1.5), (2, 0.1)],
                          ids=["serial", "pool", "pool-while-starting"])
 def test_ctrl_c_during_run_stops_promptly_and_writes_nothing(tmp_path, workers, delay):
@@ -769,6 +775,7 @@ def test_ctrl_c_during_run_stops_promptly_and_writes_nothing(tmp_path, workers, 
     assert not [k for k in kids if alive(k)], "worker processes left running"
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_parent_ends_its_workers(tmp_path):
     """Pool workers hold their queue's write end and would wait for jobs forever once the
     parent is gone: they watch it and exit."""
@@ -793,6 +800,7 @@ def test_kill_9_of_the_parent_ends_its_workers(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_sigterm_during_run_cleans_up_too(tmp_path):
     rc, err, stopped, _kids, out = _interrupt_run(tmp_path, 1, signal.SIGTERM)
     assert rc == 143 and stopped < 5, (rc, err)
@@ -800,6 +808,7 @@ def test_sigterm_during_run_cleans_up_too(tmp_path):
     nothing_written(out)
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_train_writes_no_checkpoint(tmp_path):
     out = tmp_path / "trained"
     proc = spawn_cli("train", DELIVERY, "--steps", "1000000", "--out", out,
@@ -958,6 +967,7 @@ def test_the_package_never_evaluates_or_unpickles_untrusted_input():
     assert issubclass(StrictLoader, yaml.SafeLoader)  # scenario files are read as safe YAML
 
 
+@pytest.mark.slow
 def test_the_resolved_scenario_of_a_run_works_from_any_folder(tmp_path, monkeypatch, capsys):
     """Issue 14 item 11: a relative trace path is written absolute in scenario.resolved.yaml,
     so the run can be re-run from its run directory (or anywhere else)."""

@@ -32,6 +32,7 @@ def run_dir(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_request_records_sum_to_the_episode_records(run_dir):
     req = pd.read_parquet(run_dir / "requests.parquet")
     eps = pd.read_parquet(run_dir / "episodes.parquet").set_index(KEYS)
@@ -58,6 +59,7 @@ def test_request_records_sum_to_the_episode_records(run_dir):
     assert set(req["level"]) <= {1, 2} and set(req["max_tokens"]) <= {256, 512}
 
 
+@pytest.mark.slow
 def test_latency_summary_follows_from_the_records(run_dir):
     req = pd.read_parquet(run_dir / "requests.parquet")
     doc = json.loads((run_dir / "latency_summary.json").read_text())
@@ -73,6 +75,7 @@ def test_latency_summary_follows_from_the_records(run_dir):
         ((sub["ok"]) & (sub["latency_s"] <= 2.0)).mean())
 
 
+@pytest.mark.slow
 def test_recording_requests_changes_no_result():
     scn = load_scenario(SCENARIOS / "fleet_contention.yaml", SETS)
     plain = run_experiment(scn, seeds=1, episodes=2, workers=1)

@@ -56,6 +56,7 @@ def test_full_reasoning_beats_no_reasoning_on_delivery():
     assert s.loc["always", "p_tsr"] < 1e-6
 
 
+@pytest.mark.slow
 def test_budget_shock_hurts_full_reasoning_and_not_no_reasoning():
     """budget_shock: always loses TSR from no_shock to shock; never (no tokens) loses none.
 

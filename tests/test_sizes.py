@@ -47,6 +47,7 @@ def test_a_billion_episode_plan_is_counted_not_listed():
     assert [j.seed for j in first] == [0, 1, 2] and time.process_time() - t0 < 1.0
 
 
+@pytest.mark.slow
 def test_a_run_that_cannot_fit_is_refused_with_its_size(tmp_path):
     t0 = time.perf_counter()
     r = cli("run", str(SHOCK), "--set", BASELINES, "--seeds", "100000000", "--episodes", "1",
@@ -72,6 +73,7 @@ def test_workers_beyond_the_cpus_are_capped_with_a_note(tmp_path):
     assert "evaluating on test seeds: 0/" in r.stderr
 
 
+@pytest.mark.slow
 def test_the_api_says_its_plan_first_and_logs_progress(tmp_path, caplog):
     import logging
 

@@ -120,6 +120,7 @@ def mean_validation_return(cfg, table, seeds=2, episodes=60):
     return float(np.mean(rets))
 
 
+@pytest.mark.slow
 def test_tuning_finds_the_known_best_table():
     """On the known world the search picks the designed table, and that table is also the
     argmax of all 49 tables on the very validation episodes the search scores."""

@@ -62,6 +62,7 @@ def one_line(e: pytest.ExceptionInfo, *parts: str) -> str:
 # --- expansion --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_grid_is_the_cartesian_product_last_key_fastest(study):
     d, path, _ = study
     sw = S.load_sweep(path)
@@ -112,6 +113,7 @@ def test_list_and_zip_and_set(tmp_path):
     assert {c.cell_id for c in more}.isdisjoint(c.cell_id for c in cells)
 
 
+@pytest.mark.slow
 def test_cell_id_is_the_content_not_the_position(study, tmp_path):
     d, path, ref = study
     cells = S.load_sweep(path).cells()
@@ -181,6 +183,7 @@ def test_missing_sweep_file(tmp_path):
 # --- the folder: outputs, resume, refusal -----------------------------------------------
 
 
+@pytest.mark.slow
 def test_outputs_and_rerun_skips_finished_cells(study, tmp_path):
     d, path, ref = study
     out = d / "reference"
@@ -221,6 +224,7 @@ def test_outputs_and_rerun_skips_finished_cells(study, tmp_path):
     assert "6 of 6 cells already finished" in logs[0]
 
 
+@pytest.mark.slow
 def test_another_definition_is_refused_unless_overwrite(study, tmp_path):
     d, path, ref = study
     out = tmp_path / "out"
@@ -296,10 +300,12 @@ def _interrupt_and_resume(study, tmp_path, backend: str, sig: int) -> None:
     assert not list((out / "cells").glob(".*"))  # the resumed run cleared any leftovers
 
 
+@pytest.mark.slow
 def test_kill_9_loses_no_finished_cell_and_the_resumed_sweep_is_identical(study, tmp_path):
     _interrupt_and_resume(study, tmp_path, "serial", signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_cells_process_backend(study, tmp_path):
     _interrupt_and_resume(study, tmp_path, "process", signal.SIGINT)
 
@@ -360,6 +366,7 @@ def test_ray_address_joins_an_existing_cluster(study, tmp_path):
     assert (tmp_path / "a" / "sweep.csv").read_bytes() == (d / "reference" / "sweep.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_bad_backend_options(study, tmp_path):
     _, path, _ = study
     sw = S.load_sweep(path)
@@ -369,6 +376,7 @@ def test_bad_backend_options(study, tmp_path):
         S.run_sweep(sw, tmp_path / "x", backend="process", address="ray://h:10001")
 
 
+@pytest.mark.slow
 def test_ray_missing_is_a_user_error(study, tmp_path, monkeypatch):
     _, path, _ = study
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
@@ -386,6 +394,7 @@ def _cli(*args: str, block_ray: bool = False) -> subprocess.CompletedProcess:
                           cwd=ROOT, env=env, timeout=300)
 
 
+@pytest.mark.slow
 def test_a_damaged_cell_is_run_again_with_a_note(study, tmp_path):
     """Issue 14 item 6: an unreadable cell file (empty, truncated) is recomputed, not an
     ArrowInvalid traceback on every resume."""
@@ -404,6 +413,7 @@ def test_a_damaged_cell_is_run_again_with_a_note(study, tmp_path):
     pd.testing.assert_frame_equal(pd.read_parquet(out / "sweep.parquet"), ref)
 
 
+@pytest.mark.slow
 def test_ray_backend_without_ray_is_one_line_and_writes_no_folder(study, tmp_path):
     """Issue 14 item 11: no empty sweep folder is left behind."""
     _, path, _ = study
@@ -415,6 +425,7 @@ def test_ray_backend_without_ray_is_one_line_and_writes_no_folder(study, tmp_pat
 # --- failing cells ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_failing_cell_loses_no_other_cell(study, tmp_path, monkeypatch):
     d, path, ref = study
     out = tmp_path / "out"
@@ -475,6 +486,7 @@ def test_a_cell_failing_at_run_time_and_the_exit_code(tmp_path):
 # --- plots for one and for more axes ----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_one_axis_gives_line_plots_and_three_axes_a_note(tmp_path):
     write(tmp_path, "base.yaml", BASE.replace("[{kind: never}, {kind: always}]", "[{kind: always}]"))
     z = write(tmp_path, "z.yaml", """\

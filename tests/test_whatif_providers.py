@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pandas as pd
+import pytest
 
 from rarrl_des.studies import study as S
 from rarrl_des.studies import whatif_providers as W
@@ -29,6 +30,7 @@ def test_plan_trains_nominal_and_per_provider(tmp_path):
     assert all("ppo_provider" in [p.label for p in s.policies] for s in cells)
 
 
+@pytest.mark.slow
 def test_study_runs_baselines_on_two_providers(tmp_path):
     opts = S.StudyOpts(out=tmp_path, seeds=1, episodes=4,
                        extra={"no_ppo": True, "providers": ["replicate_13b", "anyscale_13b"]})

@@ -215,6 +215,7 @@ def test_with_eta_zero_thinking_changes_no_outcome(kind):
         assert always.time_s > never.time_s
 
 
+@pytest.mark.slow
 def test_verifier_cuts_pick_failures_by_alpha_end_to_end():
     """P_fail_think = (1 - eta * g(c) * u) * P_fail_exec, measured through the World.
 

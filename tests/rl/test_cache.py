@@ -83,6 +83,7 @@ def test_checkpoints_are_identical_on_ray(tmp_path, monkeypatch):
     assert hashes["serial"] == hashes["ray"]
 
 
+@pytest.mark.slow
 def test_a_trained_job_is_not_trained_again(tmp_path, monkeypatch):
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
     scn = _scenario(train_seeds=1)
@@ -93,6 +94,7 @@ def test_a_trained_job_is_not_trained_again(tmp_path, monkeypatch):
     assert path.stat().st_mtime_ns == mtime
 
 
+@pytest.mark.slow
 def test_every_training_seed_plays_the_same_episodes_and_the_summary_pools_them(tmp_path,
                                                                                monkeypatch):
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
@@ -109,6 +111,7 @@ def test_every_training_seed_plays_the_same_episodes_and_the_summary_pools_them(
     assert row["tsr"] == pytest.approx(ep.loc[ep["policy"] == "ppo", "success"].mean())
 
 
+@pytest.mark.slow
 def test_one_training_seed_plays_as_before(tmp_path, monkeypatch):
     """A 1-seed learned entry: its rows carry train_seed 0, the baselines' summary has no
     training-seed columns."""
@@ -153,6 +156,7 @@ def test_a_cache_that_is_a_file_fails_before_anything_is_trained(tmp_path, monke
     assert str(blocker) in str(e.value) and "RARRL_DES_CACHE" in str(e.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["truncate", "no_log", "other_world"])
 def test_a_damaged_cache_entry_is_trained_again_with_a_note(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
@@ -178,6 +182,7 @@ def test_a_damaged_cache_entry_is_trained_again_with_a_note(tmp_path, monkeypatc
     assert ensure_trained(training_jobs(scn), note=notes.append) == [path] and len(notes) == 1
 
 
+@pytest.mark.slow
 def test_a_training_killed_outright_leaves_no_temporary_folder_at_the_next_start(tmp_path):
     scn = _scenario(train_seeds=1)
     out = tmp_path / "trained"
@@ -193,6 +198,7 @@ def test_a_training_killed_outright_leaves_no_temporary_folder_at_the_next_start
     assert [p.name for p in tmp_path.iterdir()] == ["trained"]
 
 
+@pytest.mark.slow
 def test_run_with_an_unknown_training_backend_is_one_line_before_anything_runs(tmp_path):
     env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1",
            "RARRL_DES_CACHE": str(tmp_path / "cache")}
@@ -206,6 +212,7 @@ def test_run_with_an_unknown_training_backend_is_one_line_before_anything_runs(t
     assert not (tmp_path / "run").exists() and not (tmp_path / "cache").exists()
 
 
+@pytest.mark.slow
 def test_run_with_a_cache_that_is_a_file_is_one_error_line_before_anything_runs(tmp_path):
     """Issue 14 item 7 at the CLI: ``RARRL_DES_CACHE`` naming a file ends the run with one
     error line naming it (after the plan), exit 2, before any training or episode; the file

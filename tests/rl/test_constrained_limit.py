@@ -76,6 +76,7 @@ def test_constrained_training_world_has_no_token_price():
     assert sum(tokens) > 0
 
 
+@pytest.mark.slow
 def test_training_with_a_relative_limit_uses_that_multiple_of_full_reasonings_cost(tmp_path):
     scn = _scenario({"relative_to_full": 0.5})
     spec = spec_for(scn.policies[0], scn)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from rarrl_des.rl.trainer import PPOTrainer
@@ -20,6 +21,7 @@ def run(seed: int, env_cls=ObsDependentRewardEnv, **overrides):
     return policy.state_dict(), diags, trainer.buf.obs.copy()
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_parameters_and_diagnostics():
     (s1, d1, o1), (s2, d2, o2) = run(7), run(7)
     assert s1.keys() == s2.keys()
@@ -29,6 +31,7 @@ def test_same_seed_gives_identical_parameters_and_diagnostics():
     assert (o1 == o2).all()  # the same episodes
 
 
+@pytest.mark.slow
 def test_different_seed_gives_different_parameters_and_episodes():
     (s1, d1, o1), (s2, d2, o2) = run(7), run(8)
     assert any(not torch.equal(s1[k], s2[k]) for k in s1)
@@ -36,6 +39,7 @@ def test_different_seed_gives_different_parameters_and_episodes():
     assert (o1 != o2).any()
 
 
+@pytest.mark.slow
 def test_constrained_with_gru_is_deterministic_too():
     kw = dict(history_encoder="gru", gru_hidden=8, constrained=True, cost_limit=1.0)
     (s1, d1, _), (s2, d2, _) = run(3, CostlyThinkingEnv, **kw), run(3, CostlyThinkingEnv, **kw)

@@ -378,6 +378,7 @@ def test_async_vector_env():
         venv.close()
 
 
+@pytest.mark.slow
 def test_sb3_ppo_trains_unmodified():
     import torch
     from stable_baselines3 import PPO

@@ -234,6 +234,7 @@ def _mean_return(wc, make_decider, episodes: int = 30) -> float:
     return float(np.mean(rets))
 
 
+@pytest.mark.slow
 def test_short_fleet_training_beats_never():
     wc = world_config(fleet_scenario(robots=3, concurrency=1))
     cfg = config(total_steps=6144, num_envs=4, n_steps=128, n_epochs=4, minibatch_size=128,

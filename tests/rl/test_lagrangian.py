@@ -70,6 +70,7 @@ def test_multiplier_follows_the_mean_episode_cost_of_each_rollout():
     assert np.isnan(diags[3]["cost_mean"])  # no episode finished in that rollout
 
 
+@pytest.mark.slow
 def test_constrained_run_cuts_cost_below_the_unconstrained_optimum():
     def last_costs(**kw):
         diags = []

@@ -139,6 +139,7 @@ def test_no_annealing_keeps_the_lr():
     assert [d["lr"] for d in diags] == [cfg.lr, cfg.lr]
 
 
+@pytest.mark.slow
 def test_learns_with_a_gru_history_encoder():
     cfg = small_config(history_encoder="gru", gru_hidden=16)
     trainer = PPOTrainer(lambda i: ObsDependentRewardEnv(), cfg, history=HistorySpec(0, 3, 1))

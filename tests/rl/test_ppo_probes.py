@@ -93,6 +93,7 @@ def test_truncation_is_bootstrapped():
     assert values(t, obs(0.0))[0] == pytest.approx(2.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_a_time_limit_the_observation_shows_is_terminal_and_valued_0():
     """Reward 1 for 3 steps, time in the observation, gamma 0.5: V = 1.75, 1.5, 1 (the value
     at the limit is 0: no bootstrap). Every ended step's GAE target is its reward exactly."""
@@ -106,6 +107,7 @@ def test_a_time_limit_the_observation_shows_is_terminal_and_valued_0():
     np.testing.assert_allclose(buf.returns[ended], buf.rewards[ended], rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("update_dtype", ["float32", "bfloat16"])
 def test_action_dependent_reward_learns_the_best_feasible_action(update_dtype):
     t = train(ActionDependentRewardEnv, total_steps=4 * 32 * 40, update_dtype=update_dtype)

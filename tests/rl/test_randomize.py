@@ -81,6 +81,7 @@ def test_low_above_high_is_a_scenario_error():
         _scenario({"llm.latency.inflation": [3.0, 1.0]})
 
 
+@pytest.mark.slow
 def test_a_randomized_training_runs_and_is_cached_apart(tmp_path, monkeypatch):
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
     (plain,) = ensure_trained(training_jobs(_scenario()))

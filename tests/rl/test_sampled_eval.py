@@ -4,6 +4,7 @@ reproducible whatever torch's generator, and distributed as the masked joint."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from scipy.stats import chisquare
 
@@ -52,6 +53,7 @@ class _Ctx:
         return self._stream
 
 
+@pytest.mark.slow
 def test_sampled_decisions_follow_the_masked_joint():
     policy = _policy(6)
     obs = np.linspace(0.0, 1.0, 6, dtype=np.float32)

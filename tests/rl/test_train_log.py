@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from conftest import SCENARIOS
 
@@ -28,6 +29,7 @@ def _scenario(steps: int):
     return scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
 
 
+@pytest.mark.slow
 def test_the_log_has_a_validation_column_every_few_updates_and_after_the_last(tmp_path):
     steps = 2048 * (VALIDATION_EVERY + 1)  # updates 1..6: validation after 5 and 6
     scn = _scenario(steps)
