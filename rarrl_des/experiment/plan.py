@@ -26,6 +26,7 @@ from typing import Any
 
 from .._pool import cap_workers
 from ..policies.factory import tunable_grid
+from ..policies.stage_rule import search_budget
 from ..rl.cache import train_seeds_of, training_jobs
 from ..scenario import (
     PolicyCfg,
@@ -35,9 +36,10 @@ from ..scenario import (
     world_config,
 )
 from ..sim.config import WorldConfig
+from ..sim.tasks import TASKS
 
 __all__ = ["MAX_JOB_EPISODES", "TUNING", "Job", "PolicyPlan", "RunPlan", "count_jobs",
-           "evaluation_jobs", "make_plan", "split_episodes", "tuning_jobs"]
+           "evaluation_jobs", "make_plan", "search_tables", "split_episodes", "tuning_jobs"]
 
 #: The name of the tuning world in a plan with evaluation overrides (the scenario's nominal
 #: world before ``--eval-set``); never a condition of the results.
@@ -226,3 +228,11 @@ def count_jobs(plan: RunPlan) -> tuple[int, int]:
     tuning = candidates * ev.validation_seeds * ev.validation_episodes
     plays = sum(len(train_seeds_of(pp.cfg)) if pp.cfg.is_learned else 1 for pp in plan.policies)
     return tuning, len(plan.conditions) * plays * plan.seeds * plan.episodes
+
+
+def search_tables(plan: RunPlan) -> dict[str, int]:
+    """The most tables each stage rule without a written table scores when it is tuned
+    (``policies.stage_rule.search_budget``), by label; each on every validation episode."""
+    stages = TASKS[plan.world(plan.tuning_condition).task_kind].STAGES
+    return {pp.label: search_budget(len(stages), len(pp.cfg.actions), pp.cfg.max_sweeps)
+            for pp in plan.policies if pp.cfg.kind == "stage_rule" and pp.cfg.table is None}

@@ -2,9 +2,11 @@
 
 ``preview(plan)`` is what ``rarrl-des run`` and ``validate`` print and ``api.run_scenario``
 logs before anything runs: which learned policies will be trained and which are cached, how
-many episodes, on how many workers, and roughly how long. The time is an estimate from two
-measured rates (training: ``rl.spec.TRAIN_STEPS_PER_CPU_S``; episodes: ``EPISODE_CPU_S``), on
-an otherwise idle CPU: a loaded machine takes longer. ``check_fits`` refuses a run whose
+many episodes (tuning the baselines on validation seeds included: their grids and each stage
+rule's table search, at most ``search_budget`` tables), on how many workers, and roughly how
+long. The time is an estimate from two measured rates (training:
+``rl.spec.TRAIN_STEPS_PER_CPU_S``; episodes, validation or test: ``EPISODE_CPU_S``), on an
+otherwise idle CPU: a loaded machine takes longer. ``check_fits`` refuses a run whose
 records cannot fit in memory or on disk, with one line that says how big it would be.
 """
 
@@ -14,21 +16,24 @@ import json
 import math
 import os
 import shutil
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..errors import UserError
 from ..rl.cache import train_seeds_of
 from ..rl.spec import TRAIN_STEPS_PER_CPU_S, cached_checkpoint, rollout_steps, spec_for
 from ..scenario import Scenario, condition_scenarios
-from .plan import RunPlan, count_jobs
+from .plan import RunPlan, count_jobs, search_tables
 
 __all__ = ["EPISODE_CPU_S", "Preview", "Training", "check_fits", "format_bytes",
            "format_duration", "learned_records", "preview", "retrain_notes", "training_lines",
            "trainings"]
 
-#: CPU seconds per robot-episode, measured on the project's 2-core Xeon @ 2.00GHz
-#: (``time.process_time``; the shipped scenarios' baselines take 0.7-6 ms per episode).
+#: CPU seconds per robot-episode, validation (tuning) or test, measured on the project's
+#: 2-core Intel Xeon @ 2.00GHz with ``time.process_time``: the shipped scenarios' test
+#: episodes take 0.7-6 ms; tuning (every grid candidate and the stage rule's search on 1
+#: validation seed x 10 episodes, inline) 0.46-1.7 ms per episode on the nine shipped
+#: scenarios (load average 1.1, 2026-12-18). The upper end, rounded: the plan says "roughly".
 EPISODE_CPU_S = 2.5e-3
 #: Bytes per episode row: on disk in ``episodes.parquet`` (compressed; measured about 60-120)
 #: and in memory while the summary reads them back (about 40 numeric columns).
@@ -141,6 +146,13 @@ class Preview:
     trainings: list[Training]
     eval_overrides: tuple[str, ...] = ()
     workers_note: str | None = None
+    searches: dict[str, int] = field(default_factory=dict)  # stage rule label -> most tables
+    validation_episodes: int = 0  # per candidate or table: validation seeds x episodes
+
+    @property
+    def search_episodes(self) -> int:
+        """Most validation episodes the stage rules' table searches run."""
+        return sum(self.searches.values()) * self.validation_episodes
 
     @property
     def rows(self) -> int:
@@ -151,10 +163,18 @@ class Preview:
     def training_s(self) -> float:
         return sum(t.seconds for t in self.trainings)
 
+    def _episodes_s(self, n: int) -> float:
+        return n * self.robots * EPISODE_CPU_S / max(1, self.workers)
+
+    @property
+    def tuning_s(self) -> float:
+        """Rough seconds of tuning: the grids' episodes and the searches' most."""
+        return self._episodes_s(self.tuning_episodes + self.search_episodes)
+
     @property
     def episodes_s(self) -> float:
-        n = (self.tuning_episodes + self.test_episodes) * self.robots
-        return n * EPISODE_CPU_S / max(1, self.workers)
+        """Rough seconds of every episode: tuning and test."""
+        return self.tuning_s + self._episodes_s(self.test_episodes)
 
     def lines(self) -> list[str]:
         """The plan, a few lines a person reads before the work starts."""
@@ -167,7 +187,11 @@ class Preview:
                        "policies trained and baselines tuned on the scenario without it)")
         if self.tuning_episodes:
             out.append(f"tuning {', '.join(self.tuned)}: {self.tuning_episodes:,} validation "
-                       "episodes")
+                       f"episodes, ~{format_duration(self._episodes_s(self.tuning_episodes))}")
+        for label, tables in self.searches.items():
+            out.append(f"tuning {label}: up to {tables:,} tables x {self.validation_episodes:,} "
+                       "validation episodes, ~"
+                       + format_duration(self._episodes_s(tables * self.validation_episodes)))
         out.append(f"evaluating {len(self.policies)} policies x {len(self.conditions)} "
                    f"condition{'s' if len(self.conditions) != 1 else ''} x {self.seeds} seeds x "
                    f"{self.episodes} episodes = {self.test_episodes:,} test episodes"
@@ -178,7 +202,9 @@ class Preview:
         total = self.training_s + self.episodes_s
         parts = ([f"training {len(todo)} polic{'y' if len(todo) == 1 else 'ies'} "
                   f"~{format_duration(self.training_s)}"] if todo else [])
-        parts.append(f"episodes ~{format_duration(self.episodes_s)}")
+        if self.tuning_s:
+            parts.append(f"tuning ~{format_duration(self.tuning_s)}")
+        parts.append(f"test episodes ~{format_duration(self.episodes_s - self.tuning_s)}")
         out.append(f"estimated time: ~{format_duration(total)} ({', '.join(parts)}; on an idle "
                    "CPU, longer on a loaded machine)")
         return out
@@ -194,7 +220,9 @@ def preview(plan: RunPlan) -> Preview:
         episodes=plan.episodes, robots=nominal.fleet.robots, tuning_episodes=tuning,
         test_episodes=test, workers=plan.workers,
         trainings=trainings(plan.scenario, nominal), eval_overrides=plan.eval_overrides,
-        workers_note=plan.workers_note)
+        workers_note=plan.workers_note, searches=search_tables(plan),
+        validation_episodes=plan.scenario.evaluation.validation_seeds
+        * plan.scenario.evaluation.validation_episodes)
 
 
 def retrain_notes(changed: list[Training], unchanged: list[Training],

@@ -22,7 +22,6 @@ from ..policies.factory import describe_params
 from ..policies.stage_rule import (
     Table,
     coordinate_search,
-    search_budget,
     table_from_params,
     table_params,
 )
@@ -39,6 +38,7 @@ from .plan import (
     count_jobs,
     evaluation_jobs,
     make_plan,
+    search_tables,
     split_episodes,
     tuning_jobs,
 )
@@ -137,6 +137,7 @@ def tune_stage_rules(plan: RunPlan, progress: ProgressFactory | None = None
     stages = TASKS[plan.world(plan.tuning_condition).task_kind].STAGES
     chunks = split_episodes(ev.validation_episodes, max(1, plan.workers), MAX_JOB_EPISODES)
     chosen: dict[str, dict[str, str]] = {}
+    budgets = search_tables(plan)
     for i, pp in enumerate(plan.policies):
         if pp.cfg.kind != "stage_rule":
             continue
@@ -149,7 +150,7 @@ def tune_stage_rules(plan: RunPlan, progress: ProgressFactory | None = None
             chosen[pp.label] = table_params(stages, start)
             continue
         candidates = [ACTION_NAMES.index(a) for a in pp.cfg.actions]
-        most = search_budget(len(stages), len(candidates), pp.cfg.max_sweeps)
+        most = budgets[pp.label]
         cb = (progress(f"tuning {pp.label} on validation seeds (at most {most} tables)",
                        most * ev.validation_seeds * ev.validation_episodes) if progress else None)
 
