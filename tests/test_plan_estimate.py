@@ -44,3 +44,60 @@ def test_a_written_stage_rule_table_is_not_searched():
     assert pv.searches == {} and pv.tuning_s == 0
     assert not any(ln.startswith("tuning") for ln in pv.lines())
     assert "tuning ~" not in pv.lines()[-1]
+
+
+def _sweep_file(tmp_path, policies: str):
+    p = tmp_path / "tiny_sweep.yaml"
+    p.write_text(f"""name: tiny
+base: {SHOCK}
+set:
+  policies: {policies}
+  evaluation.reference: always
+  evaluation.seeds: 1
+  evaluation.episodes: 2
+  evaluation.validation_seeds: 1
+  evaluation.validation_episodes: 3
+list:
+  - {{llm.latency.inflation: 1.0}}
+  - {{llm.latency.inflation: 2.0}}
+  - {{llm.latency.inflation: 1.0}}
+""")
+    return p
+
+
+def test_the_sweep_plan_sums_its_distinct_cells_and_says_a_time(tmp_path, monkeypatch):
+    from rarrl_des.sweep.cells import load_sweep
+    from rarrl_des.sweep.preview import sweep_preview
+
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    path = _sweep_file(tmp_path, SMALL[0].split("=", 1)[1][:-1]
+                       + ", {kind: ppo, train_steps: 4096}]")
+    cells = load_sweep(path).cells()
+    sp = sweep_preview(cells, workers=1)
+    # Cells 0 and 2 are one scenario (one run); each of the two runs: 4 policies x 2 conditions
+    # x 1 seed x 2 episodes, tuning 6 grid + 57 search episodes, its own ppo to train.
+    assert sp.cells == 3 and len(sp.runs) == 2
+    assert sp.test_episodes == 2 * 4 * 2 * 2 and sp.tuning_episodes == 2 * (6 + 57)
+    assert sp.to_train == 2
+    lines = sp.lines()
+    assert lines[0].startswith("3 cells, 32 test episodes in all, up to 126 validation "
+                               "episodes of tuning;"), lines
+    assert lines[1].startswith("2 learned policies to train"), lines
+    assert lines[2].startswith("estimated time: ~") and "on 1 worker " in lines[2]
+    assert sp.seconds == sum(pv.training_s + pv.episodes_s for pv in sp.runs) > 0
+    two = sweep_preview(cells, workers=2)
+    assert two.seconds == sp.seconds / 2 and "on 2 workers" in two.lines()[-1]
+
+
+def test_validate_and_sweep_print_the_sweep_time(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    path = _sweep_file(tmp_path, "[{kind: always}, {kind: fixed, k: [3, 5]}]")
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "validate", str(path)],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "plan: 3 cells, 16 test episodes in all, 12 validation episodes of tuning;" in r.stderr
+    assert "plan: estimated time: ~1 s on 1 worker" in r.stderr

@@ -18,14 +18,17 @@ from .common import console, echo, out_console, progress_bars, say_plan
 MAX_SWEEP_CELLS = 10_000
 
 
-def sweep_plan(path: Path, episodes: int | None = None, seeds: int | None = None) -> list[str]:
+def sweep_plan(path: Path, episodes: int | None = None, seeds: int | None = None,
+               workers: int = 1) -> list[str]:
     """Refuse a sweep of more than ``MAX_SWEEP_CELLS`` cells (counted before any cell is
-    built), then validate every cell and say how much it will run."""
+    built), then validate every cell and say how much it will run and roughly how long on
+    ``workers`` parallel cells (``sweep.preview``)."""
     # imported when the command runs (see the module docstring)
     import math
 
     from ..errors import UserError
     from ..sweep.cells import load_sweep
+    from ..sweep.preview import sweep_preview
     from ..sweep.spec import read_spec
 
     p, _text, spec = read_spec(path)
@@ -36,11 +39,7 @@ def sweep_plan(path: Path, episodes: int | None = None, seeds: int | None = None
         raise UserError(f"{p}: {spec.kind}: {n:,} cells, more than the {MAX_SWEEP_CELLS:,} a "
                         "sweep may have (each cell is a run with its own tuning); split it "
                         "into several sweeps or use fewer values")
-    cells = load_sweep(path).cells(episodes=episodes, seeds=seeds)
-    total = sum(len(c.scenario.policies) * max(1, len(c.scenario.conditions))
-                * c.scenario.evaluation.seeds * c.scenario.evaluation.episodes for c in cells)
-    return [f"{len(cells):,} cells, {total:,} test episodes in all (plus tuning); cells already "
-            "in the sweep folder are not run again"]
+    return sweep_preview(load_sweep(path).cells(episodes=episodes, seeds=seeds), workers).lines()
 
 
 def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | None) -> list[str]:
@@ -104,8 +103,9 @@ def sweep(
     """Run a parameter sweep: one row per cell x policy x condition, plots; resumable."""
     # imported when the command runs (see the module docstring)
     from ..sweep import sweep_command
+    from ..sweep.run import sweep_workers
 
-    say_plan(sweep_plan(sweep_file, episodes, seeds))
+    say_plan(sweep_plan(sweep_file, episodes, seeds, sweep_workers(backend, workers, address)))
     with progress_bars() as bars:
         sweep_command(sweep_file, out, backend=backend, workers=workers, address=address,
                       episodes=episodes, seeds=seeds, overwrite=overwrite, progress=bars,

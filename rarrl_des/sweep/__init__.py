@@ -31,8 +31,8 @@ order in which cells happen to run, and results are assembled in cell order.
 
 Modules, bottom first: ``spec`` (the sweep file's schema, reading it), ``cells`` (cells, their
 ids, ``load_sweep``), ``store`` (the resumable folder), ``plots`` (figures through
-``report.figures``), ``markdown`` (``sweep.md``), ``run`` (``run_sweep`` on the one process
-pool), ``command`` (``sweep_command``, the body of ``rarrl-des sweep``).
+``report.figures``), ``markdown`` (``sweep.md``), ``preview`` (the plan: cells, episodes, rough
+time), ``run`` (``run_sweep`` on the one process pool), ``command`` (``sweep_command``, the body of ``rarrl-des sweep``).
 """
 
 from .._pool import BACKENDS

@@ -26,7 +26,7 @@ from .markdown import write_sweep_md
 from .plots import write_plots
 from .store import SweepStore
 
-__all__ = ["ProgressFactory", "run_sweep"]
+__all__ = ["ProgressFactory", "run_sweep", "sweep_workers"]
 
 
 def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "serial",
@@ -46,7 +46,7 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "se
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
-    workers = _check_backend(backend, workers, address)
+    workers = sweep_workers(backend, workers, address)
     cells = sweep.cells(episodes=episodes, seeds=seeds)
     out = Path(out_dir).expanduser().resolve()
     store = SweepStore(out)
@@ -68,7 +68,7 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "se
     return frame
 
 
-def _check_backend(backend: str, workers: int | None, address: str | None) -> int:
+def sweep_workers(backend: str, workers: int | None, address: str | None) -> int:
     """Refuse options that do not fit together; the number of workers to use."""
     if backend not in BACKENDS:
         raise UserError(f"--backend {backend!r}: expected one of {', '.join(BACKENDS)}")
