@@ -26,6 +26,7 @@ from ..metrics import paired_diff
 from ..report import (
     format_num,
     format_pm,
+    plot_condition_change,
     plot_metric_bars,
     policy_colors,
     significance_mark,
@@ -180,13 +181,19 @@ def _rates_figure(df: pd.DataFrame, path: Path) -> None:
 
 def _figures(df: pd.DataFrame, res: S.Results, out: Path) -> list[tuple[str, str]]:
     fn_rates, fn_tsr = "budget_shock_rates.png", "budget_shock_tsr.png"
+    fn_change = "budget_shock_change.png"
     _rates_figure(df, out / fn_rates)
     s = res.summary[res.summary["condition"] != SHAM].copy()
     s["policy"] = s["policy"].map(paper_name)
     plot_metric_bars(s, "tsr", out / fn_tsr, "TSR (%)", err="tsr_std", pct=True,
                      title="TSR without and with the budget shock (error bars: std over seeds)")
+    plot_condition_change(res.summary[res.summary["condition"] != SHAM],
+                          res.episodes[res.episodes["condition"] != SHAM], out / fn_change,
+                          labels=paper_name)
     return [(fn_rates, "Reasoning rate (THINKs per step, %) before and after the shock time"),
-            (fn_tsr, "TSR (%) per policy without and with the shock")]
+            (fn_tsr, "TSR (%) per policy without and with the shock"),
+            (fn_change, "Who adapts? TSR (%) without and with the shock (axis not from 0), and "
+                        "each policy's paired change on the same episodes (95% CI)")]
 
 
 def run(opts: S.StudyOpts) -> Path:

@@ -25,6 +25,7 @@ from ..metrics import paired_diff, per_seed
 from ..report import (
     format_num,
     format_pm,
+    plot_condition_change,
     plot_lines,
     plot_metric_bars,
     significance_mark,
@@ -123,7 +124,16 @@ def _variance(var: Scenario, res: S.Results, scales: list[float], out: Path) -> 
                 "CV x s: `llm.latency.cv_scale = robot.cv_scale = s` at constant means. RI: THINKs "
                 "per episode; deadline misses: episodes ended by the wall-clock deadline. Baselines "
                 "tuned and RARRL trained at x1 only."))
-    return section, _variance_figures(stats, var, out)
+    return section, _variance_figures(stats, var, out) + [_change_figure(res, var.name, out)]
+
+
+def _change_figure(res: S.Results, name: str, out: Path) -> tuple[str, str]:
+    """Who adapts? Each policy's TSR per condition and its paired change from the first."""
+    fn = f"{name}_change.png"
+    plot_condition_change(res.summary, res.episodes, out / fn, labels=paper_name)
+    first = res.summary["condition"].iloc[0]
+    return fn, (f"{name}: who adapts? TSR (%) per condition (axis not from 0) and each method's "
+                f"paired change from {first} on the same episodes (95% CI)")
 
 
 # -- 2. inflation ---------------------------------------------------------------------------
@@ -182,7 +192,8 @@ def _inflation(inf: Scenario, res: S.Results, out: Path) -> tuple[str, list]:
     plot_metric_bars(si, "ri", out / fn_ri, "reasoning invocations per episode (RI)",
                      title="THINKs per episode at nominal and inflated LLM latency (error bars: SE)")
     return section, [(fn_tsr, "TSR (%) per method at 1.0x and 1.5x LLM latency"),
-                     (fn_ri, "THINKs per episode at 1.0x and 1.5x LLM latency")]
+                     (fn_ri, "THINKs per episode at 1.0x and 1.5x LLM latency"),
+                     _change_figure(res, "latency_inflation", out)]
 
 
 def run(opts: S.StudyOpts) -> Path:

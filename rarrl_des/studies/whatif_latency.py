@@ -24,6 +24,8 @@ Outputs, in ``--out`` (default ``runs/whatif_latency``)::
                                   (TSR >= No Reasoning's) and up to which TSR stays within 5
                                   points of the policy's TSR at the lowest latency
     heatmaps/tsr__r<n>__<policy>.png, time__r<n>__<policy>.png, gain__r<n>__<policy>.png
+    change/tsr_change__r<n>__c<c>.png  who adapts? TSR per mean latency and its change from the
+                                  lowest (per fleet size and concurrency)
     report.md                     the question, the command, the seeds, tables and figures
 """
 
@@ -38,7 +40,7 @@ import yaml
 
 from .._io import atomic_write_text
 from ..errors import SweepError, UserError
-from ..report import format_num, plot_heatmap, write_csv, write_table
+from ..report import format_num, plot_condition_change, plot_heatmap, write_csv, write_table
 from ..report.labels import paper_name
 from ..rl.cache import ensure_trained
 from ..scenario import Scenario, load_scenario, parse_override
@@ -205,6 +207,23 @@ def _heatmaps(frame: pd.DataFrame, robots: list[int], out: Path) -> list[tuple[s
     return figures
 
 
+def _change_figures(frame: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
+    """Who adapts? Per fleet size and concurrency: each policy's TSR at every mean latency and
+    its change from the lowest; a sweep keeps no episodes, so the interval is the unpaired one
+    over test seeds (``report.figures.change.summary_changes``: conservative)."""
+    (out / "change").mkdir(exist_ok=True)
+    figures: list[tuple[str, str]] = []
+    for (n, c), g in frame.groupby(["robots", "concurrency"], sort=True):
+        g = g.sort_values("mean_latency_s", kind="stable")
+        fn = f"change/tsr_change__r{n}__c{c}.png"
+        plot_condition_change(g.assign(condition=[f"{m:g} s" for m in g["mean_latency_s"]]),
+                              None, out / fn, labels=paper_name)
+        figures.append((fn, f"Who adapts? {n} robots, {c} slot{'s' if c != 1 else ''}: TSR (%) "
+                            "per mean LLM latency (axis not from 0) and its change from the "
+                            "lowest latency (95% CI over test seeds, unpaired)"))
+    return figures
+
+
 def _upto(ok: list[float], index: pd.Index) -> float:
     """The largest latency such that every latency up to it qualifies (NaN: not the first)."""
     last = math.nan
@@ -282,7 +301,7 @@ def run(opts: S.StudyOpts) -> Path:
     sweep_files = write_sweep_files(opts, checkpoints)
     frame = _sweeps(opts, sweep_files)
     write_csv(frame, out / "whatif_latency.csv")
-    figures = _heatmaps(frame, robots, out)
+    figures = _heatmaps(frame, robots, out) + _change_figures(frame, out)
     sections = [_tolerance(frame, opts)]
     notes = [f"base scenario: `{S.rel(_scenario_path(opts))}`; per fleet size, a sweep file "
              f"`sweeps/robots_<n>.yaml` and its folder `sweeps/robots_<n>/` (sweep.csv, sweep.md)"]
