@@ -24,6 +24,7 @@ def trace(
     seed: Annotated[int, typer.Option(min=0, help="Test seed.")] = 0,
     episode: Annotated[int, typer.Option(min=0, help="Episode index within the seed.")] = 0,
     condition: Annotated[Optional[str], typer.Option(help="Condition name (default: the first).")] = None,
+    train_seed: Annotated[Optional[int], typer.Option("--train-seed", min=0, help="A learned policy trained with several seeds: which one plays (default: its first).")] = None,
     params: Annotated[Optional[list[str]], typer.Option("--params", metavar="KEY=VALUE", help="A tunable policy's parameter, e.g. --params k=5 (repeatable; with a scenario file; default: the first candidate).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
@@ -39,9 +40,10 @@ def trace(
 
     if chrome_trace is not None:
         check_trace_path(chrome_trace)  # before anything runs or is printed
-    scn, chosen, overrides, source = _what_to_replay(target, policy, params, set_ or ())
+    scn, chosen, overrides, source, learned = _what_to_replay(target, policy, params, set_ or ())
     tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
-                              params=chosen, eval_overrides=overrides)
+                              params=chosen, eval_overrides=overrides, train_seed=train_seed,
+                              learned=learned)
     echo(f"{policy}, condition {tr.condition}, seed {seed}, episode {episode}; parameters: "
          f"{describe_params(used) or 'none'} ({source})")
     for line in trace_lines(tr.steps, tr.records, tr.deadline_s):
@@ -58,8 +60,9 @@ def trace(
 
 
 def _what_to_replay(target: Path, policy: str, params: list[str] | None,
-                    set_: tuple | list) -> tuple[Any, dict | None, list[str], str]:
-    """``(scenario, parameters, --eval-set, where the parameters come from)``."""
+                    set_: tuple | list) -> tuple[Any, dict | None, list[str], str, list | None]:
+    """``(scenario, parameters, --eval-set, where the parameters come from, the run's learned
+    checkpoints)`` (a scenario file: no run, ``None``)."""
     # imported when the command runs (see the module docstring)
     from ..report.recompute import read_run_record
     from ..scenario import load_scenario, parse_override
@@ -69,7 +72,7 @@ def _what_to_replay(target: Path, policy: str, params: list[str] | None,
         given = dict(parse_override(p) for p in params)
     if not target.is_dir():
         scn = load_scenario(target, set_)
-        return scn, given, [], "given with --params" if given else "the first candidate"
+        return scn, given, [], "given with --params" if given else "the first candidate", None
     resolved = target / "scenario.resolved.yaml"
     if not resolved.is_file():
         raise UserError(f"{target}: not a run directory (no scenario.resolved.yaml)")
@@ -83,4 +86,5 @@ def _what_to_replay(target: Path, policy: str, params: list[str] | None,
     scn = load_scenario(resolved)
     tuned = (record.get("tuned") or {}).get(policy)
     return (scn, tuned, list(record.get("eval_overrides") or []),
-            "tuned in the run" if tuned else "the run's only candidate")
+            "tuned in the run" if tuned else "the run's only candidate",
+            list(record.get("learned") or []))

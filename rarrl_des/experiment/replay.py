@@ -5,16 +5,25 @@
 (``run.run_job``), recording its event log: the totals equal the run's ``episodes.parquet``
 row. A scenario file is replayed the same way with the parameters given (or the first
 candidate's).
+
+A learned policy is replayed with the checkpoint the run used (``run.json``'s ``learned``
+records: its path, and its weights' hash checked against the file's), for one training seed;
+a sampled one (``deterministic: false``) draws from the episode's own ``policy`` stream (D52),
+so its replay is exact too. When the run's checkpoint is gone or has other weights, the replay
+is refused with one line rather than showing a different episode.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
+from ..rl.cache import train_seeds_of
 from ..scenario import Scenario
-from .plan import Job, make_plan
+from .plan import Job, PolicyPlan, RunPlan, make_plan
 from .run import run_job
 from .trace import EpisodeTrace
 
@@ -24,11 +33,15 @@ __all__ = ["replay_episode"]
 def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 0,
                    condition: str | None = None, split: str = "test",
                    params: Mapping[str, Any] | None = None,
-                   eval_overrides: Sequence[str] = ()) -> tuple[EpisodeTrace, dict[str, Any]]:
+                   eval_overrides: Sequence[str] = (), train_seed: int | None = None,
+                   learned: Sequence[Mapping[str, Any]] | None = None,
+                   ) -> tuple[EpisodeTrace, dict[str, Any]]:
     """One episode of ``policy`` with its event log, and the parameters it ran with.
 
     ``params``: the policy's parameters (a run's tuned ones); default its first candidate.
     ``eval_overrides``: the run's ``--eval-set`` (the conditions are its evaluation worlds).
+    ``train_seed``: which training seed's checkpoint a learned policy plays (default its
+    first). ``learned``: a run's records of its checkpoints (``run.json``), to replay with.
     """
     if seed < 0 or episode < 0:
         raise UserError(f"--seed {seed} --episode {episode}: seeds and episodes are >= 0")
@@ -46,10 +59,51 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
     if unknown:
         raise UserError(f"--params {', '.join(unknown)}: not a parameter of {policy!r} "
                         f"({sorted(pp.grid[0]) or 'it has none'})")
-    if pp.cfg.is_learned and not plan.checkpoints[policy].is_file():
-        raise UserError(f"{policy}: no trained checkpoint at {plan.checkpoints[policy]} (run "
-                        "the scenario, or `rarrl-des train`, first)")
-    job = Job(cond, policy, tuple(chosen.items()), split, seed, 1, episode, record=True)
+    ts = _train_seed(plan, pp, train_seed, learned)
+    job = Job(cond, policy, tuple(chosen.items()), split, seed, 1, episode, record=True,
+              train_seed=ts)
     res = run_job(plan, job)
     assert res.trace is not None  # (record=True: the job's one episode is recorded)
     return res.trace, chosen
+
+
+def _train_seed(plan: RunPlan, pp: PolicyPlan, train_seed: int | None,
+                learned: Sequence[Mapping[str, Any]] | None) -> int:
+    """The training seed the replay plays (-1: not a learned policy), with its checkpoint in
+    ``plan.checkpoints``: the run's own (``learned``), checked, or the scenario's."""
+    if not pp.cfg.is_learned:
+        if train_seed is not None:
+            raise UserError(f"--train-seed {train_seed}: {pp.label!r} is not a learned policy")
+        return -1
+    seeds = train_seeds_of(pp.cfg)
+    ts = seeds[0] if train_seed is None else train_seed
+    if ts not in seeds:
+        raise UserError(f"--train-seed {ts}: {pp.label!r} is trained with seeds {seeds}")
+    if learned is not None:
+        rec = next((r for r in learned if r.get("policy") == pp.label
+                    and r.get("train_seed") == ts), None)
+        if rec is None:
+            raise UserError(f"{pp.label} (training seed {ts}): the run records no checkpoint "
+                            "for it, so its episodes cannot be replayed exactly")
+        plan.checkpoints[(pp.label, ts)] = _run_checkpoint(pp.label, rec)
+    path = plan.checkpoints[(pp.label, ts)]
+    if not path.is_file():
+        raise UserError(f"{pp.label}: no trained checkpoint at {path} (run the scenario, or "
+                        "`rarrl-des train`, first)")
+    return ts
+
+
+def _run_checkpoint(label: str, rec: Mapping[str, Any]) -> Path:
+    """The checkpoint a run used, if it is still there with the same weights."""
+    path = Path(rec["checkpoint"])
+    try:
+        meta = json.loads(path.with_name("policy.json").read_text())
+    except (OSError, ValueError):
+        raise UserError(f"{label}: the run's checkpoint {path} is gone, so its episodes cannot "
+                        "be replayed exactly") from None
+    now = (meta.get("weights_sha256") or "")[:16]
+    if rec.get("sha256") and now != rec["sha256"]:
+        raise UserError(f"{label}: the checkpoint at {path} has other weights than the run used "
+                        f"({now or 'unknown'}, not {rec['sha256']}: trained again since?), so "
+                        "its episodes cannot be replayed exactly")
+    return path
