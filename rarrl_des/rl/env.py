@@ -49,9 +49,14 @@ from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
 from ..sim.world import World
 
-__all__ = ["OrchestrationEnv", "make_env", "episode_stats"]
+__all__ = ["SPEC_ID", "OrchestrationEnv", "make_env", "episode_stats"]
 
 _ACT_ONLY = (True,) + (False,) * (N_ACTIONS - 1)
+#: The spec id of an adapter built directly (``make_env``, the class): not registered, but a
+#: spec that remakes it, as ``gymnasium.utils.env_checker.check_env`` expects (without one it
+#: warns that it cannot test the render modes). ``gym.make`` of a registered id
+#: (``rarrl_des.envs``) sets that id's spec instead.
+SPEC_ID = "rarrl-des/Orchestration-v0"
 
 
 def time_is_observed(cfg: WorldConfig) -> bool:
@@ -130,6 +135,11 @@ class OrchestrationEnv(gym.Env):
         self._feasible: list[bool] = list(_ACT_ONLY)
         self._mask = np.array(_ACT_ONLY, dtype=bool)
         self._done = True
+        self.spec = gym.envs.registration.EnvSpec(
+            SPEC_ID, entry_point=OrchestrationEnv, kwargs=dict(
+                cfg=cfg, split=split, seed=seed, record_steps=record_steps,
+                scenario_hash=scenario_hash, variant=variant, episode_key=episode_key,
+                worlds=self.worlds))
 
     # -- gymnasium API ---------------------------------------------------------------------
 
