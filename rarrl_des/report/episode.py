@@ -33,8 +33,10 @@ def write_episode(out: Path, policy: str, steps: Sequence[Any], success: bool,
     the deadline marked); returns both."""
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "trace.csv", trace_table(steps).to_csv(index=False))
+    robots = len({s.robot for s in steps})
     figures.plot_timeline({policy: [s for s in steps if s.robot == 0]}, out / "timeline.png",
-                          title=title, outcomes={policy: success},
+                          title=title + (f"; robot 0 of {robots}" if robots > 1 else ""),
+                          outcomes={policy: success},
                           shock_times={} if shock_s is None else {policy: shock_s},
                           deadline_s=deadline_s)
     return out / "trace.csv", out / "timeline.png"

@@ -10,6 +10,7 @@ from __future__ import annotations
 PAPER_NAMES: dict[str, str] = {
     "never": "No Reasoning", "always": "Full Reasoning", "fixed": "Fixed", "heuristic": "Heuristic",
     "ppo": "RARRL", "constrained_ppo": "Constrained PPO",
+    "stage_rule": "Stage rule",  # ours (issue 12), not a row of the paper: named alike
 }
 #: Label suffix of a learned policy evaluated by sampling.
 SAMPLED = "_sampled"

@@ -186,10 +186,11 @@ def _draw_timeline(traces: Mapping[str, RecordedEpisode], path: Path) -> None:
     """One recorded episode per policy (robot 0), titled by where it ran, with its shock and
     deadline marked."""
     first = next(iter(traces.values()))
+    robots = len(first.records)
     figures.plot_timeline(
         {label: [s for s in t.steps if s.robot == 0] for label, t in traces.items()}, path,
         title=f"One episode per policy ({first.condition}, seed {first.seed}, episode "
-              f"{first.episode})",
+              f"{first.episode}" + (f"; robot 0 of {robots}" if robots > 1 else "") + ")",
         outcomes={label: bool(t.records[0].success) for label, t in traces.items()},
         shock_times={label: t.records[0].shock_time_s for label, t in traces.items()},
         deadline_s=first.deadline_s)

@@ -112,7 +112,8 @@ def plot_condition_change(summary: pd.DataFrame, episodes: pd.DataFrame | None,
     ax.set_ylabel("TSR (%)")
     ax.set_title("TSR by condition (axis not from 0)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(title="policy", fontsize=8, title_fontsize=9, loc="best")
+    ax.legend(title="policy", fontsize=8, title_fontsize=9, loc="upper center",
+              bbox_to_anchor=(0.5, -0.1), ncol=min(4, len(policies)))  # below: never over a line
     _draw_changes(bx, changes, policies, conditions[1:], colors)
     bx.set_title(title or f"Paired TSR change from '{conditions[0]}' (95% CI)", fontsize=10)
     return save(fig, path)
