@@ -62,3 +62,13 @@ def test_summary_changes_is_the_unpaired_t_interval_over_seeds():
     assert math.isnan(one["ci_low"]) and one["change"] == pytest.approx(-10.0)
     wide = summary_changes(s.assign(n_seeds=2, tsr_std=0.5), "x").iloc[0]
     assert (wide["ci_low"], wide["ci_high"]) == (-100.0, 100.0)  # a change lies in -100..+100
+
+
+def test_sweep_axes_name_the_key_a_user_sets_and_its_unit():
+    from rarrl_des.sweep.plots import axis_label
+
+    assert axis_label("llm.latency.inflation") == "llm.latency.inflation (x nominal)"
+    assert axis_label("llm.concurrency") == "llm.concurrency (slots)"
+    assert axis_label("llm.latency.mean_s") == "llm.latency.mean_s (s)"
+    assert axis_label("budget.shocks[0].fraction") == "budget.shocks[0].fraction (share cut)"
+    assert axis_label("task.kind") == "task.kind"

@@ -15,7 +15,7 @@ import pandas as pd
 
 from .cells import Sweep
 
-__all__ = ["PLOT_METRICS", "write_plots"]
+__all__ = ["PLOT_METRICS", "axis_label", "write_plots"]
 
 #: The metrics plotted against the swept parameters: (column, axis label, scale, heat-map format).
 PLOT_METRICS = (
@@ -24,6 +24,19 @@ PLOT_METRICS = (
     ("tokens", "tokens per episode", 1.0, "{:.0f}"),
     ("llm_wait_s", "LLM queue wait per episode (s)", 1.0, "{:.2f}"),
 )
+
+
+#: The unit of a swept key, by the last part of its path (the axis shows ``key (unit)``).
+_UNITS = {"inflation": "x nominal", "concurrency": "slots", "robots": "robots",
+          "cv_scale": "x nominal CV", "fraction": "share cut", "total": "tokens"}
+
+
+def axis_label(key: str) -> str:
+    """A swept key as an axis label: the path a user sets, with its unit when known
+    (``llm.latency.inflation (x nominal)``, ``llm.latency.mean_s (s)``)."""
+    last = key.rsplit(".", 1)[-1]
+    unit = _UNITS.get(last) or ("s" if last.endswith("_s") else None)
+    return f"{key} ({unit})" if unit else key
 
 
 def _slug(s: str) -> str:
@@ -87,7 +100,7 @@ def _plot_metric(sub: pd.DataFrame, axes: list[str], metric: tuple[str, str, flo
         x = axes[0]
         p = folder / f"{name}_vs_{_slug(x)}{suffix}.png"
         err = f"{name}_se" if f"{name}_se" in sub.columns else None
-        figures.plot_lines(sub, x, name, "policy", p, x, label, err,
+        figures.plot_lines(sub, x, name, "policy", p, axis_label(x), label, err,
                            title=f"{label} against {x}{title}", yscale=scale, hue_label="policy")
         return [p]
     x, y = axes
@@ -97,7 +110,8 @@ def _plot_metric(sub: pd.DataFrame, axes: list[str], metric: tuple[str, str, flo
     vmin, vmax = float(means.min()), float(means.max())
     for pol in dict.fromkeys(sub["policy"]):
         p = folder / f"{name}__{_slug(pol)}{suffix}.png"
-        figures.plot_heatmap(sub[sub["policy"] == pol], x, y, name, p, x, y,
+        figures.plot_heatmap(sub[sub["policy"] == pol], x, y, name, p, axis_label(x),
+                             axis_label(y),
                              f"{label}: {pol}{title}", fmt=fmt, scale=scale, cbar_label=label,
                              vmin=vmin, vmax=vmax)
         paths.append(p)
