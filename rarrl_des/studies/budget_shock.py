@@ -32,7 +32,7 @@ from ..report import (
     significance_mark,
     write_table,
 )
-from ..report.figures.style import new_grid, save
+from ..report.figures.style import beside, legend_room, new_grid, save
 from ..report.labels import paper_key, paper_name
 from ..scenario import Scenario
 from . import study as S
@@ -159,24 +159,27 @@ def _shown(df: pd.DataFrame) -> pd.DataFrame:
 
 def _rates_figure(df: pd.DataFrame, path: Path) -> None:
     """Think rate before/after the shock time, sham vs shock, per policy."""
-    fig, axes = new_grid(9.0, 4.6, ncols=2)
+    fig, axes = new_grid(10.5, 4.6, ncols=2)
     cols = policy_colors(list(df["policy"]))
+    cond = df["shock_condition"].iloc[0]
     for ax, which, title in ((axes[0][0], "sham", "sham shock (nothing cut)"),
-                             (axes[0][1], "shock", f"shock ({df['shock_condition'].iloc[0]})")):
+                             (axes[0][1], "shock", "shock" + (f" ({cond})" if cond != "shock" else ""))):
         x = np.arange(2)
         w = 0.8 / max(1, len(df))
         for j, (_, r) in enumerate(df.iterrows()):
-            ax.bar(x - 0.4 + w * (j + 0.5), [100 * r[f"{which}_rate_before"], 100 * r[f"{which}_rate_after"]],
-                   width=w * 0.92, color=cols[r["policy"]], edgecolor="black", linewidth=0.5,
-                   label=paper_name(r["policy"]))
+            bars = ax.bar(x - 0.4 + w * (j + 0.5),
+                          [100 * r[f"{which}_rate_before"], 100 * r[f"{which}_rate_after"]],
+                          width=w * 0.92, color=cols[r["policy"]], edgecolor="black",
+                          linewidth=0.5, label=paper_name(r["policy"]))
+            ax.bar_label(bars, fmt="%.0f", fontsize=7, padding=1)  # a 0 % bar is seen too
         ax.set_xticks(x)
         ax.set_xticklabels(["before the shock time", "after the shock time"])
         ax.set_ylabel("THINK decisions per step (%)")
         ax.set_title(title, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
-    axes[0][1].legend(title="policy", fontsize=8, title_fontsize=9)
+    beside(axes[0][1], title="policy")
     fig.suptitle("Within-episode reasoning rate before and after the budget shock time", fontsize=11)
-    save(fig, path)
+    save(fig, path, rect=legend_room(fig, axes[0][1]))
 
 
 def _figures(df: pd.DataFrame, res: S.Results, out: Path) -> list[tuple[str, str]]:

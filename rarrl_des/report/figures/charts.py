@@ -10,7 +10,18 @@ import matplotlib as mpl
 import numpy as np
 import pandas as pd
 
-from .style import MARKERS, column, in_order, new_figure, new_grid, policy_colors, require, save
+from .style import (
+    MARKERS,
+    beside,
+    column,
+    in_order,
+    legend_room,
+    new_figure,
+    new_grid,
+    policy_colors,
+    require,
+    save,
+)
 
 __all__ = ["plot_heatmap", "plot_learning_curve", "plot_lines"]
 
@@ -46,10 +57,13 @@ def plot_lines(
     )
     colors = policy_colors([str(h) for h, _ in groups]) if hue else {"None": "#1f77b4"}
 
-    fig, ax = new_figure(8.0, 5.0)
+    fig, ax = new_figure(9.0, 5.0)
+    step = _dodge(data[x], categories, logx, len(groups))
     for k, (h, g) in enumerate(groups):
         g = g.sort_values(x)
-        ax.errorbar(g[x].to_numpy(dtype=float), g[y].to_numpy(dtype=float) * yscale,
+        off = (k - (len(groups) - 1) / 2) * step  # side by side: equal values stay visible
+        xs = g[x].to_numpy(dtype=float)
+        ax.errorbar(xs * (1.0 + off) if logx else xs + off, g[y].to_numpy(dtype=float) * yscale,
                     yerr=column(g, yerr, yscale) if yerr else None, color=colors[str(h)],
                     marker=MARKERS[k % len(MARKERS)], markersize=6, lw=1.6, capsize=3,
                     label=None if h is None else str(h))
@@ -58,10 +72,24 @@ def plot_lines(
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     if hue is not None:
-        ax.legend(title=hue_label or hue, fontsize=8, title_fontsize=9, loc="best")
+        beside(ax, title=hue_label or hue)
     if title:
         ax.set_title(title)
-    return save(fig, path)
+    return save(fig, path, rect=legend_room(fig, ax) if hue is not None else None)
+
+
+def _dodge(xs: pd.Series, categories: list[str] | None, logx: bool, n: int) -> float:
+    """How far apart the lines are drawn at each x (a fraction on a log axis): a small share
+    of the x range, so that equal values of several policies do not hide each other."""
+    if n < 2:
+        return 0.0
+    if categories is not None:
+        return 0.12 / n
+    if logx:
+        return 0.04 / n
+    v = xs.dropna().to_numpy(dtype=float)
+    span = float(v.max() - v.min()) if v.size else 0.0
+    return (span if span > 0 else 1.0) * 0.03 / n
 
 
 def _x_ticks(ax: Any, xs: pd.Series, categories: list[str] | None, logx: bool) -> None:

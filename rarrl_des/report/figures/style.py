@@ -136,6 +136,27 @@ def save(fig: Figure, path: str | os.PathLike[str],
     return out
 
 
+def beside(ax: Any, **kw: Any) -> Any:
+    """The axes' legend beside them, on the right (never over the data); ``legend_room``
+    then makes room for it."""
+    return ax.legend(fontsize=8, title_fontsize=9, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                     **kw)
+
+
+def legend_room(fig: Figure, ax: Any) -> tuple[float, float, float, float]:
+    """The part of ``fig`` to lay the axes out in (``save``'s ``rect``) so that the legends
+    beside them fit: ``tight_layout`` does not count legends outside the axes, so lay out
+    once, measure how far they stick out on the right, and leave that much room."""
+    fig.tight_layout()
+    fig.canvas.draw()  # (legend extents are known once drawn)
+    legends = [a for a in ax.artists if hasattr(a, "get_window_extent")]
+    legends += [ax.get_legend()] if ax.get_legend() is not None else []
+    right = max((lg.get_window_extent().x1 for lg in legends), default=0.0)
+    width = fig.get_size_inches()[0] * fig.dpi
+    over = max(0.0, right + 8 - width) / width
+    return (0.0, 0.0, max(0.5, 1.0 - over), 1.0)
+
+
 def require(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
     """Refuse a frame without the columns a figure needs, or an empty one."""
     missing = [c for c in cols if c not in df.columns]

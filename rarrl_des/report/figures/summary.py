@@ -13,10 +13,12 @@ from matplotlib.lines import Line2D
 from ..tables import significance_mark
 from .style import (
     RATE_METRICS,
+    beside,
     column,
     condition_markers,
     in_order,
     is_nan,
+    legend_room,
     new_figure,
     policy_colors,
     require,
@@ -70,16 +72,15 @@ def plot_tsr_vs_tokens(
         _place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
     ax.grid(alpha=0.3)
     # The legends beside the axes, never over a marker or its label.
-    leg = ax.legend(handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
-                    title="policy", fontsize=8, title_fontsize=9, loc="upper left",
-                    bbox_to_anchor=(1.01, 1.0))
+    leg = beside(ax, handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
+                 title="policy")
     if len(conditions) > 1:
         ax.add_artist(leg)
         ax.legend(handles=[_marker_handle(markers[str(c)], "0.5", c) for c in conditions],
                   title="condition", fontsize=8, title_fontsize=9, loc="lower left",
                   bbox_to_anchor=(1.01, 0.0))
     ax.set_title(title or "Task success against token use (error bars: SE over episodes)")
-    return save(fig, path, rect=_beside_legend(fig, ax))
+    return save(fig, path, rect=legend_room(fig, ax))
 
 
 def _label_of(row: pd.Series, conditions: list) -> str:
@@ -183,28 +184,14 @@ def plot_metric_bars(
         ax.set_ylim(top=top * 1.12)
     ax.grid(axis="y", alpha=0.3, zorder=0)
     # beside the axes: never over a bar
-    ax.legend(title="policy", fontsize=8, title_fontsize=9, loc="upper left",
-              bbox_to_anchor=(1.01, 1.0))
+    beside(ax, title="policy")
     note = "error bars: SE over episodes" if err.endswith("_se") else f"error bars: {err}"
     if f"p_{metric}" in df.columns:
         refs = in_order(df["reference"].dropna()) if "reference" in df.columns else []
         note += f"; * p<0.05, ** p<0.01 vs {refs[0] if len(refs) == 1 else 'the reference'}"
     ax.set_title(title or f"{ylabel} by condition and policy\n({note})", fontsize=10)
-    return save(fig, path, rect=_beside_legend(fig, ax))
+    return save(fig, path, rect=legend_room(fig, ax))
 
-
-def _beside_legend(fig: Any, ax: Any) -> tuple[float, float, float, float]:
-    """The part of ``fig`` to lay the axes out in so that the legends beside them fit:
-    ``tight_layout`` does not count legends outside the axes, so lay out once, measure how
-    far they stick out on the right, and leave that much room."""
-    fig.tight_layout()
-    fig.canvas.draw()  # (legend extents are known once drawn)
-    legends = [a for a in ax.artists if hasattr(a, "get_window_extent")]
-    legends += [ax.get_legend()] if ax.get_legend() is not None else []
-    right = max((lg.get_window_extent().x1 for lg in legends), default=0.0)
-    width = fig.get_size_inches()[0] * fig.dpi
-    over = max(0.0, right + 8 - width) / width
-    return (0.0, 0.0, max(0.5, 1.0 - over), 1.0)
 
 
 def _bars_of(sub: pd.DataFrame, conditions: list, metric: str, err: str, scale: float, j: int,
