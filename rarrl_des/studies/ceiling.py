@@ -161,10 +161,10 @@ def _tsr_figure(df: pd.DataFrame, ex: list[float], etas: list[float], path: Path
         ax.set_ylim(0, 102)
         ax.grid(alpha=0.3)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(lines), fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)  # fits
     fig.suptitle("Performance ceiling: TSR by execution and reasoning strength "
                  "(error bars: std over seeds)", fontsize=11)
-    save(fig, path, rect=(0, 0.07, 1, 1))
+    save(fig, path, rect=(0, 0.12, 1, 1))
 
 
 def _figures(df: pd.DataFrame, opts: S.StudyOpts, out: Path) -> list[tuple[str, str]]:

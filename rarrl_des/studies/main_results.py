@@ -16,6 +16,7 @@ import pandas as pd
 from ..metrics import per_seed
 from ..report import format_pm, policy_colors, write_csv, write_table
 from ..report.figures.style import new_grid, save
+from ..report.figures.summary import place_labels
 from ..report.labels import paper_key, paper_name
 from ..scenario import Scenario
 from . import study as S
@@ -106,13 +107,13 @@ def _figure(summ: pd.DataFrame, path: Path) -> None:
             ax.errorbar(r["tokens"], 100 * r["tsr"], xerr=r["tokens_se"], yerr=100 * r["tsr_se"],
                         fmt="o", color=colors[r["policy"]], markersize=8, markeredgecolor="black",
                         markeredgewidth=0.6, capsize=3, label=paper_name(r["policy"]))
-            ax.annotate(paper_name(r["policy"]), (r["tokens"], 100 * r["tsr"]), xytext=(6, 4),
-                        textcoords="offset points", fontsize=7, color="0.25")
         ax.set_xlabel("tokens per episode")
         ax.set_ylabel("task success rate, TSR (%)")
         ax.set_title(task, fontsize=10)
         ax.grid(alpha=0.3)
         ax.set_xlim(left=-100, right=1.25 * max(100.0, float(g["tokens"].max())))
+        place_labels(ax, [(r["tokens"], 100 * r["tsr"], paper_name(r["policy"]))
+                          for _, r in g.iterrows()], fontsize=7)  # coincident points stay legible
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
     fig.suptitle("Abstract tasks: success against token use (error bars: SE over episodes)", fontsize=11)

@@ -121,7 +121,17 @@ def label_bars(ax: Any, x: Sequence[float], labels: Sequence[str], xlabel: str, 
     ax.set_xticklabels(labels, fontsize=8, **tick_kw)
     ax.set_xlabel(xlabel)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8)
+    # The legend in a row (or two) above the tallest bar, never over a bar: headroom for it.
+    names = ax.get_legend_handles_labels()[1]
+    n = len(names)
+    column_px = ((0.6 * max((len(t) for t in names), default=1) + 3.0) * legend_fontsize
+                 * ax.figure.dpi / 72.0)  # a label and its patch, roughly
+    ncol = max(1, min(n, 4, int(0.95 * ax.get_window_extent().width // column_px)))
+    rows = math.ceil(n / ncol) if n else 0
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + (hi - lo) * (0.1 + 0.09 * rows))
+    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8, loc="upper center",
+              ncol=ncol)
 
 
 def save(fig: Figure, path: str | os.PathLike[str],

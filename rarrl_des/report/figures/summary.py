@@ -25,7 +25,7 @@ from .style import (
     save,
 )
 
-__all__ = ["plot_metric_bars", "plot_tsr_vs_tokens"]
+__all__ = ["place_labels", "plot_metric_bars", "plot_tsr_vs_tokens"]
 
 #: Where a marker's label may go (points from the marker, alignment), nearest first.
 _LABEL_OFFSETS = [(6, 4, "left"), (6, -12, "left"), (-6, 4, "right"), (-6, -12, "right"),
@@ -69,7 +69,7 @@ def plot_tsr_vs_tokens(
     ax.set_ylabel("task success rate, TSR (%)")
     _tsr_limits(ax, x, y, xerr, yerr)
     if annotate:
-        _place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
+        place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
     ax.grid(alpha=0.3)
     # The legends beside the axes, never over a marker or its label.
     leg = beside(ax, handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
@@ -90,7 +90,7 @@ def _label_of(row: pd.Series, conditions: list) -> str:
     return label
 
 
-def _place_labels(ax: Any, items: list[tuple[float, float, str]], fontsize: float = 8) -> None:
+def place_labels(ax: Any, items: list[tuple[float, float, str]], fontsize: float = 8) -> None:
     """Each label beside its marker, at the first of a few offsets where its box overlaps
     no label placed before and no marker (else where it overlaps least): near-coincident
     points (two learned policies, say) keep legible labels."""
