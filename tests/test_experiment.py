@@ -65,13 +65,12 @@ def test_conditions_resolve_once_and_worlds_build_once_per_condition_and_variant
 
 def test_recorded_timelines_are_the_episodes_a_replay_gives(learned_shock, tmp_path):
     """One recorded episode per policy (last condition, first test seed, episode 0), recorded
-    while it was evaluated: the same steps as replaying it, batched learned policy included."""
+    while it was evaluated: the same steps as replaying it, batched learned policy included,
+    and the sampled one too (it draws from the episode's own policy stream, D52)."""
     res = api.run_scenario(learned_shock, tmp_path / "run", seeds=2, episodes=3)
     assert list(res.traces) == [p.label for p in learned_shock.policies]
     for label, t in res.traces.items():
         assert (t.condition, t.split, t.seed, t.episode) == ("shock", "test", 0, 0)
-        if label == "rl_nb":
-            continue  # sampled: a replay draws other samples
         recs, steps = trace_episode(learned_shock, label, seed=0, episode=0, condition="shock",
                                     params=res.tuned.get(label))
         assert t.steps == steps and [r.as_dict() for r in t.records] == [r.as_dict() for r in recs]
