@@ -308,17 +308,18 @@ EXPECTED = {
                      "main_results_structured_navigation.md", "main_results_tsr_vs_tokens.png"],
     "runtime_table": ["runtime_table.csv", "runtime_navigation.md", "runtime_inspection.md",
                       "runtime_delivery.md", "runtime_tsr.png", "runtime_llm_time_s.png"],
-    "budget_shock": ["budget_shock.csv", "budget_shock.md", "budget_shock_rates.png", "budget_shock_tsr.png",
-                     "budget_shock_change.png"],
+    "budget_shock": ["budget_shock.csv", "budget_shock.md", "budget_shock_rates.png", "budget_shock_tsr.png"],
     "latency_robustness": ["latency_variance.md", "latency_variance_tight.md", "latency_inflation.md",
                            "latency_variance_tsr.png", "latency_variance_ri.png",
-                           "latency_inflation_tsr.png", "latency_variance_change.png",
-                           "latency_inflation_change.png"],
+                           "latency_inflation_tsr.png"],
     "ceiling": ["ceiling.csv", "ceiling.md", "ceiling_tsr.png", "ceiling_gap.png"],
     "ablation": ["ablation.csv", "ablation_no_shock.md", "ablation_shock.md", "ablation.png"],
     "calibration_transfer": ["calibration_transfer.csv", "calibration_transfer.md",
                              "calibration_summary.md", "calibration_transfer.png"],
 }
+# The who-adapts figures (issue 16; also checked on a smaller run by tests/test_study_figures.py).
+EXPECTED["budget_shock"] += ["budget_shock_change.png"]
+EXPECTED["latency_robustness"] += ["latency_variance_change.png", "latency_inflation_change.png"]
 
 
 @pytest.mark.slow
