@@ -319,6 +319,9 @@ EXPECTED = {
     "calibration_transfer": ["calibration_transfer.csv", "calibration_transfer.md",
                              "calibration_summary.md", "calibration_transfer.png"],
 }
+# The who-adapts figures (issue 16; also checked on a smaller run by tests/test_study_figures.py).
+EXPECTED["budget_shock"] += ["budget_shock_change.png"]
+EXPECTED["latency_robustness"] += ["latency_variance_change.png", "latency_inflation_change.png"]
 
 
 @pytest.mark.slow

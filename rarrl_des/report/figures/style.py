@@ -121,7 +121,17 @@ def label_bars(ax: Any, x: Sequence[float], labels: Sequence[str], xlabel: str, 
     ax.set_xticklabels(labels, fontsize=8, **tick_kw)
     ax.set_xlabel(xlabel)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8)
+    # The legend in a row (or two) above the tallest bar, never over a bar: headroom for it.
+    names = ax.get_legend_handles_labels()[1]
+    n = len(names)
+    column_px = ((0.6 * max((len(t) for t in names), default=1) + 3.0) * legend_fontsize
+                 * ax.figure.dpi / 72.0)  # a label and its patch, roughly
+    ncol = max(1, min(n, 4, int(0.95 * ax.get_window_extent().width // column_px)))
+    rows = math.ceil(n / ncol) if n else 0
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + (hi - lo) * (0.1 + 0.09 * rows))
+    ax.legend(title=legend_title, fontsize=legend_fontsize, title_fontsize=8, loc="upper center",
+              ncol=ncol)
 
 
 def save(fig: Figure, path: str | os.PathLike[str],
@@ -134,6 +144,27 @@ def save(fig: Figure, path: str | os.PathLike[str],
     fig.tight_layout(rect=rect)
     atomic_write(out, lambda fh: fig.savefig(fh, format="png", dpi=DPI), binary=True)
     return out
+
+
+def beside(ax: Any, **kw: Any) -> Any:
+    """The axes' legend beside them, on the right (never over the data); ``legend_room``
+    then makes room for it."""
+    return ax.legend(fontsize=8, title_fontsize=9, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                     **kw)
+
+
+def legend_room(fig: Figure, ax: Any) -> tuple[float, float, float, float]:
+    """The part of ``fig`` to lay the axes out in (``save``'s ``rect``) so that the legends
+    beside them fit: ``tight_layout`` does not count legends outside the axes, so lay out
+    once, measure how far they stick out on the right, and leave that much room."""
+    fig.tight_layout()
+    fig.canvas.draw()  # (legend extents are known once drawn)
+    legends = [a for a in ax.artists if hasattr(a, "get_window_extent")]
+    legends += [ax.get_legend()] if ax.get_legend() is not None else []
+    right = max((lg.get_window_extent().x1 for lg in legends), default=0.0)
+    width = fig.get_size_inches()[0] * fig.dpi
+    over = max(0.0, right + 8 - width) / width
+    return (0.0, 0.0, max(0.5, 1.0 - over), 1.0)
 
 
 def require(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:

@@ -13,17 +13,19 @@ from matplotlib.lines import Line2D
 from ..tables import significance_mark
 from .style import (
     RATE_METRICS,
+    beside,
     column,
     condition_markers,
     in_order,
     is_nan,
+    legend_room,
     new_figure,
     policy_colors,
     require,
     save,
 )
 
-__all__ = ["plot_metric_bars", "plot_tsr_vs_tokens"]
+__all__ = ["place_labels", "plot_metric_bars", "plot_tsr_vs_tokens"]
 
 #: Where a marker's label may go (points from the marker, alignment), nearest first.
 _LABEL_OFFSETS = [(6, 4, "left"), (6, -12, "left"), (-6, 4, "right"), (-6, -12, "right"),
@@ -50,7 +52,7 @@ def plot_tsr_vs_tokens(
     x, y = column(df, "tokens"), column(df, "tsr", 100.0)
     xerr, yerr = column(df, "tokens_se"), column(df, "tsr_se", 100.0)
 
-    fig, ax = new_figure(8.0, 5.5)
+    fig, ax = new_figure(9.5, 5.5)  # (room for the legends beside the axes)
     for i, row in df.iterrows():
         color = colors[str(row["policy"])]
         ax.errorbar(x[i], y[i], xerr=None if xerr is None else xerr[i],
@@ -67,16 +69,18 @@ def plot_tsr_vs_tokens(
     ax.set_ylabel("task success rate, TSR (%)")
     _tsr_limits(ax, x, y, xerr, yerr)
     if annotate:
-        _place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
+        place_labels(ax, [(x[i], y[i], _label_of(row, conditions)) for i, row in df.iterrows()])
     ax.grid(alpha=0.3)
-    leg = ax.legend(handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
-                    title="policy", fontsize=8, title_fontsize=9, loc="lower right")
+    # The legends beside the axes, never over a marker or its label.
+    leg = beside(ax, handles=[_marker_handle("o", colors[str(p)], p) for p in policies],
+                 title="policy")
     if len(conditions) > 1:
         ax.add_artist(leg)
         ax.legend(handles=[_marker_handle(markers[str(c)], "0.5", c) for c in conditions],
-                  title="condition", fontsize=8, title_fontsize=9, loc="lower center")
+                  title="condition", fontsize=8, title_fontsize=9, loc="lower left",
+                  bbox_to_anchor=(1.01, 0.0))
     ax.set_title(title or "Task success against token use (error bars: SE over episodes)")
-    return save(fig, path)
+    return save(fig, path, rect=legend_room(fig, ax))
 
 
 def _label_of(row: pd.Series, conditions: list) -> str:
@@ -86,7 +90,7 @@ def _label_of(row: pd.Series, conditions: list) -> str:
     return label
 
 
-def _place_labels(ax: Any, items: list[tuple[float, float, str]], fontsize: float = 8) -> None:
+def place_labels(ax: Any, items: list[tuple[float, float, str]], fontsize: float = 8) -> None:
     """Each label beside its marker, at the first of a few offsets where its box overlaps
     no label placed before and no marker (else where it overlaps least): near-coincident
     points (two learned policies, say) keep legible labels."""
@@ -179,12 +183,15 @@ def plot_metric_bars(
     if top > 0:
         ax.set_ylim(top=top * 1.12)
     ax.grid(axis="y", alpha=0.3, zorder=0)
-    ax.legend(title="policy", fontsize=8, title_fontsize=9, loc="best")
+    # beside the axes: never over a bar
+    beside(ax, title="policy")
     note = "error bars: SE over episodes" if err.endswith("_se") else f"error bars: {err}"
     if f"p_{metric}" in df.columns:
-        note += "; * p<0.05, ** p<0.01 vs reference"
-    ax.set_title(title or f"{ylabel} by condition and policy ({note})", fontsize=10)
-    return save(fig, path)
+        refs = in_order(df["reference"].dropna()) if "reference" in df.columns else []
+        note += f"; * p<0.05, ** p<0.01 vs {refs[0] if len(refs) == 1 else 'the reference'}"
+    ax.set_title(title or f"{ylabel} by condition and policy\n({note})", fontsize=10)
+    return save(fig, path, rect=legend_room(fig, ax))
+
 
 
 def _bars_of(sub: pd.DataFrame, conditions: list, metric: str, err: str, scale: float, j: int,
