@@ -3,6 +3,7 @@ and the sweep plan says roughly how long a sweep takes, with the same measured r
 
 from __future__ import annotations
 
+import pytest
 from conftest import SCENARIOS
 
 from rarrl_des.experiment.plan import make_plan
@@ -89,6 +90,7 @@ def test_the_sweep_plan_sums_its_distinct_cells_and_says_a_time(tmp_path, monkey
     assert two.seconds == sp.seconds / 2 and "on 2 workers" in two.lines()[-1]
 
 
+@pytest.mark.slow
 def test_validate_and_sweep_print_the_sweep_time(tmp_path):
     import os
     import subprocess

@@ -29,6 +29,7 @@ def opts(tmp_path, monkeypatch):
                                              overrides=list(SMALL), extra=extra)
 
 
+@pytest.mark.slow
 def test_budget_shock_draws_who_adapts(opts):
     o = opts("shock")
     report = budget_shock.run(o).read_text()
@@ -36,6 +37,7 @@ def test_budget_shock_draws_who_adapts(opts):
     assert "budget_shock_change.png" in report and "Who adapts?" in report
 
 
+@pytest.mark.slow
 def test_latency_robustness_draws_who_adapts_per_scenario(opts):
     o = opts("latency")
     report = latency_robustness.run(o).read_text()
@@ -44,6 +46,7 @@ def test_latency_robustness_draws_who_adapts_per_scenario(opts):
         assert f"{name}_change.png" in report
 
 
+@pytest.mark.slow
 def test_whatif_latency_draws_who_adapts_from_the_sweep_summaries(opts):
     o = opts("whatif", means=[0.4, 1.6], concurrency=[1], robots=[2], no_ppo=True)
     report = whatif_latency.run(o).read_text()

@@ -50,6 +50,7 @@ def _row(run, policy, condition, seed, episode) -> pd.Series:
              & (e["episode"] == episode)].iloc[0]
 
 
+@pytest.mark.slow
 def test_a_sampled_learned_policy_replays_its_recorded_episodes(learned_run):
     scn = load_scenario(learned_run / "scenario.resolved.yaml")
     learned = json.loads((learned_run / "run.json").read_text())["learned"]
@@ -64,6 +65,7 @@ def test_a_sampled_learned_policy_replays_its_recorded_episodes(learned_run):
             assert rec[col] == row[col], (col, row["condition"], row["seed"], row["episode"])
 
 
+@pytest.mark.slow
 def test_trace_of_a_run_prints_the_sampled_episode_and_refuses_other_weights(learned_run, tmp_path):
     for policy in ("rl_s", "rl"):
         row = _row(learned_run, policy, "shock", 1, 2)
@@ -86,6 +88,7 @@ def test_trace_of_a_run_prints_the_sampled_episode_and_refuses_other_weights(lea
     assert "has other weights than the run used" in lines[0] and "0000000000000000" in lines[0]
 
 
+@pytest.mark.slow
 def test_a_replay_without_the_runs_checkpoint_is_refused(learned_run):
     scn = load_scenario(learned_run / "scenario.resolved.yaml")
     learned = json.loads((learned_run / "run.json").read_text())["learned"]
