@@ -41,10 +41,37 @@ def _markdown(df: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _curve(runs: list[Path], prefix: Path) -> None:
+    from rarrl_des.report import plot_lines
+    from rarrl_des.scenario import load_scenario
+
+    frames = []
+    for d in runs:
+        scn = load_scenario(d / "scenario.resolved.yaml")
+        base = scn.llm.latency.inflation
+        x = {c.name: float(c.set.get("llm.latency.inflation", base)) for c in scn.conditions}
+        ep = pd.read_parquet(d / "episodes.parquet")
+        frames.append(ep.assign(inflation=ep["condition"].map(x)))
+    ep = pd.concat(frames, ignore_index=True).drop_duplicates(
+        ["policy", "condition", "train_seed", "seed", "episode", "robot"])
+    df = headline.inflation_curve(ep)
+    for m, label, scale in (("tsr", "TSR (%)", 100), ("ri", "THINKs per episode", 1),
+                            ("deadline", "deadline misses (%)", 100)):
+        plot_lines(df, "inflation", m, "policy", f"{prefix}_{m}.png",
+                   "LLM latency inflation (x nominal)", label, yerr=f"{m}_se", yscale=scale,
+                   title=f"{label} as the provider gets slower (baselines tuned at 1x; "
+                         "error bars: SE over episodes)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for name in headline.RUNS:
         ap.add_argument(f"--{name.replace('_', '-')}", type=Path, help=HELP[name])
+    ap.add_argument("--curve", type=Path, nargs="+", metavar="RUN",
+                    help="runs whose conditions set llm.latency.inflation: draw TSR, THINKs "
+                         "and deadline misses against the inflation (with --figure)")
+    ap.add_argument("--figure", type=Path, help="the inflation figure's path prefix "
+                    "(writes PREFIX_tsr.png, PREFIX_ri.png, PREFIX_deadline.png)")
     ap.add_argument("--md", type=Path, help="also write the Markdown table here")
     ap.add_argument("--csv", type=Path, help="write the table as CSV here")
     args = ap.parse_args(argv)
@@ -57,6 +84,12 @@ def main(argv: list[str] | None = None) -> int:
         if not f.is_file():
             raise UserError(f"{f}: no such file (--{name.replace('_', '-')} names a run directory)")
         frames[name] = pd.read_parquet(f)
+    if args.curve:
+        if args.figure is None:
+            raise UserError("--curve needs --figure PREFIX")
+        _curve(args.curve, args.figure)
+        if not frames:
+            return 0
     if not frames:
         raise UserError("name at least one run directory (--delivery, --shock, ...)")
     try:

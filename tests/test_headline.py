@@ -105,3 +105,14 @@ def test_merged_runs_rename_the_retuned_rule_and_refuse_a_different_checkpoint(e
     changed = again.assign(success=1 - again["success"])
     with pytest.raises(ValueError, match="ppo.*differs"):
         merged_episodes({"delivery": episodes, "delivery_sampled": changed})
+
+
+def test_inflation_curve_means_and_standard_errors():
+    from rarrl_des.studies.headline import inflation_curve
+    ep = pd.DataFrame(dict(policy=["a"] * 4, inflation=[1.0, 1.0, 3.0, 3.0],
+                           success=[1, 0, 1, 1], ri=[2, 4, 1, 1],
+                           deadline_hit=[False, True, False, False]))
+    df = inflation_curve(ep).set_index("inflation")
+    assert df.loc[1.0, "tsr"] == 0.5 and df.loc[1.0, "tsr_se"] == pytest.approx(0.5)
+    assert df.loc[1.0, "ri"] == 3 and df.loc[3.0, "ri_se"] == 0.0
+    assert df.loc[1.0, "deadline"] == 0.5 and df.loc[3.0, "deadline"] == 0.0

@@ -29,7 +29,7 @@ from scipy import stats
 from ..metrics import holm
 
 __all__ = ["Comparison", "cell_means", "condition_change", "difference_of_changes",
-           "holm_family", "independent_difference", "policy_difference"]
+           "holm_family", "independent_difference", "inflation_curve", "policy_difference"]
 
 KEY = ["seed", "episode", "robot"]
 
@@ -249,6 +249,20 @@ def _inspection(ep: pd.DataFrame) -> list[Comparison]:
         q.append(policy_difference(ep, "ppo_sampled", "ppo", "nominal",
                                    question="inspection nominal: sampled - greedy RARRL, TSR"))
     return q
+
+
+def inflation_curve(ep: pd.DataFrame) -> pd.DataFrame:
+    """TSR, THINKs and deadline misses (means and SEs over episodes, training seeds pooled)
+    per policy and ``inflation`` (a column the caller adds from the run's conditions)."""
+    g = ep.assign(deadline=ep["deadline_hit"].astype(float), tsr=ep["success"].astype(float))
+    rows = []
+    for (pol, x), sub in g.groupby(["policy", "inflation"], sort=False):
+        row = {"policy": pol, "inflation": x}
+        for m in ("tsr", "ri", "deadline"):
+            row[m] = float(sub[m].mean())
+            row[f"{m}_se"] = float(sub[m].std(ddof=1) / math.sqrt(len(sub))) if len(sub) > 1 else 0.0
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def family(worlds: dict[str, pd.DataFrame]) -> pd.DataFrame:
