@@ -32,12 +32,14 @@ HELP = {
 
 
 def _markdown(df: pd.DataFrame) -> str:
-    lines = ["| question | mean difference | per training seed | p | p (Holm) |",
-             "|---|---|---|---|---|"]
-    for _, r in df.iterrows():
-        p = "—" if pd.isna(r.p) else f"{r.p:.3g}"
-        ph = "—" if pd.isna(r.p_holm) else f"{r.p_holm:.3g}"
-        lines.append(f"| {r.question} | {r.mean_diff:+.3f} | {r.per_seed} | {p} | {ph} |")
+    lines = ["| # | question | mean difference | per training seed | test | p | p (Holm) |",
+             "|---|---|---|---|---|---|---|"]
+    for i, r in df.iterrows():
+        p = "—" if pd.isna(r.p) else f"{r.p:.2g}"
+        ph = "—" if pd.isna(r.p_holm) else f"{r.p_holm:.2g}"
+        test = r.get("test") if isinstance(r.get("test"), str) else "t over training seeds"
+        lines.append(f"| Q{i + 1} | {r.question} | {r.mean_diff:+.3f} | {r.per_seed} | {test} "
+                     f"| {p} | {ph} |")
     return "\n".join(lines)
 
 

@@ -116,3 +116,14 @@ def test_inflation_curve_means_and_standard_errors():
     assert df.loc[1.0, "tsr"] == 0.5 and df.loc[1.0, "tsr_se"] == pytest.approx(0.5)
     assert df.loc[1.0, "ri"] == 3 and df.loc[3.0, "ri_se"] == 0.0
     assert df.loc[1.0, "deadline"] == 0.5 and df.loc[3.0, "deadline"] == 0.0
+
+
+def test_identical_seeds_fall_back_to_the_largest_mcnemar_p():
+    from rarrl_des.metrics import mcnemar_exact
+    rows = _rows("rule", "n", -1, [1] * 10, [1] * 10)
+    for ts in range(3):  # every seed the same policy: 2 of 10 successes
+        rows += _rows("ppo", "n", ts, [1, 1] + [0] * 8, [0] * 10)
+    c = policy_difference(pd.DataFrame(rows), "ppo", "rule", "n")
+    assert c.diffs == pytest.approx([-0.8] * 3)
+    assert c.extra["test"].startswith("McNemar")
+    assert c.p == pytest.approx(mcnemar_exact([True, True] + [False] * 8, [True] * 10))

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ..metrics import holm
+from ..metrics import holm, mcnemar_exact
 
 __all__ = ["Comparison", "cell_means", "condition_change", "difference_of_changes",
            "holm_family", "independent_difference", "inflation_curve", "policy_difference"]
@@ -95,11 +95,33 @@ def _per_seed(ep_a: pd.DataFrame, ep_b: pd.DataFrame, metric: str) -> list[float
     return out
 
 
+def _mcnemar_max(ep_a: pd.DataFrame, ep_b: pd.DataFrame) -> float:
+    """The largest per-training-seed exact McNemar p of paired successes (every seed must
+    differ for it to be small)."""
+    ps = []
+    for ts in sorted(ep_a["train_seed"].unique()):
+        a = ep_a[ep_a["train_seed"] == ts].set_index(KEY)["success"].astype(bool)
+        b = ep_b.drop_duplicates(KEY).set_index(KEY)["success"].astype(bool) \
+            if ep_b["train_seed"].nunique() == 1 else \
+            ep_b[ep_b["train_seed"] == ts].set_index(KEY)["success"].astype(bool)
+        common = a.index.intersection(b.index)
+        ps.append(mcnemar_exact(a.loc[common].to_numpy(), b.loc[common].to_numpy()))
+    return float(max(ps)) if ps else math.nan
+
+
 def policy_difference(ep: pd.DataFrame, a: str, b: str, condition: str,
                       metric: str = "success", question: str = "") -> Comparison:
-    """``a - b`` in one condition, per training seed (``b`` may be a baseline)."""
-    d = _per_seed(_cell(ep, a, condition), _cell(ep, b, condition), metric)
-    return Comparison(question or f"{a} - {b}, {metric}, {condition}", d, _ttest(d))
+    """``a - b`` in one condition, per training seed (``b`` may be a baseline). Where the
+    seeds do not differ at all (every seed learned the same policy), a t-test over them is
+    undefined: for successes the test is then the exact McNemar test of each seed's paired
+    episodes, and ``p`` the largest of them (``extra['test']`` says which)."""
+    ca, cb = _cell(ep, a, condition), _cell(ep, b, condition)
+    d = _per_seed(ca, cb, metric)
+    p, test = _ttest(d), "t over training seeds"
+    if math.isnan(p) and metric == "success" and len(d) > 1:
+        p, test = _mcnemar_max(ca, cb), "McNemar, largest over seeds"
+    return Comparison(question or f"{a} - {b}, {metric}, {condition}", d, p,
+                      extra={"test": test})
 
 
 def independent_difference(ep: pd.DataFrame, a: str, b: str, condition: str,
