@@ -103,3 +103,16 @@ def test_validate_and_sweep_print_the_sweep_time(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "plan: 3 cells, 16 test episodes in all, 12 validation episodes of tuning;" in r.stderr
     assert "plan: estimated time: ~1 s on 1 worker" in r.stderr
+
+
+def test_a_relative_cost_limit_trains_no_ppo_partner(tmp_path, monkeypatch):
+    """C_max relative to Full Reasoning needs no RARRL run: the plan lists only the
+    constrained policy (a partner PPO is listed only when C_max is RARRL's own cost)."""
+    from rarrl_des.experiment.preview import trainings
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    rel = load_scenario(SHOCK, ["policies=[{kind: always}, {kind: constrained_ppo, "
+                                "cost_limit: {relative_to_full: 0.5}}]"])
+    own = load_scenario(SHOCK, ["policies=[{kind: always}, {kind: constrained_ppo}]"])
+    assert [t.label for t in trainings(rel)] == ["constrained_ppo"]
+    assert [t.label for t in trainings(own)] == ["ppo for constrained_ppo's cost limit",
+                                                 "constrained_ppo"]

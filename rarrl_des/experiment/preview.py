@@ -95,7 +95,8 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
             continue
         for seed in train_seeds_of(p):
             spec = replace(spec_for(p, scn), seed=seed)
-            if p.kind == "constrained_ppo" and spec.cost_limit is None:
+            if (p.kind == "constrained_ppo" and spec.cost_limit is None
+                    and spec.cost_limit_relative is None):  # C_max is RARRL's own cost
                 partner = replace(spec, kind="ppo", cost_limit=None)
                 path = cached_checkpoint(scn, partner, nominal=nominal)
                 if path not in seen:
