@@ -219,24 +219,30 @@ def _has(ep: pd.DataFrame, *policies: str) -> bool:
     return set(policies) <= set(ep["policy"])
 
 
-def _delivery(ep: pd.DataFrame) -> list[Comparison]:
-    q: list[Comparison] = []
-    for cond in ("nominal", "slow_3x"):
-        q.append(policy_difference(ep, "ppo", "stage_rule", cond,
-                                   question=f"delivery {cond}: RARRL - stage rule, TSR"))
+def _runtime(ep: pd.DataFrame, task: str, sampled_in: tuple[str, ...]) -> list[Comparison]:
+    """RARRL against the stage rule (tuned at 1x, and retuned at 3x if present), its RI at 3x,
+    and sampled against greedy in the conditions ``sampled_in``."""
+    q = [policy_difference(ep, "ppo", "stage_rule", cond,
+                           question=f"{task} {cond}: RARRL - stage rule, TSR")
+         for cond in ("nominal", "slow_3x")]
     q.append(condition_change(ep, "ppo", "nominal", "slow_3x", "ri",
-                              question="delivery: RARRL RI slow_3x - nominal"))
+                              question=f"{task}: RARRL RI slow_3x - nominal"))
     if _has(ep, "stage_rule_retuned"):
         q.append(policy_difference(ep, "ppo", "stage_rule_retuned", "slow_3x",
-                                   question="delivery slow_3x: RARRL - stage rule retuned at 3x, TSR"))
+                                   question=f"{task} slow_3x: RARRL - stage rule retuned at 3x, TSR"))
     if _has(ep, "ppo_sampled"):
-        for cond in ("nominal", "slow_3x"):
-            q.append(policy_difference(ep, "ppo_sampled", "ppo", cond,
-                                       question=f"delivery {cond}: sampled - greedy RARRL, TSR"))
+        q += [policy_difference(ep, "ppo_sampled", "ppo", cond,
+                                question=f"{task} {cond}: sampled - greedy RARRL, TSR")
+              for cond in sampled_in]
+    return q
+
+
+def _delivery(ep: pd.DataFrame) -> list[Comparison]:
+    q = _runtime(ep, "delivery", ("nominal", "slow_3x"))
     if _has(ep, "ppo_rand"):
-        for cond in ("nominal", "slow_3x"):
-            q.append(policy_difference(ep, "ppo_rand", "stage_rule", cond,
-                                       question=f"delivery {cond}: RARRL trained at 1-3x - stage rule, TSR"))
+        q += [policy_difference(ep, "ppo_rand", "stage_rule", cond,
+                                question=f"delivery {cond}: RARRL trained at 1-3x - stage rule, TSR")
+              for cond in ("nominal", "slow_3x")]
         q.append(condition_change(ep, "ppo_rand", "nominal", "slow_3x", "ri",
                                   question="delivery: RARRL trained at 1-3x, RI slow_3x - nominal"))
         q.append(independent_difference(ep, "ppo_rand", "ppo", "slow_3x",
@@ -259,18 +265,7 @@ def _shock(ep: pd.DataFrame) -> list[Comparison]:
 
 
 def _inspection(ep: pd.DataFrame) -> list[Comparison]:
-    q = [policy_difference(ep, "ppo", "stage_rule", cond,
-                           question=f"inspection {cond}: RARRL - stage rule, TSR")
-         for cond in ("nominal", "slow_3x")]
-    q.append(condition_change(ep, "ppo", "nominal", "slow_3x", "ri",
-                              question="inspection: RARRL RI slow_3x - nominal"))
-    if _has(ep, "stage_rule_retuned"):
-        q.append(policy_difference(ep, "ppo", "stage_rule_retuned", "slow_3x",
-                                   question="inspection slow_3x: RARRL - stage rule retuned at 3x, TSR"))
-    if _has(ep, "ppo_sampled"):
-        q.append(policy_difference(ep, "ppo_sampled", "ppo", "nominal",
-                                   question="inspection nominal: sampled - greedy RARRL, TSR"))
-    return q
+    return _runtime(ep, "inspection", ("nominal",))
 
 
 def inflation_curve(ep: pd.DataFrame) -> pd.DataFrame:
