@@ -211,6 +211,29 @@ def test_runtime_table_reference_and_size(tmp_path):
         assert (s.evaluation.seeds, s.evaluation.episodes) == (runtime_table.SEEDS, runtime_table.EPISODES)
 
 
+def test_runtime_figures_group_by_task_and_say_so(tmp_path, monkeypatch):
+    """The runtime bars are grouped by task: the x axis says "task" and its ticks name the
+    tasks (they were labelled "condition"); other bar figures keep "condition"."""
+    from rarrl_des.report.figures import summary as fig_summary
+
+    drawn = []
+    real_save = fig_summary.save
+    monkeypatch.setattr(fig_summary, "save",
+                        lambda fig, path, rect=None: drawn.append(fig) or real_save(fig, path, rect))
+    rows = [dict(task=t, policy=p, condition="nominal", tsr=0.9, tsr_se=0.01, llm_time_s=1.0,
+                 llm_time_s_se=0.1, tokens=500.0, tokens_se=10.0)
+            for t in ("navigation", "delivery") for p in ("heuristic", "constrained_ppo")]
+    runtime_table._figures(pd.DataFrame(rows), tmp_path)
+    assert len(drawn) == 3
+    for fig in drawn:
+        ax = fig.axes[0]
+        assert ax.get_xlabel() == "task"
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["Navigation", "Delivery (Pick-Place)"]
+    drawn.clear()
+    fig_summary.plot_metric_bars(pd.DataFrame(rows), "tsr", tmp_path / "c.png", "TSR (%)")
+    assert drawn[0].axes[0].get_xlabel() == "condition"
+
+
 def test_budget_shock_sham_condition(tmp_path):
     (scn,) = budget_shock.plan(S.StudyOpts(out=tmp_path))
     conds = dict(condition_scenarios(scn))

@@ -97,7 +97,8 @@ def _shown(s: pd.DataFrame, paper: dict) -> pd.DataFrame:
 
 def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
     """TSR, LLM time and tokens per task and policy in each task's first condition (bars, SE,
-    marks vs Constrained PPO)."""
+    marks vs Constrained PPO). The bars' groups are tasks: they go in the ``condition``
+    column ``plot_metric_bars`` groups by, and the axis says "task"."""
     fig_df = df[df["policy"].isin(ROWS)].copy()
     fig_df["condition"] = fig_df["task"].map(lambda t: TASK_NAMES.get(t, t))
     fig_df["policy"] = fig_df["policy"].map(paper_name)
@@ -105,7 +106,7 @@ def _figures(df: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
     for m, lab in (("tsr", "TSR (%)"), ("llm_time_s", "LLM time per episode (s)"),
                    ("tokens", "tokens per episode")):
         fn = f"runtime_{m}.png"
-        plot_metric_bars(fig_df, m, out / fn, lab,
+        plot_metric_bars(fig_df, m, out / fn, lab, xlabel="task",
                          title=f"Runtime tasks: {lab} (error bars: SE over episodes; * p<0.05, "
                                f"** p<0.01 vs Constrained PPO)")
         figs.append((fn, f"{lab} per task and method"))

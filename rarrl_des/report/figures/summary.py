@@ -149,8 +149,10 @@ def plot_metric_bars(
     err: str | None = None,
     title: str | None = None,
     pct: bool | None = None,
+    xlabel: str = "condition",
 ) -> Path:
-    """Grouped bars: one group per condition, one bar per policy, error bars from ``err``
+    """Grouped bars: one group per condition (the ``condition`` column, whatever it holds:
+    ``xlabel`` names it on the axis), one bar per policy, error bars from ``err``
     (default ``{metric}_se``), and ``*``/``**`` above a bar when ``p_{metric}`` says the
     difference from the reference is significant. Rates are shown in percent unless
     ``pct=False``."""
@@ -178,7 +180,7 @@ def plot_metric_bars(
         rotation=0 if len(conditions) < 6 else 30,
         ha="center" if len(conditions) < 6 else "right",
     )
-    ax.set_xlabel("condition")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if top > 0:
         ax.set_ylim(top=top * 1.12)
@@ -189,7 +191,7 @@ def plot_metric_bars(
     if f"p_{metric}" in df.columns:
         refs = in_order(df["reference"].dropna()) if "reference" in df.columns else []
         note += f"; * p<0.05, ** p<0.01 vs {refs[0] if len(refs) == 1 else 'the reference'}"
-    ax.set_title(title or f"{ylabel} by condition and policy\n({note})", fontsize=10)
+    ax.set_title(title or f"{ylabel} by {xlabel} and policy\n({note})", fontsize=10)
     return save(fig, path, rect=legend_room(fig, ax))
 
 
