@@ -68,9 +68,11 @@ def test_gymnasium_and_sb3_env_checkers(case, variant):
 
     env = make_env(CASES[case], variant=variant)
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*alternative render modes.*")
+        # any warning of either checker fails the test (the env carries its spec, D44, so
+        # gymnasium's render-mode warning is gone too)
+        warnings.simplefilter("error")
         check_env(env)
-    sb3_check_env(env, warn=True)
+        sb3_check_env(env, warn=True)
     assert env.observation_space.shape == (len(env.feature_names),)
     assert env.action_space == gym.spaces.Discrete(N_ACTIONS)
 
