@@ -127,6 +127,44 @@ def test_deadline_ends_the_episode_as_a_failure():
     assert rec.deadline_hit and rec.truncated and not rec.terminated and not rec.success
 
 
+def test_deadline_lets_the_step_in_flight_finish_its_calls_and_its_action():
+    """The deadline (1.2 s) passes during step 1's planner call (1.0-1.75 s): nothing is
+    interrupted. The verifier is still requested after the deadline (1.75-2.5 s), the action
+    still runs (inspect, 2.5-3.0 s), and the episode ends when that step ends: 1.8 s late,
+    both calls counted and charged."""
+    cfg = tiny_config({**SURE_DELIVERY, "deadline_s": 1.2}, latency_s=0.75)
+    world, [rec] = run(cfg, ScriptedDecider({1: FULL_REASONING}))
+    steps = world.agents[0].steps
+    assert [(s.t_start, s.exec_start, s.t_end, s.executed) for s in steps] == [
+        (0.0, 0.0, 1.0, "navigate(0)"), (1.0, 2.5, 3.0, "inspect(0)")]
+    assert [(c[0], c[1], c[3]) for c in steps[1].calls] == [("planner", 1.0, 0.75),
+                                                             ("verifier", 1.75, 0.75)]
+    assert (rec.steps, rec.time_s, rec.llm_time_s, rec.tokens, rec.n_calls) == (2, 3.0, 1.5, 300, 2)
+    assert (rec.deadline_hit, rec.truncated, rec.terminated, rec.success) == (True, True, False, False)
+    assert rec.return_ == pytest.approx(-3.0 / 60.0, abs=1e-12)  # time only: no success
+
+
+def test_deadline_a_task_completed_in_the_late_step_is_no_success():
+    """Full reasoning delivers at 8.75 s (see the exact trace above); with a deadline of 8 s the
+    task is done in the step that ends late: recorded as truncated, not terminated, and the
+    success reward is not paid."""
+    cfg = tiny_config({**SURE_DELIVERY, "deadline_s": 8.0}, latency_s=0.75)
+    world, [rec] = run(cfg, ScriptedDecider(default=FULL_REASONING))
+    assert world.agents[0].task.done and world.agents[0].task.success
+    assert (rec.steps, rec.time_s) == (4, 8.75)
+    assert (rec.deadline_hit, rec.truncated, rec.terminated, rec.success) == (True, True, False, False)
+    assert rec.return_ == pytest.approx(-8.75 / 60.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("deadline,steps,success", [(1.0, 2, False), (2.75, 4, True)])
+def test_deadline_is_passed_only_after_it(deadline, steps, success):
+    """``now > deadline_s``: a step ending exactly at the deadline is on time (the next step
+    still starts; delivery without thinking ends at 2.75 s)."""
+    cfg = tiny_config({**SURE_DELIVERY, "deadline_s": deadline})
+    world, [rec] = run(cfg, ScriptedDecider())
+    assert (rec.steps, rec.success, rec.deadline_hit) == (steps, success, not success)
+
+
 def test_horizon_truncates():
     cfg = tiny_config({**SURE_NAVIGATION, "horizon": 4})
     world, [rec] = run(cfg, ScriptedDecider())
