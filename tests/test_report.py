@@ -423,6 +423,16 @@ def test_the_learning_curve_draws_return_tokens_and_the_validation_evaluation(tm
     assert without == [["training rollouts"]] * 3
     val_line = drawn[0][0][1].get_lines()[1]
     assert list(val_line.get_xdata()) == [2048, 6144]  # the NaN update is not drawn
+    # what rl.train writes now: every validation column, each in its own panel
+    drawn.clear()
+    full = log.assign(val_return=[0.0, float("nan"), 0.2],
+                      val_tokens=[800.0, float("nan"), 600.0])
+    charts.plot_learning_curve(full, tmp_path / "full.png", "t")
+    assert [[ln.get_label() for ln in ax.get_lines()] for ax in drawn[0][0]] == [
+        ["training rollouts", "validation seeds"]] * 3
+    tokens_val = drawn[0][0][2].get_lines()[1]
+    assert (list(tokens_val.get_xdata()), list(tokens_val.get_ydata())) == ([2048, 6144],
+                                                                           [800.0, 600.0])
 
 
 def test_paired_changes_are_paired_means_with_t_intervals():

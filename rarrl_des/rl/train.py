@@ -3,8 +3,8 @@
 Trains through the step-level adapter on the scenario's nominal world (its first condition),
 on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train_log.csv`` and
 ``train_spec.json`` into a folder; returns the checkpoint and the training log (one row per
-update: the trainer's diagnostics plus ``val_return`` / ``val_tsr``, the policy's
-deterministic return and TSR on validation-seed episodes every ``VALIDATION_EVERY`` updates
+update: the trainer's diagnostics plus ``val_return`` / ``val_tsr`` / ``val_tokens``, the
+policy's deterministic return, TSR and tokens on validation-seed episodes every ``VALIDATION_EVERY`` updates
 and after the last, NaN between; the caller
 that owns the folder draws the learning curve). Which policies exist already and training the
 missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
@@ -76,22 +76,25 @@ def full_reasoning_cost(nominal: Scenario) -> float:
 
 
 #: Every this many updates (and after the last), the policy plays ``VALIDATION_EPISODES``
-#: validation-seed episodes deterministically: the ``val_return`` / ``val_tsr`` columns of
-#: ``train_log.csv`` (NaN between), which the learning curve draws. They change no weight.
+#: validation-seed episodes deterministically: the ``val_return`` / ``val_tsr`` /
+#: ``val_tokens`` columns of ``train_log.csv`` (NaN between), which the learning curve draws.
+#: They change no weight.
 VALIDATION_EVERY = 5
 VALIDATION_EPISODES = 32
 
 
 def validation_return(policy: Any, cfg: Any, base_seed: int,
-                      episodes: int = VALIDATION_EPISODES) -> tuple[float, float]:
-    """(mean return, TSR) of ``policy``'s deterministic decisions on the first ``episodes``
-    validation episodes of seed ``base_seed`` (NaN for a policy without a numpy actor)."""
+                      episodes: int = VALIDATION_EPISODES) -> tuple[float, float, float]:
+    """(mean return, TSR, mean tokens) of ``policy``'s deterministic decisions on the first
+    ``episodes`` validation episodes of seed ``base_seed``, each a mean over robot-episodes
+    (one row of ``episodes.parquet`` each), NaN for a policy without a numpy actor."""
     if policy.fast_actor() is None:  # a GRU encoder: no batched path
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     seeds = [episode_seed_key("validation", base_seed, e) for e in range(episodes)]
     recs = [r for ep in run_batched(cfg, seeds, policy) for r in ep]
     return (float(np.mean([r.return_ for r in recs])),
-            float(np.mean([r.success for r in recs])))
+            float(np.mean([r.success for r in recs])),
+            float(np.mean([r.tokens for r in recs])))
 
 
 def training_worlds(world: Scenario, spec: TrainSpec) -> list[Scenario]:
@@ -147,9 +150,9 @@ def train_policy(
     def callback(diag: dict[str, float]) -> None:
         diag = dict(diag)
         last = diag["update"] >= cfg.num_updates
-        diag["val_return"], diag["val_tsr"] = math.nan, math.nan
+        diag["val_return"] = diag["val_tsr"] = diag["val_tokens"] = math.nan
         if diag["update"] % VALIDATION_EVERY == 0 or last:
-            diag["val_return"], diag["val_tsr"] = validation_return(
+            diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
                 trainer.policy, val_cfg, nominal.evaluation.base_seed)
         rows.append(diag)
         if progress is not None:

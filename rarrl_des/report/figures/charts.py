@@ -127,7 +127,8 @@ def _validation_column(log: pd.DataFrame, metric: str) -> str | None:
 def plot_learning_curve(log: pd.DataFrame, path: str | os.PathLike[str], title: str) -> Path:
     """Return, TSR and tokens against environment steps, from a training log (``rl.train``):
     the training rollouts' means and, where the log has them, the evaluation on validation
-    seeds (a ``val_<metric>`` column, drawn as points)."""
+    seeds (a ``val_<metric>`` column, drawn as points: ``rl.train`` writes ``val_return``,
+    ``val_tsr`` and ``val_tokens``; a log without some of them draws the others)."""
     require(log, ["global_step"], "plot_learning_curve")
     panels = [p for p in _CURVE_PANELS if p[0] in log.columns]
     fig, axes = new_grid(4.2 * max(1, len(panels)), 3.8, ncols=max(1, len(panels)))
