@@ -4,7 +4,9 @@
 ``(index, result)`` as each finishes; consumers that need order keep it by index, so results
 never depend on which worker finished first. With ``workers <= 1`` (or one task) everything
 runs inline, in order. On an error, Ctrl-C or an early ``close()`` of the iterator the workers
-are stopped at once, not waited for.
+are stopped at once, not waited for. ``idle``, if given, is called in the caller's thread about
+every ``IDLE_S`` seconds while the pool (or Ray) waits for a result: the hook for progress of
+long tasks (``rl.cache`` reads how far each training is), never for results.
 
 Every worker process starts the same way (``init_worker``): Ctrl-C is left to the parent, the
 worker exits as soon as its parent is gone (killed with -9, say), math libraries use one
@@ -36,6 +38,8 @@ BACKENDS = ("serial", "process", "ray")
 #: Tasks handed out ahead per worker: enough to keep every worker busy, few enough that a long
 #: task list is never held in memory.
 IN_FLIGHT = 4
+#: Seconds between ``idle`` calls while waiting for results.
+IDLE_S = 1.0
 
 _HEAP_FROZEN = False
 
@@ -152,6 +156,7 @@ def imap_unordered(
     backend: str = "process",
     address: str | None = None,
     capture_errors: bool = False,
+    idle: Callable[[], None] | None = None,
 ) -> Iterator[tuple[int, Any]]:
     """``(i, fn(*args[i]))`` for every task, as each finishes.
 
@@ -161,14 +166,14 @@ def imap_unordered(
     or a single task), "serial" (inline, in order) or "ray" (a local Ray instance with
     ``workers`` CPUs, or the cluster at ``address``). ``capture_errors``: a task that raises
     yields a ``TaskFailed`` instead of stopping everything (a worker that died counts as
-    raising).
+    raising). ``idle``: called about every ``IDLE_S`` s while a pool or Ray waits (not inline).
     """
     check_backend(backend, "backend")
     tasks = enumerate(args)
     head = list(itertools.islice(tasks, 2))  # one task, or none: no pool
     tasks = itertools.chain(head, tasks)
     if backend == "ray":
-        yield from _ray_imap(fn, tasks, workers, address, capture_errors)
+        yield from _ray_imap(fn, tasks, workers, address, capture_errors, idle)
         return
     if backend == "serial" or workers <= 1 or len(head) <= 1:
         for i, a in tasks:
@@ -180,11 +185,12 @@ def imap_unordered(
                 r = TaskFailed(e)
             yield i, r
         return
-    yield from _pool_imap(fn, tasks, workers, capture_errors)
+    yield from _pool_imap(fn, tasks, workers, capture_errors, idle)
 
 
 def _pool_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], workers: int,
-               capture_errors: bool) -> Iterator[tuple[int, Any]]:
+               capture_errors: bool, idle: Callable[[], None] | None = None
+               ) -> Iterator[tuple[int, Any]]:
     """The process backend of ``imap_unordered``: a window of tasks in flight."""
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
                                initializer=init_worker)
@@ -207,7 +213,10 @@ def _pool_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], worke
     try:
         submit(IN_FLIGHT * workers)
         while futures:
-            done, _ = futures_wait(list(futures), return_when=FIRST_COMPLETED)
+            done, _ = futures_wait(list(futures), timeout=None if idle is None else IDLE_S,
+                                   return_when=FIRST_COMPLETED)
+            if not done and idle is not None:
+                idle()
             for fut in done:
                 i = futures.pop(fut)
                 try:
@@ -227,7 +236,8 @@ def _pool_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], worke
 
 
 def _ray_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], workers: int,
-              address: str | None, capture_errors: bool) -> Iterator[tuple[int, Any]]:
+              address: str | None, capture_errors: bool,
+              idle: Callable[[], None] | None = None) -> Iterator[tuple[int, Any]]:
     try:
         import ray  # an optional extra, imported only for --backend ray
     except ImportError:
@@ -257,7 +267,10 @@ def _ray_imap(fn: Callable[..., Any], tasks: Iterator[tuple[int, tuple]], worker
         pending = list(refs)
         try:
             while pending:
-                done, pending = ray.wait(pending, num_returns=1)
+                done, pending = ray.wait(pending, num_returns=1,
+                                         timeout=None if idle is None else IDLE_S)
+                if not done and idle is not None:
+                    idle()
                 for ref in done:
                     try:
                         r = ray.get(ref)

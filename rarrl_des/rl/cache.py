@@ -37,6 +37,7 @@ from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
 from .spec import TrainSpec, cache_root, cached_checkpoint, check_randomize, spec_for
+from .step_files import StepFiles, report_step
 
 __all__ = ["ProgressFactory", "TrainJob", "Training", "cache_root", "cached_checkpoint",
            "checkpoint_for", "ensure_trained", "final_cost", "learned_policy",
@@ -235,24 +236,36 @@ def ensure_trained(jobs: Sequence[TrainJob] | Scenario,
 
 def train_all(todo: list[Training], progress_factory: ProgressFactory | None, workers: int,
                backend: str, address: str | None) -> None:
-    """Run ``todo``: inline with per-update progress (one worker), else ``workers`` at a time
-    on ``backend`` (one progress step per finished training)."""
+    """Run ``todo``: inline with per-update progress (one worker or one training, or the serial
+    backend), else ``workers`` at a time on ``backend``, the progress advanced after each update
+    of every training through their step files (``rl.step_files``; results do not depend on it)."""
     if not todo:
         return
-    if workers <= 1 and backend != "ray":
+    if (workers <= 1 or len(todo) == 1 or backend == "serial") and backend != "ray":
         for t in todo:
             _train(t, progress_factory)
         return
-    advance = None
-    if progress_factory is not None:
-        advance = progress_factory(f"training {len(todo)} policies", sum(t.spec.steps for t in todo))
-    for i, _ in imap_unordered(_train, [(t, None) for t in todo], workers, backend=backend,
-                               address=address):
-        if advance is not None:
-            advance(todo[i].spec.steps)
+    if progress_factory is None:
+        for _ in imap_unordered(_train, [(t, None) for t in todo], workers, backend=backend,
+                                address=address):
+            pass
+        return
+    advance = progress_factory(f"training {len(todo)} policies", sum(t.spec.steps for t in todo))
+    with StepFiles([t.spec.steps for t in todo]) as files:
+
+        def idle() -> None:
+            new = files.poll()
+            if new:
+                advance(new)
+
+        args = [(t, None, files.path(i)) for i, t in enumerate(todo)]
+        for i, _ in imap_unordered(_train, args, workers, backend=backend, address=address,
+                                   idle=idle):
+            advance(files.poll() + files.finish(i))
 
 
-def _train(t: Training, progress_factory: ProgressFactory | None) -> str:
+def _train(t: Training, progress_factory: ProgressFactory | None,
+           step_file: str | None = None) -> str:
     # torch: imported only when something is trained (see the module docstring)
     from .train import train_policy
 
@@ -265,10 +278,12 @@ def _train(t: Training, progress_factory: ProgressFactory | None) -> str:
     last = [0]
 
     def on_update(diag: dict[str, float]) -> None:
+        step = int(diag["global_step"])
         if advance is not None:
-            step = int(diag["global_step"])
             advance(step - last[0], diag)
             last[0] = step
+        if step_file is not None:  # on the pool: the parent reads it for its progress
+            report_step(step_file, step)
 
     train_policy(t.scn, spec, t.path.parent, progress=on_update, cost_limit=limit)
     return str(t.path)

@@ -7,6 +7,7 @@ import hashlib
 import os
 import subprocess
 import sys
+import tempfile
 
 import pandas as pd
 import pytest
@@ -69,6 +70,38 @@ def test_checkpoints_are_identical_serial_and_on_the_process_pool(tmp_path, monk
         hashes[backend] = [_state_hash(p) for p in paths]
     assert hashes["serial"] == hashes["process"]
     assert hashes["serial"][0] != hashes["serial"][1]  # the seeds train different policies
+
+
+@pytest.mark.slow
+def test_training_on_the_pool_shows_progress_after_each_update_and_the_same_weights(
+        tmp_path, monkeypatch):
+    """Two trainings of 3 updates on 2 workers: the progress advances after updates (more
+    than once per training; the first advance is part of a training), ends at the total
+    exactly, and the checkpoints are the serial ones; the step files' folder is gone."""
+    from rarrl_des import _pool
+
+    monkeypatch.setattr(_pool, "IDLE_S", 0.05)  # the parent polls often: no update is missed
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where the parent's mkdtemp goes
+    scn = _scenario(train_seeds=2, steps=3 * STEPS)
+    advances: list[int] = []
+
+    def factory(description, total):
+        assert (description, total) == ("training 2 policies", 2 * 3 * STEPS)
+        return lambda n, info=None: advances.append(n)
+
+    hashes = {}
+    for backend, workers in (("serial", 1), ("process", 2)):
+        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
+        paths = ensure_trained(training_jobs(scn), factory if workers > 1 else None,
+                               workers=workers, backend=backend)
+        hashes[backend] = [_state_hash(p) for p in paths]
+    assert hashes["serial"] == hashes["process"]
+    assert sum(advances) == 2 * 3 * STEPS
+    assert len([n for n in advances if n]) > 2 and 0 < advances[0] < 3 * STEPS, advances
+    assert all(n % STEPS == 0 for n in advances)  # whole updates
+    assert list(scratch.iterdir()) == []  # the step files' folder was made there and removed
 
 
 @pytest.mark.slow
