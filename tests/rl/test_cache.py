@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -73,17 +74,22 @@ def test_checkpoints_are_identical_serial_and_on_the_process_pool(tmp_path, monk
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("backend", ["process", "ray"])
 def test_training_on_the_pool_shows_progress_after_each_update_and_the_same_weights(
-        tmp_path, monkeypatch):
+        tmp_path, monkeypatch, backend):
     """Two trainings of 3 updates on 2 workers: the progress advances after updates (more
     than once per training; the first advance is part of a training), ends at the total
     exactly, and the checkpoints are the serial ones; the step files' folder is gone."""
     from rarrl_des import _pool
 
+    if backend == "ray":
+        pytest.importorskip("ray")
+
     monkeypatch.setattr(_pool, "IDLE_S", 0.05)  # the parent polls often: no update is missed
-    scratch = tmp_path / "scratch"
-    scratch.mkdir()
-    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where the parent's mkdtemp goes
+    made: list[str] = []  # the temporary folders the parent makes
+    real_mkdtemp = tempfile.mkdtemp
+    monkeypatch.setattr(tempfile, "mkdtemp",
+                        lambda *a, **kw: made.append(real_mkdtemp(*a, **kw)) or made[-1])
     scn = _scenario(train_seeds=2, steps=3 * STEPS)
     advances: list[int] = []
 
@@ -92,16 +98,17 @@ def test_training_on_the_pool_shows_progress_after_each_update_and_the_same_weig
         return lambda n, info=None: advances.append(n)
 
     hashes = {}
-    for backend, workers in (("serial", 1), ("process", 2)):
-        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
+    for name, workers in (("serial", 1), (backend, 2)):
+        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / name))
         paths = ensure_trained(training_jobs(scn), factory if workers > 1 else None,
-                               workers=workers, backend=backend)
-        hashes[backend] = [_state_hash(p) for p in paths]
-    assert hashes["serial"] == hashes["process"]
+                               workers=workers, backend=name)
+        hashes[name] = [_state_hash(p) for p in paths]
+    assert hashes["serial"] == hashes[backend]
     assert sum(advances) == 2 * 3 * STEPS
     assert len([n for n in advances if n]) > 2 and 0 < advances[0] < 3 * STEPS, advances
     assert all(n % STEPS == 0 for n in advances)  # whole updates
-    assert list(scratch.iterdir()) == []  # the step files' folder was made there and removed
+    step_dirs = [Path(d) for d in made if Path(d).name.startswith("rarrl-des-progress-")]
+    assert len(step_dirs) == 1 and not step_dirs[0].exists()  # made once, removed at the end
 
 
 @pytest.mark.slow
