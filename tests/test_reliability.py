@@ -809,6 +809,44 @@ def test_sigterm_during_run_cleans_up_too(tmp_path):
 
 
 @pytest.mark.slow
+def test_ctrl_c_while_the_pool_trains_stops_promptly_and_removes_the_step_files(tmp_path):
+    """Two policies training on 2 workers, their progress read from step files (rl.step_files):
+    the plain progress lines show steps before any training has finished; Ctrl-C to the group
+    then exits 130 at once, without a traceback, and leaves no worker, no run directory and
+    no step-file folder behind."""
+    out, tmp = tmp_path / "run", tmp_path / "tmp"
+    tmp.mkdir()
+    proc = spawn_cli("run", DELIVERY, "--set",
+                     "policies=[{kind: never}, {kind: ppo, train_steps: 1000000, train_seeds: 2}]",
+                     "--set", "evaluation.reference=never", "--workers", "2", "--out", out,
+                     env={"RARRL_DES_CACHE": str(tmp_path / "cache"), "TMPDIR": str(tmp)})
+    buf: list[str] = []
+    reader = threading.Thread(target=lambda: buf.extend(iter(proc.stderr.readline, "")),
+                              daemon=True)
+    reader.start()
+    try:
+        wait_for(lambda: re.search(r"training 2 policies: [1-9][\d,]*/2,000,000", "".join(buf)),
+                 180, proc, "a progress line with steps of the trainings under way")
+        assert list(tmp.glob("rarrl-des-progress-*"))
+        kids = children(proc.pid)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=30)
+        stopped = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    reader.join(timeout=5)
+    err = "".join(buf)
+    assert proc.returncode == 130 and stopped < 5, (proc.returncode, stopped, err[-2000:])
+    assert "Traceback" not in err and "interrupted: nothing was written" in err
+    time.sleep(0.5)
+    assert kids and not [k for k in kids if alive(k)], "worker processes left running"
+    assert not out.exists() and not list(tmp.glob("rarrl-des-progress-*"))
+
+
+@pytest.mark.slow
 def test_ctrl_c_during_train_writes_no_checkpoint(tmp_path):
     out = tmp_path / "trained"
     proc = spawn_cli("train", DELIVERY, "--steps", "1000000", "--out", out,
