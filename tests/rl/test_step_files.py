@@ -18,8 +18,9 @@ def test_step_files_report_what_is_new_capped_and_finished_to_the_total():
         report_step(files.path(0), 4096)
         report_step(files.path(1), 2048)
         assert files.poll() == 2048 + 2048
-        Path(files.path(1)).write_text("")  # being replaced: skipped, read next time
-        assert files.poll() == 0
+        Path(files.path(1)).write_text("")  # being rewritten: skipped, read next time
+        Path(files.path(0)).write_text("40")  # caught half-written (a prefix of "4096\n")
+        assert files.poll() == 0 and files.reported == [4096, 2048]  # smaller: ignored
         report_step(files.path(1), 8192)  # more than the training counts for: capped
         assert files.poll() == 2048
         assert files.finish(1) == 0
