@@ -131,6 +131,24 @@ def children(pid: int) -> set[int]:
     return out
 
 
+def ctrl_c_once(proc: subprocess.Popen, cond, timeout: float, what: str,
+                before=lambda: True) -> tuple[float, set[int]]:
+    """Once ``cond()`` holds (and ``before()`` too, asserted), Ctrl-C to ``proc``'s process
+    group; ``(seconds until it ended, its children just before)``. Killed if it outlives 30 s."""
+    try:
+        wait_for(cond, timeout, proc, what)
+        assert before()
+        kids = children(proc.pid)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=30)
+        return time.monotonic() - t0, kids
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 def alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -824,19 +842,10 @@ def test_ctrl_c_while_the_pool_trains_stops_promptly_and_removes_the_step_files(
     reader = threading.Thread(target=lambda: buf.extend(iter(proc.stderr.readline, "")),
                               daemon=True)
     reader.start()
-    try:
-        wait_for(lambda: re.search(r"training 2 policies: [1-9][\d,]*/2,000,000", "".join(buf)),
-                 180, proc, "a progress line with steps of the trainings under way")
-        assert list(tmp.glob("rarrl-des-progress-*"))
-        kids = children(proc.pid)
-        t0 = time.monotonic()
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(timeout=30)
-        stopped = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    stopped, kids = ctrl_c_once(
+        proc, lambda: re.search(r"training 2 policies: [1-9][\d,]*/2,000,000", "".join(buf)),
+        180, "a progress line with steps of the trainings under way",
+        before=lambda: list(tmp.glob("rarrl-des-progress-*")))
     reader.join(timeout=5)
     err = "".join(buf)
     assert proc.returncode == 130 and stopped < 5, (proc.returncode, stopped, err[-2000:])
@@ -855,18 +864,9 @@ def test_ctrl_c_during_train_writes_no_checkpoint(tmp_path):
     reader = threading.Thread(target=lambda: buf.extend(iter(lambda: proc.stderr.read(1), "")),
                               daemon=True)
     reader.start()
-    try:
-        # The live progress bar shows the first PPO update: training is under way.
-        wait_for(lambda: re.search(r"[1-9]\d*/999424", "".join(buf)), 120, proc,  # whole rollouts
-                 "the first training update")
-        t0 = time.monotonic()
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(timeout=30)
-        stopped = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    # The live progress bar shows the first PPO update: training is under way.
+    stopped, _ = ctrl_c_once(proc, lambda: re.search(r"[1-9]\d*/999424", "".join(buf)),  # whole rollouts
+                             120, "the first training update")
     reader.join(timeout=5)
     err = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", "".join(buf))
     assert proc.returncode == 130, err[-2000:]
