@@ -235,3 +235,11 @@ def test_a_sweep_too_big_is_refused_before_any_cell_is_built(tmp_path):
         line = one_line_error(cli(command, str(big), cwd=tmp_path, timeout=60))
         assert "grid: 1,000,000 cells, more than the 10,000 a sweep may have" in line
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_reproduce_with_an_unknown_backend_is_one_line_and_writes_nothing(tmp_path):
+    out = tmp_path / "rep"
+    line = one_line_error(cli("reproduce", "--backend", "nope", "--out", str(out)))
+    assert "--backend 'nope'" in line and "ray" in line
+    assert not out.exists()

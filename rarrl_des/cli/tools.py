@@ -117,16 +117,20 @@ def reproduce(
     quick: Annotated[bool, typer.Option(help="Fewer seeds, episodes and training steps (same code paths).")] = False,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
     study: Annotated[Optional[list[str]], typer.Option(metavar="NAME", help="Run only these studies (repeatable).")] = None,
+    backend: Annotated[str, typer.Option(help="Where the learned policies train, --workers at a time: process (this machine) or ray (the studies run here).")] = "process",
+    address: Annotated[Optional[str], typer.Option(help="--backend ray: the cluster's address (default: a local Ray instance); its workers must see the cache folder.")] = None,
 ) -> None:
     """Regenerate every table and figure of the RARRL paper on this model (docs/results.md).
 
     Says first which learned policies will be trained and which are cached.
     """
     # imported when the command runs (see the module docstring)
+    from .._pool import check_backend
     from ..studies.reproduce import reproduce as run_reproduce
 
+    check_backend(backend)
     say_plan(_reproduce_plan(out, quick, workers, study))
     with progress_bars() as bars:
         readme = run_reproduce(out, quick=quick, progress=bars, workers=workers, studies=study,
-                               log=echo)
+                               log=echo, backend=backend, address=address)
     console.print(f"done: {readme}")

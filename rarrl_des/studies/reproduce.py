@@ -34,7 +34,7 @@ from types import ModuleType
 from typing import Any
 
 from .._io import atomic_write_text
-from .._pool import imap_unordered
+from .._pool import check_backend, imap_unordered
 from ..errors import UserError
 from . import (
     ablation,
@@ -125,8 +125,14 @@ def reproduce(
     workers: int = 2,
     studies: Sequence[str] | None = None,
     log: Callable[[str], None] | None = None,
+    backend: str = "process",
+    address: str | None = None,
 ) -> Path:
     """Run the studies into ``out_dir`` and return the path of its ``README.md``.
+
+    The trainings run ``workers`` at a time on ``backend``: "process" (this machine) or "ray"
+    (a local Ray instance, or the cluster at ``address``, whose workers must see the cache
+    folder); the studies themselves run on this machine's process pool.
 
     ``progress(description, total)`` returns ``advance(n)``; it is advanced once per trained
     world and once per finished study. ``log`` receives one line per step (default: stderr).
@@ -137,17 +143,19 @@ def reproduce(
     unknown = [s for s in chosen if s not in STUDIES]
     if unknown:
         raise UserError(f"unknown stud{'y' if len(unknown) == 1 else 'ies'} {unknown}; choose from {list(STUDIES)}")
+    check_backend(backend)
     check_checkout()
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    times: dict[str, Any] = {"quick": quick, "workers": workers, "cpus": os.cpu_count(),
+    times: dict[str, Any] = {"quick": quick, "workers": workers, "train_backend": backend,
+                             "cpus": os.cpu_count(),
                              "load_at_start": _load(), "code": _code_version()}
     with _cache_env(out) as cache:
         say(f"reproduce ({'quick' if quick else 'full'}) -> {out}; trained policies in {cache}")
         t0 = time.perf_counter()  # 1. training, every world at once
         scns = [s for name in chosen for s in MODULES[name].plan(_opts(name, out, quick, log))]
-        pretrain(scns, workers, log=say, progress=progress)
+        pretrain(scns, workers, log=say, progress=progress, backend=backend, address=address)
         times["training_s"] = time.perf_counter() - t0
         say(f"training done in {times['training_s']:.0f} s")
         t0 = time.perf_counter()  # 2. the studies

@@ -280,16 +280,19 @@ def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
 
 
 def pretrain(scns: Iterable[Scenario], workers: int = 1, log: Callable[[str], None] | None = None,
-             progress: ProgressFactory | None = None) -> None:
+             progress: ProgressFactory | None = None, backend: str = "process",
+             address: str | None = None) -> None:
     """Train every learned policy the scenarios need (``training_groups``), ``workers`` groups
-    at a time, into the cache (``$RARRL_DES_CACHE``); each training is deterministic, so the
-    checkpoints do not depend on ``workers``. ``progress`` advances once per group."""
+    at a time on ``backend`` ("process", or "ray" at ``address``), into the cache
+    (``$RARRL_DES_CACHE``, which Ray workers must see too); each training is deterministic, so
+    the checkpoints depend on neither. ``progress`` advances once per group."""
     todo = training_groups(scns)
     if not todo:
         return
     t0 = time.perf_counter()
     advance = progress("training learned policies", len(todo)) if progress else None
-    for _i, _paths in imap_unordered(_train_group, [(g,) for g in todo], workers):
+    for _i, _paths in imap_unordered(_train_group, [(g,) for g in todo], workers,
+                                     backend=backend, address=address):
         if advance:
             advance(1)
     (log or _stderr)(f"  trained/checked {sum(len(g) for g in todo)} learned policies in "

@@ -268,3 +268,20 @@ def test_run_with_a_cache_that_is_a_file_is_one_error_line_before_anything_runs(
     assert len(lines) == 1 and "training cache" in lines[0] and str(blocker) in lines[0], r.stderr
     assert "Traceback" not in r.stderr + r.stdout and "training ppo" not in r.stderr
     assert blocker.read_text() == "not a folder" and not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
+def test_a_study_pretrains_on_ray_with_the_serial_checkpoints(tmp_path, monkeypatch):
+    """``reproduce --backend ray`` trains through ``study.pretrain``: the checkpoints it
+    caches are the serial ones."""
+    pytest.importorskip("ray")
+    from rarrl_des.studies.study import pretrain
+    scn = _scenario(train_seeds=2)
+    hashes = {}
+    for backend, workers in (("serial", 1), ("ray", 2)):
+        monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
+        pretrain([scn], workers, log=lambda m: None, backend=backend)
+        ckpts = sorted((tmp_path / backend).rglob("*.pt"))
+        assert len(ckpts) == 2, ckpts
+        hashes[backend] = [(p.parent.name, _state_hash(p)) for p in ckpts]
+    assert hashes["serial"] == hashes["ray"]
