@@ -65,6 +65,26 @@ def _curve(runs: list[Path], prefix: Path) -> None:
                          "error bars: SE over episodes)")
 
 
+def _frontier(runs: list[Path], prefix: Path) -> str:
+    from rarrl_des.report import plot_tsr_vs_tokens
+
+    rows = []
+    for d in runs:
+        s = pd.read_csv(d / "summary.csv")
+        rows.append(s[s["condition"] == s["condition"].iloc[0]])
+    df = pd.concat(rows, ignore_index=True).drop_duplicates("policy")
+    plot_tsr_vs_tokens(df, f"{prefix}_frontier.png",
+                       title="TSR against tokens: Constrained PPO's C_max and RARRL's token "
+                             "price (first condition; learned: mean over training seeds)")
+    lines = ["| policy | TSR (%) [95% CI] | tokens | RI | training seeds |", "|---|---|---|---|---|"]
+    for _, r in df.iterrows():
+        ci = (f" [{100 * r.tsr_ci_low:.1f}, {100 * r.tsr_ci_high:.1f}]"
+              if "tsr_ci_low" in r and pd.notna(r.tsr_ci_low) else "")
+        n = int(r.n_train_seeds) if "n_train_seeds" in r and pd.notna(r.n_train_seeds) else "—"
+        lines.append(f"| {r.policy} | {100 * r.tsr:.1f}{ci} | {r.tokens:,.0f} | {r.ri:.2f} | {n} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for name in headline.RUNS:
@@ -74,6 +94,10 @@ def main(argv: list[str] | None = None) -> int:
                          "and deadline misses against the inflation (with --figure)")
     ap.add_argument("--figure", type=Path, help="the inflation figure's path prefix "
                     "(writes PREFIX_tsr.png, PREFIX_ri.png, PREFIX_deadline.png)")
+    ap.add_argument("--frontier", type=Path, nargs="+", metavar="RUN",
+                    help="runs whose summaries give one frontier point per policy (their "
+                         "first condition): print them and draw TSR against tokens "
+                         "(to --figure PREFIX_frontier.png)")
     ap.add_argument("--md", type=Path, help="also write the Markdown table here")
     ap.add_argument("--csv", type=Path, help="write the table as CSV here")
     args = ap.parse_args(argv)
@@ -86,12 +110,14 @@ def main(argv: list[str] | None = None) -> int:
         if not f.is_file():
             raise UserError(f"{f}: no such file (--{name.replace('_', '-')} names a run directory)")
         frames[name] = pd.read_parquet(f)
+    if (args.curve or args.frontier) and args.figure is None:
+        raise UserError("--curve and --frontier need --figure PREFIX")
     if args.curve:
-        if args.figure is None:
-            raise UserError("--curve needs --figure PREFIX")
         _curve(args.curve, args.figure)
-        if not frames:
-            return 0
+    if args.frontier:
+        print(_frontier(args.frontier, args.figure))
+    if (args.curve or args.frontier) and not frames:
+        return 0
     if not frames:
         raise UserError("name at least one run directory (--delivery, --shock, ...)")
     try:
