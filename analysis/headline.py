@@ -74,8 +74,7 @@ def _frontier(runs: list[Path], prefix: Path) -> str:
         rows.append(s[s["condition"] == s["condition"].iloc[0]])
     df = pd.concat(rows, ignore_index=True).drop_duplicates("policy")
     plot_tsr_vs_tokens(df, f"{prefix}_frontier.png",
-                       title="TSR against tokens: Constrained PPO's C_max and RARRL's token "
-                             "price (first condition; learned: mean over training seeds)")
+                       title="C_max (cppo_x*) against the token price (ppo_lam*)")
     lines = ["| policy | TSR (%) [95% CI] | tokens | RI | training seeds |", "|---|---|---|---|---|"]
     for _, r in df.iterrows():
         ci = (f" [{100 * r.tsr_ci_low:.1f}, {100 * r.tsr_ci_high:.1f}]"
