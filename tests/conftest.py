@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import random
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,14 @@ class FixedTokens:
 
     def mean_total(self, role, max_tokens):
         return float(self.prompt + self.completion)
+
+
+def default_sigint() -> None:
+    """A ``preexec_fn`` for subprocesses that tests Ctrl-C: SIGINT's default action in the
+    child, whatever the test run inherited (a suite started in the background, e.g. ``nohup
+    ... &``, ignores SIGINT, and an ignored SIGINT is inherited: the child would never see the
+    Ctrl-C the test sends)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def tiny_config(task: dict, *, latency_s: float | None = 0.75, prompt: int = 100,

@@ -22,7 +22,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
-from conftest import BASELINES, ROOT, SCENARIOS, save_random_checkpoint
+from conftest import BASELINES, ROOT, SCENARIOS, default_sigint, save_random_checkpoint
 
 from rarrl_des import cli
 from rarrl_des.errors import EpisodeError, UserError
@@ -105,7 +105,8 @@ def spawn_cli(*args: str, env: dict | None = None) -> subprocess.Popen:
     e = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1", **(env or {})}
     return subprocess.Popen([sys.executable, "-m", "rarrl_des.cli", *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT, env=e, start_new_session=True)
+                            cwd=ROOT, env=e, start_new_session=True,
+                            preexec_fn=default_sigint)
 
 
 def wait_for(cond, timeout: float, proc: subprocess.Popen | None = None, what: str = "") -> None:

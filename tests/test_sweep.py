@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, default_sigint
 
 from rarrl_des import sweep as S
 from rarrl_des.errors import UserError
@@ -259,7 +259,8 @@ RUNNER = ("import sys; from rarrl_des.sweep import run_sweep; "
 def _start(path: Path, out: Path, backend: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", RUNNER, str(path), str(out), backend],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=default_sigint)
 
 
 def _wait_for_cells(proc: subprocess.Popen, out: Path, n: int = 1, timeout: float = 90) -> list[Path]:
