@@ -20,8 +20,8 @@ for every variant (CPU time, episode construction included, median of interleave
 
 Every learned variant is checked to give the same records as the torch path. The policy is
 ``--checkpoint``, else the scenario's cached PPO checkpoint, else one trained here for
-``--train-steps`` (a short run: the figure is about speed, not quality). Target: the learned
-policy at >= 50% of the ``never`` rate.
+``--train-steps`` (a short run: the figure is about speed, not quality). Target (issue 15): the
+learned policy at >= 60% of the ``never`` rate.
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
     def job(label):
         def go():
             t0 = cpu_time()
-            run_job(plan, Job("default", label, (), "test", 0, episodes))
+            run_job(plan, Job(plan.nominal, label, (), "test", 0, episodes))
             return episodes / (cpu_time() - t0)
         return go
 
@@ -212,12 +212,12 @@ def run(episodes: int = 1000, repeats: int = 5, checkpoint: str | None = None,
         r = ratio(runs[k], base)
         is_learned = "ppo" in k and "replayed" not in k
         rows.append([k, f"{m[k]:,.0f}", f"{min(runs[k]):,.0f}-{max(runs[k]):,.0f}",
-                     f"{r:.0%}", verdict(r >= 0.5) if is_learned else ""])
+                     f"{r:.0%}", verdict(r >= 0.6) if is_learned else ""])
     md = (f"Episodes per CPU second, delivery scenario, {episodes} test episodes x {repeats} "
           f"interleaved repeats (median, min-max; vs never: median of the per-round ratios); policy `{path.parent.name}` ({steps_ppo:.1f} decisions and "
           f"{ri_ppo:.1f} THINKs per episode; never: {steps_never:.1f} decisions). The learned "
           f"paths were checked to give identical records on {n_check} episodes.\n\n"
-          + table(["variant", "episodes/s", "(range)", "vs never", "target >= 50%"], rows))
+          + table(["variant", "episodes/s", "(range)", "vs never", "target >= 60%"], rows))
     data = {"episodes": episodes, "repeats": repeats, "checkpoint": str(path), "median": m,
             "runs": runs, "decisions_per_episode": {"ppo": steps_ppo, "never": steps_never},
             **({"fallbacks": policy.fast_actor().fallbacks,

@@ -36,6 +36,25 @@ def test_pcg64_state_matches_numpy():
         assert R.pcg64_state(entropy, key) == expected
 
 
+def test_adopted_seedsequence_pools_are_the_mixed_pools():
+    """``adopt_pool``: a SeedSequence's own pool is what ``_pool`` mixes from its words, so
+    streams derived after adopting it are the same."""
+    r = random.Random(3)
+    for _ in range(300):
+        entropy = [r.randrange(3), r.randrange(2 ** 63)][: r.randrange(1, 3)]
+        key = tuple(r.randrange(2 ** 31) for _ in range(r.randrange(0, 3)))
+        ss = np.random.SeedSequence(entropy, spawn_key=key)
+        words = R.seed_words(entropy, key)
+        R._MIXED.clear()
+        mixed = list(R._pool(words))
+        R._MIXED.clear()
+        R.adopt_pool(ss)
+        assert R._MIXED[words] == mixed
+        child = key + (r.randrange(9),)
+        assert R.pcg64_state(entropy, child) == \
+            np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=child)).state
+
+
 @pytest.mark.parametrize("lazy", ["words", "seedsequence"])
 def test_lazy_streams_draw_what_numpy_draws(lazy):
     r = random.Random(1)
@@ -52,6 +71,30 @@ def test_lazy_streams_draw_what_numpy_draws(lazy):
                 blocks[kind] = draw[kind](256).tolist()
             v = (s.random, s.normal, s.exponential)[kind]()
             assert v == blocks[kind].pop(0) and type(v) is float
+
+
+def test_lazy_streams_sharing_the_generator_draw_what_numpy_draws():
+    """Lazy streams take turns on the one shared Generator (each sets its state, and a block
+    drawn since that state is drawn again, not read back): each still draws its own numpy
+    Generator's values, whatever the order, also once it has a Generator of its own (built
+    here right after a stream's first draw, a block since its state)."""
+    r = random.Random(2)
+    keys = [([0, 1, e], (j,)) for e in range(2) for j in range(3)]
+    streams = [BlockStream.lazy(k) for k in keys]
+    gens = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(e, spawn_key=j)))
+            for e, j in keys]
+    blocks: list[dict[int, list[float]]] = [{0: [], 1: [], 2: []} for _ in keys]
+    drawn = [0] * len(keys)
+    for _ in range(12000):  # each (stream, kind) about 4 blocks
+        i, kind = r.randrange(len(keys)), r.randrange(3)
+        if not blocks[i][kind]:
+            g = gens[i]
+            blocks[i][kind] = (g.random, g.standard_normal, g.standard_exponential)[kind](256).tolist()
+        v = (streams[i].random, streams[i].normal, streams[i].exponential)[kind]()
+        assert v == blocks[i][kind].pop(0)
+        drawn[i] += 1
+        if drawn[i] == 1 and i % 2:
+            assert streams[i].gen is streams[i].gen
 
 
 def test_episode_streams_from_key_equal_from_seed():

@@ -43,14 +43,18 @@ class BlockStream:
     more than a short episode's whole decision loop, and most episodes draw from only some of
     their streams. A lazy stream keeps the PCG64 *state* (computed when first drawn from,
     ``pcg64_state``) and draws its blocks with a per-thread shared Generator set to that state.
+    It does not read the state back after a block (reading it costs as much as drawing the
+    block, and most streams never draw a second one): it notes the block's kind instead, and a
+    later draw sets the state it has and draws the noted blocks again first.
     """
 
-    __slots__ = ("_gen", "_seed", "_state", "_blocks", "_feeds")
+    __slots__ = ("_gen", "_seed", "_state", "_since", "_blocks", "_feeds")
 
     def __init__(self, gen: np.random.Generator | None) -> None:
         self._gen = gen
         self._seed: Any = None  # lazy: a SeedSequence, or (entropy, spawn_key[, words])
-        self._state: dict | None = None  # lazy: the PCG64 state after the blocks drawn so far
+        self._state: dict | None = None  # lazy: the PCG64 state before the blocks of ``_since``
+        self._since: int = -1  # lazy: the kind of the one block drawn after ``_state`` (-1: none)
         self._blocks: list | None = None  # per kind: [numpy block, offset of the next chunk]
         self._feeds = [_USED_UP, _USED_UP, _USED_UP]  # per kind: the rest of its current chunk
 
@@ -72,7 +76,10 @@ class BlockStream:
         if self._gen is None:
             bg = np.random.PCG64()
             bg.state = self._current_state()
-            self._gen = np.random.Generator(bg)
+            gen = np.random.Generator(bg)
+            if self._since >= 0:  # the block drawn since that state
+                _DRAWS[self._since](gen, _BLOCK)
+            self._gen = gen
         return self._gen
 
     def _current_state(self) -> dict:
@@ -90,8 +97,13 @@ class BlockStream:
             return _DRAWS[kind](gen, _BLOCK)
         bg, shared = _shared_generator()
         bg.state = self._current_state()
+        since = self._since
+        if since < 0:  # the first block after the state: note its kind, read nothing back
+            self._since = kind
+            return _DRAWS[kind](shared, _BLOCK)
+        _DRAWS[since](shared, _BLOCK)  # the block noted, again, to reach where it ended
         block = _DRAWS[kind](shared, _BLOCK)
-        self._state = bg.state
+        self._state, self._since = bg.state, -1
         return block
 
     def _chunk(self, kind: int) -> list[float]:
@@ -305,6 +317,19 @@ def pcg64_state(entropy: Any, spawn_key: tuple[int, ...],
             _numpy_only = True
             return _pcg64_state_numpy(entropy, spawn_key)
     return state
+
+
+def adopt_pool(seed: Any) -> None:
+    """Let a built ``SeedSequence``'s pool (mixed by numpy when it was made) stand in for
+    ``_pool`` of its words, so that the streams derived from it skip that arithmetic (the
+    gymnasium adapter builds one per episode). Anything else: nothing to adopt."""
+    if not isinstance(seed, np.random.SeedSequence) or seed.pool_size != _POOL or _numpy_only:
+        return
+    words = seed_words(seed.entropy, tuple(seed.spawn_key))
+    if words is not None and words not in _MIXED:
+        if len(_MIXED) >= 4096:
+            _MIXED.clear()
+        _MIXED[words] = seed.pool.tolist()
 
 
 class EpisodeStreams:

@@ -16,7 +16,7 @@ import simpy
 from .agent import RobotAgent
 from .config import WorldConfig, think_limits
 from .records import EpisodeRecord, request_rows
-from .rng import EpisodeStreams, SeedKey
+from .rng import EpisodeStreams, SeedKey, adopt_pool
 
 
 class World:
@@ -38,6 +38,7 @@ class World:
         # (``from_key``: the same streams as ``from_seed(SeedSequence(entropy, spawn_key=...))``,
         # each built only when first drawn from.)
         key = tuple(seed.spawn_key)
+        adopt_pool(seed)  # a SeedSequence has mixed its words already
         self.endpoint_streams = EpisodeStreams.from_key(seed.entropy, key + (2**31 - 1,))
         self.endpoint = cfg.make_endpoint(self.env, self.endpoint_streams)
         limits = think_limits(cfg, self.endpoint)
