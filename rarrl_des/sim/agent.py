@@ -72,6 +72,11 @@ class DecisionContext:
         """The observation vector (float32), computed on demand."""
         return self._agent().observation()
 
+    def obs_values(self) -> list[float]:
+        """``obs()`` as Python floats (before the float32 conversion): many rows become one
+        array in one call (``np.array(rows, dtype=np.float32)``, the same values)."""
+        return self._agent().observation_values()
+
     def action_mask(self) -> np.ndarray:
         return np.array(self.feasible, dtype=bool)
 
@@ -151,6 +156,11 @@ class RobotAgent:
         return min(1.0, f)
 
     def observation(self) -> np.ndarray:
+        """The observation vector (float32; docs/model.md lists its features)."""
+        return np.asarray(self.observation_values(), dtype=np.float32)
+
+    def observation_values(self) -> list[float]:
+        """The observation's features as Python floats, in order."""
         cfg = self.cfg
         ospec = cfg.observation
         f = self.task.features()
@@ -180,7 +190,7 @@ class RobotAgent:
             # before the deadline (without one, the steps left before the horizon).
             f += [min(self.endpoint.queue_length, QUEUE_REF) / QUEUE_REF,
                   1.0 - self._time_used()]
-        return np.asarray(f, dtype=np.float32)
+        return f
 
     def _fill_context(self) -> DecisionContext:
         c = self.ctx

@@ -26,8 +26,7 @@ with ``batch=1`` and with ``batch=64`` give the same records (one mechanism, tes
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -155,19 +154,19 @@ def run_episodes(
     while live or next_i < len(seeds):
         while len(live) < batch and next_i < len(seeds):
             i, next_i = next_i, next_i + 1
-            with _reported(on_error, i):
+            with _Reported(on_error, i):
                 drv = WorldDriver(cfg, seeds[i], record_requests=requests is not None)
             _run_on(i, drv, live, out, on_error, requests)
         if not live:
             continue
         waiting = [w for _, drv in live for w in drv.pending]
-        obs = np.stack([w.ctx.obs() for w in waiting])  # type: ignore[union-attr]
+        obs = np.array([w.ctx.obs_values() for w in waiting], dtype=np.float32)  # type: ignore[union-attr]
         masks = np.array([w.ctx.feasible for w in waiting], dtype=bool)  # type: ignore[union-attr]
         actions = decide_batch(obs, masks)
         k = 0
         still: list[tuple[int, WorldDriver]] = []
         for i, drv in live:
-            with _reported(on_error, i):
+            with _Reported(on_error, i):
                 for w in list(drv.pending):  # (answer removes w from pending)
                     drv.answer(w, actions[k])
                     k += 1
@@ -181,7 +180,7 @@ def _run_on(i: int, drv: WorldDriver, live: list[tuple[int, WorldDriver]],
             requests: list[list[dict[str, Any]]] | None) -> None:
     """Run episode ``i`` on to its next requests: back into ``live`` while a robot waits,
     its records into ``out[i]`` (and its calls into ``requests[i]``) once it has ended."""
-    with _reported(on_error, i):
+    with _Reported(on_error, i):
         waits = bool(drv.advance())
     if waits:
         live.append((i, drv))
@@ -191,12 +190,20 @@ def _run_on(i: int, drv: WorldDriver, live: list[tuple[int, WorldDriver]],
             requests[i] = drv.world.request_rows()
 
 
-@contextmanager
-def _reported(on_error: OnError, i: int) -> Iterator[None]:
-    """An exception of episode ``i`` goes to ``on_error(i, exc)`` first, then on up."""
-    try:
-        yield
-    except Exception as exc:
-        if on_error is not None:
-            on_error(i, exc)
-        raise
+class _Reported:
+    """``with _Reported(on_error, i)``: an exception of episode ``i`` goes to
+    ``on_error(i, exc)`` first, then on up (a class, not ``@contextmanager``: it is entered
+    twice per world and wave)."""
+
+    __slots__ = ("on_error", "i")
+
+    def __init__(self, on_error: OnError, i: int) -> None:
+        self.on_error, self.i = on_error, i
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: Any, exc: BaseException | None, tb: Any) -> bool:
+        if isinstance(exc, Exception) and self.on_error is not None:
+            self.on_error(self.i, exc)
+        return False

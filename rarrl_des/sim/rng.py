@@ -280,15 +280,21 @@ def seed_words(entropy: Any, spawn_key: tuple[int, ...]) -> tuple[int, ...] | No
     return tuple(run + spawn)
 
 
+#: (hash constant, next hash constant) of ``generate_state``'s 8 output words.
+_HB_PAIRS = tuple((_HB[i], _HB[i + 1]) for i in range(8))
+
+
 def _pcg64_state_fast(words: tuple[int, ...]) -> dict:
-    pool = _pool(words)
-    hb = _HB
-    w = []
-    for i in range(8):
-        v = (pool[i & 3] ^ hb[i]) * hb[i + 1] & _M32
-        w.append(v ^ (v >> 16))
-    initstate = (w[0] | w[1] << 32) << 64 | (w[2] | w[3] << 32)
-    initseq = (w[4] | w[5] << 32) << 64 | (w[6] | w[7] << 32)
+    # generate_state(4, uint64): 8 hashed words from the pool (word i from pool[i % 4]),
+    # unrolled (the loop costs a third more); then PCG64's seeding step
+    p0, p1, p2, p3 = _pool(words)
+    (a0, b0), (a1, b1), (a2, b2), (a3, b3), (a4, b4), (a5, b5), (a6, b6), (a7, b7) = _HB_PAIRS
+    v0, v1 = (p0 ^ a0) * b0 & _M32, (p1 ^ a1) * b1 & _M32
+    v2, v3 = (p2 ^ a2) * b2 & _M32, (p3 ^ a3) * b3 & _M32
+    v4, v5 = (p0 ^ a4) * b4 & _M32, (p1 ^ a5) * b5 & _M32
+    v6, v7 = (p2 ^ a6) * b6 & _M32, (p3 ^ a7) * b7 & _M32
+    initstate = ((v0 ^ v0 >> 16) | (v1 ^ v1 >> 16) << 32) << 64 | (v2 ^ v2 >> 16) | (v3 ^ v3 >> 16) << 32
+    initseq = ((v4 ^ v4 >> 16) | (v5 ^ v5 >> 16) << 32) << 64 | (v6 ^ v6 >> 16) | (v7 ^ v7 >> 16) << 32
     inc = (initseq << 1 | 1) & _M128
     state = ((inc + initstate) & _M128) * _PCG_MULT + inc & _M128
     return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc},
