@@ -27,7 +27,7 @@ from .plan import Job, PolicyPlan, RunPlan, make_plan
 from .run import run_job
 from .trace import EpisodeTrace
 
-__all__ = ["replay_episode"]
+__all__ = ["learned_train_seed", "replay_episode"]
 
 
 def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 0,
@@ -59,7 +59,7 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
     if unknown:
         raise UserError(f"--params {', '.join(unknown)}: not a parameter of {policy!r} "
                         f"({sorted(pp.grid[0]) or 'it has none'})")
-    ts = _train_seed(plan, pp, train_seed, learned)
+    ts = learned_train_seed(plan, pp, train_seed, learned)
     job = Job(cond, policy, tuple(chosen.items()), split, seed, 1, episode, record=True,
               train_seed=ts)
     res = run_job(plan, job)
@@ -67,7 +67,7 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
     return res.trace, chosen
 
 
-def _train_seed(plan: RunPlan, pp: PolicyPlan, train_seed: int | None,
+def learned_train_seed(plan: RunPlan, pp: PolicyPlan, train_seed: int | None,
                 learned: Sequence[Mapping[str, Any]] | None) -> int:
     """The training seed the replay plays (-1: not a learned policy), with its checkpoint in
     ``plan.checkpoints``: the run's own (``learned``), checked, or the scenario's."""
