@@ -202,7 +202,7 @@ def test_validate_recognises_a_sweep_file(tmp_path):
     r = cli("validate", str(sweep))
     assert r.returncode == 0, r.stderr
     assert "ok (a sweep of delivery" in r.stdout
-    assert "plan: 12 cells, 2,880 test episodes in all" in r.stderr  # 4 policies x 3 seeds x 20 x 12 cells
+    assert "plan: 12 cells, 3,600 test episodes in all" in r.stderr  # 5 policies x 3 seeds x 20 x 12 cells
     bad = tmp_path / "bad_sweep.yaml"
     bad.write_text(sweep.read_text().replace("base: ../runtime_delivery.yaml",
                                              f"base: {ROOT / 'scenarios' / 'runtime_delivery.yaml'}")

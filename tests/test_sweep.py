@@ -136,7 +136,8 @@ def test_the_example_sweep_validates():
     sw = S.load_sweep(SCENARIOS / "sweeps" / "latency_sweep.yaml")
     cells = sw.cells()
     assert len(cells) == 12 and sw.base.source == (SCENARIOS / "runtime_delivery.yaml").resolve()
-    assert {p.kind for p in sw.base.policies} == {"never", "always", "fixed", "heuristic"}
+    assert {p.kind for p in sw.base.policies} == {"never", "always", "fixed", "heuristic",
+                                                 "stage_rule"}
     assert {(c.scenario.llm.latency.inflation, c.scenario.llm.concurrency) for c in cells} == {
         (i, c) for i in (1.0, 1.5, 2.0, 3.0) for c in (1, 2, 4)}
 

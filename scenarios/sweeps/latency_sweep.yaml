@@ -8,7 +8,7 @@ name: latency_sweep
 description: >
   runtime_delivery (its nominal condition: 0.81 s per level-2 call, 1200-3400 token budget)
   with four robots sharing one endpoint and a 30 s wall-clock deadline; the baselines only
-  (no PPO training).
+  (no PPO training), the stage rule among them (the bar learning must clear).
   Grid: latency inflation 1x-3x by 1, 2 or 4 concurrent endpoint slots (12 cells).
 base: ../runtime_delivery.yaml
 set:
@@ -20,6 +20,7 @@ set:
       k: [3, 5]
     - kind: heuristic
       threshold: [0.2, 0.4, 0.6, 0.8]
+    - kind: stage_rule   # one action per stage, tuned per cell on validation seeds
   fleet.robots: 4
   task.deadline_s: 30.0
   evaluation.seeds: 3
