@@ -18,14 +18,14 @@ from rarrl_des._io import atomic_write_text
 from rarrl_des.studies.think_by_stage import think_by_stage, think_shares
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", type=Path, help="a run directory (with run.json)")
     ap.add_argument("--policy", required=True, help="the policy's name in the run")
     ap.add_argument("--condition", action="append", help="a condition (repeatable; default all)")
     ap.add_argument("--episodes", type=int, help="the first N episodes of each test seed")
     ap.add_argument("--csv", type=Path, help="also write the shares as CSV here")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     counts = think_by_stage(args.run_dir, args.policy, conditions=args.condition,
                             episodes=args.episodes)
     df = think_shares(counts)
@@ -37,6 +37,7 @@ def main() -> None:
     print("\n".join(lines))
     if args.csv:
         atomic_write_text(args.csv, df.to_csv(index=False))
+    return 0
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler, factored_choice, m
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim import rng as R
+from rarrl_des.sim import seeding as SD
 from rarrl_des.sim.rng import BlockStream, EpisodeStreams, episode_seed_sequence
 from rarrl_des.sim.world import World
 
@@ -33,7 +34,7 @@ def test_pcg64_state_matches_numpy():
             entropy = r.randrange(2 ** r.randrange(1, 130))
         key = tuple(r.randrange(2 ** r.randrange(1, 40)) for _ in range(r.randrange(0, 5)))
         expected = np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=key)).state
-        assert R.pcg64_state(entropy, key) == expected
+        assert SD.pcg64_state(entropy, key) == expected
 
 
 def test_adopted_seedsequence_pools_are_the_mixed_pools():
@@ -44,14 +45,14 @@ def test_adopted_seedsequence_pools_are_the_mixed_pools():
         entropy = [r.randrange(3), r.randrange(2 ** 63)][: r.randrange(1, 3)]
         key = tuple(r.randrange(2 ** 31) for _ in range(r.randrange(0, 3)))
         ss = np.random.SeedSequence(entropy, spawn_key=key)
-        words = R.seed_words(entropy, key)
-        R._MIXED.clear()
-        mixed = list(R._pool(words))
-        R._MIXED.clear()
-        R.adopt_pool(ss)
-        assert R._MIXED[words] == mixed
+        words = SD.seed_words(entropy, key)
+        SD._MIXED.clear()
+        mixed = list(SD._pool(words))
+        SD._MIXED.clear()
+        SD.adopt_pool(ss)
+        assert SD._MIXED[words] == mixed
         child = key + (r.randrange(9),)
-        assert R.pcg64_state(entropy, child) == \
+        assert SD.pcg64_state(entropy, child) == \
             np.random.PCG64(np.random.SeedSequence(entropy, spawn_key=child)).state
 
 

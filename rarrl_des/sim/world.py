@@ -16,7 +16,8 @@ import simpy
 from .agent import RobotAgent
 from .config import WorldConfig, think_limits
 from .records import EpisodeRecord, request_rows
-from .rng import EpisodeStreams, SeedKey, adopt_pool
+from .rng import EpisodeStreams, SeedKey
+from .seeding import adopt_pool
 
 
 class World:
