@@ -207,3 +207,19 @@ def test_eval_set_changes_only_the_evaluation_worlds(small_run, tmp_path):
     always = plain[plain.policy == "always"]["time_s"].mean()
     assert e[e.policy == "always"]["time_s"].mean() > always  # a slower LLM: longer episodes
     assert "--eval-set" in (tmp_path / "e" / "report.md").read_text()
+
+
+def test_reproduce_plan_counts_the_training_seeds_reproduce_trains(tmp_path, monkeypatch):
+    """The plan ``rarrl-des reproduce`` prints counts the trainings the reproduction runs: 5
+    training seeds per learned entry (the plan once built its studies with one seed)."""
+    from rarrl_des.cli.tools import _reproduce_plan
+    from rarrl_des.studies.reproduce import TRAIN_SEEDS, study_scenarios
+    from rarrl_des.studies.study import training_groups
+
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    scns = study_scenarios(tmp_path, False, ["budget_shock"])
+    learned = [p for s in scns for p in s.policies if p.is_learned and not p.checkpoint]
+    assert learned and all(p.train_seeds == TRAIN_SEEDS for p in learned)
+    n = sum(len(g) for g in training_groups(scns))
+    line = _reproduce_plan(tmp_path, False, 2, ["budget_shock"])[1]
+    assert line.startswith(f"{n} learned policies: 0 cached, {n} to train"), line

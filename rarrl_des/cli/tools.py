@@ -49,8 +49,7 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
 
     from ..errors import UserError
     from ..experiment.preview import training_lines
-    from ..studies.reproduce import MODULES, STUDIES
-    from ..studies.study import StudyOpts
+    from ..studies.reproduce import STUDIES, study_scenarios
 
     chosen = list(study or STUDIES)
     if any(s not in STUDIES for s in chosen):
@@ -59,9 +58,7 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
     old = os.environ.get("RARRL_DES_CACHE")
     os.environ["RARRL_DES_CACHE"] = old or str(Path(out).resolve() / "cache")
     try:
-        scns = [s for name in chosen for s in MODULES[name].plan(
-            StudyOpts(out=Path(out).resolve() / name, quick=quick, workers=1))]
-        lines = training_lines(scns, workers)
+        lines = training_lines(study_scenarios(out, quick, chosen), workers)
     finally:
         if old is None:
             os.environ.pop("RARRL_DES_CACHE", None)

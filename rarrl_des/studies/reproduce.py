@@ -98,6 +98,14 @@ def _opts(name: str, out: Path, quick: bool, log: Callable[[str], None] | None) 
                      train_seeds=None if quick else TRAIN_SEEDS)
 
 
+def study_scenarios(out_dir: Path, quick: bool, studies: Sequence[str],
+                    log: Callable[[str], None] | None = None) -> list[Any]:
+    """The scenarios the chosen studies run, as ``reproduce`` runs them (its training seeds):
+    what it trains first, and what ``rarrl-des reproduce`` says it will train."""
+    out = Path(out_dir).resolve()
+    return [s for name in studies for s in MODULES[name].plan(_opts(name, out, quick, log))]
+
+
 def _run_study(name: str, out: str, quick: bool) -> tuple[str, float]:
     """One study (in a worker process, or inline)."""
     t0 = time.perf_counter()
@@ -154,7 +162,7 @@ def reproduce(
     with _cache_env(out) as cache:
         say(f"reproduce ({'quick' if quick else 'full'}) -> {out}; trained policies in {cache}")
         t0 = time.perf_counter()  # 1. training, every world at once
-        scns = [s for name in chosen for s in MODULES[name].plan(_opts(name, out, quick, log))]
+        scns = study_scenarios(out, quick, chosen, log)
         pretrain(scns, workers, log=say, progress=progress, backend=backend, address=address)
         times["training_s"] = time.perf_counter() - t0
         say(f"training done in {times['training_s']:.0f} s")
