@@ -98,6 +98,31 @@ def test_lazy_streams_sharing_the_generator_draw_what_numpy_draws():
             assert streams[i].gen is streams[i].gen
 
 
+def test_remembered_first_states_give_the_same_streams(monkeypatch):
+    """An episode seed seen before starts its streams from the remembered first states
+    (``EpisodeStreams._memo``): the same values as a fresh computation, for purposes drawn
+    before and not, after the first streams drew several blocks (their state moved on, the
+    remembered one did not); the memo stays within ``MEMO_SIZE`` keys."""
+    def draws(streams, names, n):
+        return {m: [getattr(streams, m).normal() if i % 2 else getattr(streams, m).random()
+                    for i in range(n)] for m in names}
+
+    keys = [([0, 3, e], (r,)) for e in range(4) for r in (0, 2**31 - 1)]
+    EpisodeStreams._memo.clear()
+    first = [draws(EpisodeStreams.from_key(*k), R.PURPOSES[:4], 700)
+             for k in keys]  # 350 of each kind: a second block of each
+    assert len(EpisodeStreams._memo) == len(keys)
+    again = [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 700) for k in keys]
+    EpisodeStreams._memo.clear()
+    fresh = [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 700) for k in keys]
+    assert again == fresh
+    assert all(a == {m: f[m] for m in a} for a, f in zip(first, fresh, strict=True))
+    monkeypatch.setattr(EpisodeStreams, "MEMO_SIZE", 5)
+    for e in range(12):
+        EpisodeStreams.from_key([1, 1, e], (0,)).layout.random()
+        assert len(EpisodeStreams._memo) <= 5
+
+
 def test_episode_streams_from_key_equal_from_seed():
     for key in [(), (0,), (3, 7), (2**31 - 1,)]:
         a = EpisodeStreams.from_key([0, 1, 2], key)

@@ -50,10 +50,11 @@ class BlockStream:
     later draw sets the state it has and draws the noted blocks again first.
     """
 
-    __slots__ = ("_gen", "_seed", "_state", "_since", "_blocks", "_feeds")
+    __slots__ = ("_gen", "_seed", "_state", "_since", "_blocks", "_feeds", "_memo")
 
     def __init__(self, gen: np.random.Generator | None) -> None:
         self._gen = gen
+        self._memo: tuple[list, int] | None = None  # lazy: where its first state is remembered
         self._seed: Any = None  # lazy: a SeedSequence, or (entropy, spawn_key[, words])
         self._state: dict | None = None  # lazy: the PCG64 state before the blocks of ``_since``
         self._since: int = -1  # lazy: the kind of the one block drawn after ``_state`` (-1: none)
@@ -91,6 +92,9 @@ class BlockStream:
                 self._state = pcg64_state(*seed)
             else:
                 self._state = np.random.PCG64(seed).state
+            if self._memo is not None:  # (read, never changed: a stream replaces its state)
+                slots, j = self._memo
+                slots[j] = self._state
         return self._state
 
     def _draw_block(self, kind: int) -> np.ndarray:
@@ -175,6 +179,13 @@ class EpisodeStreams:
 
     __slots__ = PURPOSES + ("_source",)
 
+    #: The first PCG64 state of each purpose, per (entropy, spawn key) seen lately: an episode
+    #: seed comes back often (every policy and condition plays the same test episodes, every
+    #: candidate of a tuned baseline the same validation ones), and computing a state costs
+    #: more than drawing a block. Cleared when it holds ``MEMO_SIZE`` keys.
+    _memo: dict[tuple, list] = {}
+    MEMO_SIZE = 4096
+
     def __init__(self, *streams: BlockStream) -> None:
         if len(streams) != len(PURPOSES):
             raise TypeError(f"EpisodeStreams needs {len(PURPOSES)} streams, got {len(streams)}")
@@ -197,17 +208,37 @@ class EpisodeStreams:
         """
         self = cls.__new__(cls)
         key = tuple(spawn_key)
-        words = seed_words(entropy, key + (0,))  # purpose j: the same with its last word j
-        object.__setattr__(self, "_source", (entropy, key, None if words is None else words[:-1]))
+        kind = type(entropy)
+        seen = None  # the purposes' first states, if the entropy is a plain int or ints
+        if kind is int or (kind in (list, tuple) and all(type(v) is int for v in entropy)):
+            memo, mkey = EpisodeStreams._memo, (entropy if kind is int else tuple(entropy), key)
+            seen = memo.get(mkey)
+            if seen is None:
+                if len(memo) >= EpisodeStreams.MEMO_SIZE:
+                    memo.clear()
+                seen = memo[mkey] = [None] * len(PURPOSES)
+        # [entropy, key, first states, the seed words of purpose 0 less its last (... until
+        # a purpose needs them: purpose j's are the same with its last word j)]
+        object.__setattr__(self, "_source", [entropy, key, seen, ...])
         return self
 
     def __getattr__(self, name: str) -> BlockStream:  # a purpose not accessed yet
         source = object.__getattribute__(self, "_source")
         if source is None or name not in PURPOSES:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        entropy, key, words = source
+        entropy, key, seen, words = source
         j = PURPOSES.index(name)
-        stream = BlockStream.lazy((entropy, key + (j,), None if words is None else words + (j,)))
+        state = None if seen is None else seen[j]
+        if state is not None:  # this episode's stream was set up before: its first state
+            stream = BlockStream.lazy((entropy, key + (j,)))
+            stream._state = state
+        else:
+            if words is ...:
+                w = seed_words(entropy, key + (0,))
+                words = source[3] = None if w is None else w[:-1]
+            stream = BlockStream.lazy((entropy, key + (j,), None if words is None else words + (j,)))
+            if seen is not None:
+                stream._memo = (seen, j)
         object.__setattr__(self, name, stream)
         return stream
 
