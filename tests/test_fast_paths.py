@@ -103,9 +103,10 @@ def test_remembered_first_states_give_the_same_streams(monkeypatch):
     (``EpisodeStreams._memo``): the same values as a fresh computation, for purposes drawn
     before and not, after the first streams drew several blocks (their state moved on, the
     remembered one did not); the memo stays within ``MEMO_SIZE`` keys."""
-    def draws(streams, names, n):
-        return {m: [getattr(streams, m).normal() if i % 2 else getattr(streams, m).random()
-                    for i in range(n)] for m in names}
+    def draws(streams, names, n, odd="normal"):  # kinds alternate, the first one uniform
+        even = "exponential" if odd == "random" else "random"
+        return {m: [getattr(getattr(streams, m), odd if i % 2 else even)() for i in range(n)]
+                for m in names}
 
     keys = [([0, 3, e], (r,)) for e in range(4) for r in (0, 2**31 - 1)]
     EpisodeStreams._memo.clear()
@@ -116,6 +117,13 @@ def test_remembered_first_states_give_the_same_streams(monkeypatch):
     EpisodeStreams._memo.clear()
     fresh = [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 700) for k in keys]
     assert again == fresh
+    # remembered first blocks of another kind than a later episode's first draw: not used
+    other = [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 300, odd="random") for k in keys]
+    EpisodeStreams._memo.clear()
+    assert other == [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 300, odd="random")
+                     for k in keys]
+    EpisodeStreams._memo.clear()
+    fresh = [draws(EpisodeStreams.from_key(*k), R.PURPOSES, 700) for k in keys]
     assert all(a == {m: f[m] for m in a} for a, f in zip(first, fresh, strict=True))
     monkeypatch.setattr(EpisodeStreams, "MEMO_SIZE", 5)
     for e in range(12):

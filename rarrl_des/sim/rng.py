@@ -50,11 +50,12 @@ class BlockStream:
     later draw sets the state it has and draws the noted blocks again first.
     """
 
-    __slots__ = ("_gen", "_seed", "_state", "_since", "_blocks", "_feeds", "_memo")
+    __slots__ = ("_gen", "_seed", "_state", "_since", "_blocks", "_feeds", "_memo", "_first")
 
     def __init__(self, gen: np.random.Generator | None) -> None:
         self._gen = gen
-        self._memo: tuple[list, int] | None = None  # lazy: where its first state is remembered
+        self._memo: tuple[list, int] | None = None  # lazy: where to remember its first block
+        self._first: tuple[int, np.ndarray] | None = None  # lazy: (kind, block) remembered
         self._seed: Any = None  # lazy: a SeedSequence, or (entropy, spawn_key[, words])
         self._state: dict | None = None  # lazy: the PCG64 state before the blocks of ``_since``
         self._since: int = -1  # lazy: the kind of the one block drawn after ``_state`` (-1: none)
@@ -92,21 +93,29 @@ class BlockStream:
                 self._state = pcg64_state(*seed)
             else:
                 self._state = np.random.PCG64(seed).state
-            if self._memo is not None:  # (read, never changed: a stream replaces its state)
-                slots, j = self._memo
-                slots[j] = self._state
         return self._state
 
     def _draw_block(self, kind: int) -> np.ndarray:
         gen = self._gen
         if gen is not None:
             return _DRAWS[kind](gen, _BLOCK)
+        first = self._first
+        if first is not None:  # a stream set up before: its first block, if of this kind
+            self._first = None
+            if first[0] == kind:
+                self._since = kind
+                return first[1]
         bg, shared = _shared_generator()
         bg.state = self._current_state()
         since = self._since
         if since < 0:  # the first block after the state: note its kind, read nothing back
             self._since = kind
-            return _DRAWS[kind](shared, _BLOCK)
+            block = _DRAWS[kind](shared, _BLOCK)
+            memo = self._memo
+            if memo is not None:  # the stream's first block: remembered with its state
+                self._memo = None  # (both only read from now on, by every stream alike)
+                memo[0][memo[1]] = (self._state, kind, block)
+            return block
         _DRAWS[since](shared, _BLOCK)  # the block noted, again, to reach where it ended
         block = _DRAWS[kind](shared, _BLOCK)
         self._state, self._since = bg.state, -1
@@ -179,10 +188,11 @@ class EpisodeStreams:
 
     __slots__ = PURPOSES + ("_source",)
 
-    #: The first PCG64 state of each purpose, per (entropy, spawn key) seen lately: an episode
-    #: seed comes back often (every policy and condition plays the same test episodes, every
-    #: candidate of a tuned baseline the same validation ones), and computing a state costs
-    #: more than drawing a block. Cleared when it holds ``MEMO_SIZE`` keys.
+    #: Each purpose's first PCG64 state and first block ``(state, kind, block)``, per (entropy,
+    #: spawn key) seen lately: an episode seed comes back often (every policy and condition
+    #: plays the same test episodes, every candidate of a tuned baseline the same validation
+    #: ones), and computing a state and drawing a block cost more than a short episode's
+    #: decisions. Cleared when it holds ``MEMO_SIZE`` keys (about 25 MB at most).
     _memo: dict[tuple, list] = {}
     MEMO_SIZE = 4096
 
@@ -228,10 +238,10 @@ class EpisodeStreams:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         entropy, key, seen, words = source
         j = PURPOSES.index(name)
-        state = None if seen is None else seen[j]
-        if state is not None:  # this episode's stream was set up before: its first state
+        known = None if seen is None else seen[j]
+        if known is not None:  # set up before: its first state and first block
             stream = BlockStream.lazy((entropy, key + (j,)))
-            stream._state = state
+            stream._state, stream._first = known[0], known[1:]
         else:
             if words is ...:
                 w = seed_words(entropy, key + (0,))
