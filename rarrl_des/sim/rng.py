@@ -192,7 +192,8 @@ class EpisodeStreams:
     #: spawn key) seen lately: an episode seed comes back often (every policy and condition
     #: plays the same test episodes, every candidate of a tuned baseline the same validation
     #: ones), and computing a state and drawing a block cost more than a short episode's
-    #: decisions. Cleared when it holds ``MEMO_SIZE`` keys (about 25 MB at most).
+    #: decisions. Cleared when it holds ``MEMO_SIZE`` keys (30 MB at most: 4,094 keys of
+    #: Full Reasoning delivery episodes, ``tracemalloc``).
     _memo: dict[tuple, list] = {}
     MEMO_SIZE = 4096
 
