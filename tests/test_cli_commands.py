@@ -103,13 +103,17 @@ def test_train_writes_checkpoint_log_and_curve(tmp_path):
     out = tmp_path / "train"
     r = cli("train", str(SCENARIOS / "runtime_delivery.yaml"), "--steps", "2048", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    for f in ("policy.pt", "policy.json", "train_log.csv", "learning_curve.png"):
+    for f in ("policy.pt", "policy.json", "policy_best.pt", "policy_best.json", "train_log.csv",
+              "learning_curve.png"):
         assert (out / f).is_file(), f
+    # one update: its validation is the best, and the command says where the best was
+    assert "best validation return" in r.stdout and "at update 1 of 1, step 2,048" in r.stdout
     meta = json.loads((out / "policy.json").read_text())
     assert meta["policy_kind"] == "ppo" and meta["action_n"] == 7
     log = pd.read_csv(out / "train_log.csv")
     assert {"global_step", "return_mean", "tsr", "tokens_mean", "approx_kl", "clipfrac",
-            "entropy", "explained_variance", "sps"} <= set(log.columns)
+            "entropy", "explained_variance", "sps", "selected"} <= set(log.columns)
+    assert log["selected"].tolist() == [True]
     # Refuses to overwrite, and a bad policy name is a one-line error.
     r = cli("train", str(SCENARIOS / "runtime_delivery.yaml"), "--steps", "2048", "--out", str(out))
     assert r.returncode == 2 and "already exists" in r.stderr

@@ -28,6 +28,17 @@ def _kind_and_variant(policy: str, kinds: tuple[str, ...]) -> tuple[str, str]:
     raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(VARIANTS)}")
 
 
+def best_line(log) -> str:
+    """Where a training's best validation return was (its ``policy_best.pt``), from its log."""
+    if "selected" not in log or not (log["selected"].astype(str).str.lower() == "true").any():
+        return "no validation return (no policy_best.pt)"
+    r = log[log["selected"].astype(str).str.lower() == "true"].iloc[0]
+    return (f"best validation return {r['val_return']:.4f} (TSR {100 * r['val_tsr']:.1f}%, "
+            f"{r['val_tokens']:,.0f} tokens) at update {int(r['update'])} of "
+            f"{int(log['update'].iloc[-1])}, step {int(r['global_step']):,}: policy_best.pt "
+            f"(select: best_validation); the last update's is policy.pt (select: last)")
+
+
 def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int], backend: str,
                    address: Optional[str]) -> None:
     """``--train-seeds N``: seeds ``spec.seed ..`` in parallel (``rl.cache.train_all``), each
@@ -46,12 +57,14 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
     with progress_bars() as bars:
         train_all(todo, bars, workers or cpu_count(), backend, address)
     for t in todo:
-        plot_learning_curve(pd.read_csv(t.path.parent / "train_log.csv"),
-                            t.path.parent / "learning_curve.png",
+        log = pd.read_csv(t.path.parent / "train_log.csv")
+        plot_learning_curve(log, t.path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}, seed {t.spec.seed}) on {scn.name}")
+        echo(f"seed {t.spec.seed}: {best_line(log)}")
     where = f"{out}/s<seed>" if out else "the training cache (`rarrl-des run` uses them)"
     console.print(f"{n} checkpoints (seeds {spec.seed}-{spec.seed + n - 1}) in {where}: "
-                  "policy.pt, policy.json, train_log.csv, learning_curve.png")
+                  "policy.pt, policy.json, policy_best.pt, policy_best.json, train_log.csv, "
+                  "learning_curve.png")
 
 
 def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
@@ -95,6 +108,7 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
         plot_learning_curve(log, path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}) on {scn.name}")
     echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
+    echo(best_line(log))
 
 
 def train(

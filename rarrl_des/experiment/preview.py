@@ -21,7 +21,13 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..rl.cache import train_seeds_of
-from ..rl.spec import TRAIN_STEPS_PER_CPU_S, cached_checkpoint, rollout_steps, spec_for
+from ..rl.spec import (
+    TRAIN_STEPS_PER_CPU_S,
+    cached_checkpoint,
+    rollout_steps,
+    selected_weights,
+    spec_for,
+)
 from ..scenario import Scenario, condition_scenarios
 from .plan import RunPlan, count_jobs, search_tables
 
@@ -86,7 +92,17 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
     nominal = nominal if nominal is not None else condition_scenarios(scn)[0][1]
     robots = nominal.fleet.robots
     out: list[Training] = []
-    seen: set[Path] = set()
+    seen: dict[Path, int] = {}  # training folder -> its index in out (entries that differ
+    # only in ``select`` share one training: one folder)
+
+    def add(t: Training) -> None:
+        i = seen.get(t.checkpoint.parent)
+        if i is None:
+            seen[t.checkpoint.parent] = len(out)
+            out.append(t)
+        elif t.status == "to train" and out[i].status == "cached":  # (no policy_best.pt yet)
+            out[i] = t
+
     learned = sorted((p for p in scn.policies if p.is_learned), key=lambda p: p.kind != "ppo")
     for p in learned:
         if p.checkpoint:
@@ -99,15 +115,11 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
                     and spec.cost_limit_relative is None):  # C_max is RARRL's own cost
                 partner = replace(spec, kind="ppo", cost_limit=None)
                 path = cached_checkpoint(scn, partner, nominal=nominal)
-                if path not in seen:
-                    seen.add(path)
-                    out.append(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
-                                        spec.steps, spec.seed, path, _status(path), robots))
-            path = cached_checkpoint(scn, spec, nominal=nominal)
-            if path not in seen:
-                seen.add(path)
-                out.append(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
-                                    _status(path), robots))
+                add(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
+                             spec.steps, spec.seed, path, _status(path), robots))
+            path = selected_weights(cached_checkpoint(scn, spec, nominal=nominal), p.select)
+            add(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
+                         _status(path), robots))
     return out
 
 
@@ -117,7 +129,7 @@ def training_lines(scns: list[Scenario], workers: int = 1) -> list[str]:
     found: dict[Path, Training] = {}
     for scn in scns:
         for t in trainings(scn):
-            found.setdefault(t.checkpoint, t)
+            found.setdefault(t.checkpoint if t.status == "given" else t.checkpoint.parent, t)
     todo = [t for t in found.values() if t.status == "to train"]
     if not found:
         return ["no learned policies to train"]
@@ -253,14 +265,17 @@ def learned_records(plan: RunPlan) -> list[dict]:
     for (label, train_seed), path in plan.checkpoints.items():
         pp = plan.policy(label)
         rec = {"policy": label, "kind": pp.cfg.kind, "variant": pp.variant, "train_seed": train_seed,
-               "checkpoint": str(path), "id": path.parent.name}
+               "checkpoint": str(path), "id": path.parent.name,
+               "select": getattr(pp.cfg, "select", "last")}
         try:
-            meta = json.loads(path.with_name("policy.json").read_text())
+            meta = json.loads(path.with_suffix(".json").read_text())  # policy[_best].json
         except (OSError, ValueError):
             meta = {}
         rec.update(steps=meta.get("training_steps"), seed=meta.get("seed"),
                    sha256=(meta.get("weights_sha256") or "")[:16] or None,
                    created=meta.get("created_at"))
+        if meta.get("selection"):  # policy_best.json: the step of the best validation return
+            rec["selected_step"] = meta["selection"].get("global_step")
         out.append(rec)
     return out
 

@@ -97,7 +97,7 @@ def _run_checkpoint(label: str, rec: Mapping[str, Any]) -> Path:
     """The checkpoint a run used, if it is still there with the same weights."""
     path = Path(rec["checkpoint"])
     try:
-        meta = json.loads(path.with_name("policy.json").read_text())
+        meta = json.loads(path.with_suffix(".json").read_text())  # policy[_best].json
     except (OSError, ValueError):
         raise UserError(f"{label}: the run's checkpoint {path} is gone, so its episodes cannot "
                         "be replayed exactly") from None

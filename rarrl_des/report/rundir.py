@@ -170,7 +170,10 @@ def learned_notes(learned: Sequence[Mapping[str, Any]]) -> list[str]:
         out.append(f"{r['policy']} ({r.get('kind')}, {r.get('variant')}): checkpoint "
                    f"`{r.get('id')}` (weights sha256 {r.get('sha256') or 'unknown'}), trained "
                    f"{'?' if steps is None else f'{steps:,}'} steps with training seed "
-                   f"{r.get('seed', '?')}; file `{r.get('checkpoint')}`")
+                   f"{r.get('seed', '?')}; file `{r.get('checkpoint')}`"
+                   + ("" if r.get("select", "last") == "last" else
+                      f" (select: {r['select']}: the weights of its best validation return, "
+                      f"taken at step {r.get('selected_step', '?')})"))
     return out
 
 

@@ -11,7 +11,10 @@ seed, trained first) reached in training.
 
 A cached entry is checked before it is used (``entry_problem``: the weights against their
 SHA-256, the observation they fit, ``train_log.csv``); a damaged one is trained again, with a
-note naming its folder. An unwritable cache fails before anything is trained.
+note naming its folder. Entries that differ only in ``select`` share one training (one
+folder: ``policy.pt`` and ``policy_best.pt``); a folder trained before the best-validation
+weights were kept has no ``policy_best.pt``, and a ``select: best_validation`` entry trains
+it again (said in a note) rather than fail. An unwritable cache fails before anything is trained.
 
 torch is imported only where a policy is trained, checked or loaded (``_train``,
 ``entry_problem``, ``learned_policy``):
@@ -36,7 +39,15 @@ from ..errors import CheckpointError, UserError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
 from ..scenario import Scenario, condition_scenarios, world_config
-from .spec import TrainSpec, cache_root, cached_checkpoint, check_randomize, spec_for
+from .spec import (
+    BEST_WEIGHTS_NAME,
+    TrainSpec,
+    cache_root,
+    cached_checkpoint,
+    check_randomize,
+    selected_weights,
+    spec_for,
+)
 from .step_files import StepFiles, report_step
 
 __all__ = ["ProgressFactory", "TrainJob", "Training", "cache_root", "cached_checkpoint",
@@ -68,10 +79,12 @@ class TrainJob:
         return replace(spec_for(self.policy, self.scenario), seed=self.train_seed)
 
     def checkpoint(self) -> Path:
-        """The checkpoint this job uses: the entry's own file, or the cached one of its spec."""
+        """The checkpoint this job uses: the entry's own file, or the cached one of its spec
+        (its ``policy_best.pt`` for ``select: best_validation``: the same training)."""
         if self.policy.checkpoint:
             return self.scenario.resolve_path(self.policy.checkpoint)
-        return cached_checkpoint(self.scenario, self.spec, nominal=self.nominal)
+        return selected_weights(cached_checkpoint(self.scenario, self.spec, nominal=self.nominal),
+                                self.policy.select)
 
 
 def train_seeds_of(pcfg: Any) -> list[int]:
@@ -147,6 +160,15 @@ def check_cache() -> None:
                         "~/.cache/rarrl-des)") from None
 
 
+def _retrain_note(path: Path, problem: str) -> str:
+    """Why a cached training folder is trained again."""
+    if path.name == BEST_WEIGHTS_NAME and not path.exists() and path.with_name("policy.pt").exists():
+        return (f"note: the cached policy {path.parent} has no {BEST_WEIGHTS_NAME} (trained "
+                "before the best-validation weights were kept; select: best_validation needs "
+                "them): training it again")
+    return f"note: the cached policy {path.parent} is damaged ({problem}): training it again"
+
+
 def _stderr(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
@@ -160,8 +182,10 @@ def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
     names: dict[tuple[int, str], list[str]] = {}
     checked: set[int] = set()
 
+    queued: set[str] = set()  # folders to train (one training writes both weights files)
+
     def add(t: Training, job: TrainJob) -> None:
-        if str(t.path) in seen:
+        if str(t.path) in seen or str(t.path.parent) in queued:
             return
         seen.add(str(t.path))
         if t.path.exists() or t.path.parent.exists():
@@ -171,8 +195,8 @@ def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
             problem = entry_problem(t.path, names[key])
             if problem is None:
                 return
-            note(f"note: the cached policy {t.path.parent} is damaged ({problem}): training "
-                 "it again")
+            note(_retrain_note(t.path, problem))
+        queued.add(str(t.path.parent))
         todo.append(t)
 
     for job in jobs:

@@ -74,6 +74,21 @@ class NetworkMeta(BaseModel):
     gru_hidden: int = 64
 
 
+class SelectionMeta(BaseModel):
+    """Which update's weights a ``policy_best.pt`` holds: the one of the best validation
+    return of its training (ties: the earlier), and that validation's means."""
+
+    model_config = ConfigDict(extra="forbid")
+    rule: str = "best_validation"
+    update: int = Field(ge=1)
+    global_step: int = Field(ge=0)
+    val_return: float
+    val_tsr: float
+    val_tokens: float
+    of_updates: int = Field(ge=1)
+    """The updates the training ran (the last one's weights are ``policy.pt``)."""
+
+
 class CheckpointMeta(BaseModel):
     """The ``policy.json`` sidecar."""
 
@@ -96,6 +111,8 @@ class CheckpointMeta(BaseModel):
     """The ``PPOConfig`` used for training (``PPOConfig.to_dict()``), for the record."""
     weights_sha256: str | None = None
     """Filled in by ``save_checkpoint``."""
+    selection: SelectionMeta | None = None
+    """``policy_best.json`` only: which update's weights these are (None: the last's)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> CheckpointMeta:

@@ -18,9 +18,10 @@ from typing import Any
 from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
-__all__ = ["COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION", "TRAIN_STEPS_PER_CPU_S",
-           "TrainSpec", "cache_root", "cached_checkpoint", "check_randomize", "rollout_steps",
-           "spec_for", "with_train_seeds"]
+__all__ = ["BEST_WEIGHTS_NAME", "COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION",
+           "TRAIN_STEPS_PER_CPU_S", "TrainSpec", "cache_root", "cached_checkpoint",
+           "check_randomize", "rollout_steps", "selected_weights", "spec_for",
+           "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
@@ -30,6 +31,19 @@ DEFAULT_PPO = dict(num_envs=8, n_steps=256, n_epochs=4, minibatch_size=512, ent_
 #: (2: rollout sampling in numpy, ``RolloutSampler``; 3: time limits terminal when the time is
 #: observed, constrained PPO without the token price), so no stale checkpoint is reused.
 TRAINER_VERSION = 3
+
+
+#: Beside ``policy.pt`` (the last update's weights) every training that validates writes the
+#: weights of its best validation return (``policy_best.pt`` + ``policy_best.json``): what a
+#: learned entry with ``select: best_validation`` plays. Not part of the cache key: both
+#: come from one training.
+BEST_WEIGHTS_NAME = "policy_best.pt"
+
+
+def selected_weights(path: Path, select: str) -> Path:
+    """The weights file of a training folder's ``policy.pt`` that ``select`` picks: itself
+    (``last``) or ``policy_best.pt`` beside it (``best_validation``)."""
+    return path.with_name(BEST_WEIGHTS_NAME) if select == "best_validation" else path
 
 
 def rollout_steps(steps: int) -> int:

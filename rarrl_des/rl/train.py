@@ -5,8 +5,10 @@ on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train
 ``train_spec.json`` into a folder; returns the checkpoint and the training log (one row per
 update: the trainer's diagnostics plus ``val_return`` / ``val_tsr`` / ``val_tokens``, the
 policy's deterministic return, TSR and tokens on validation-seed episodes every ``VALIDATION_EVERY`` updates
-and after the last, NaN between; the caller
-that owns the folder draws the learning curve). Which policies exist already and training the
+and after the last, NaN between, and ``selected``, true on the row of the best ``val_return``;
+the caller that owns the folder draws the learning curve). The weights of that row are kept
+too (``BestSoFar``): ``policy_best.pt`` beside ``policy.pt``, which a ``select:
+best_validation`` entry plays; keeping them changes no weight of the training. Which policies exist already and training the
 missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
 """
 
@@ -31,18 +33,26 @@ from ..scenario import Scenario, condition_scenarios, scenario_from_dict, set_pa
 from ..scenario.policy_schema import RANDOMIZE_POINTS
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
-from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointMeta, SelectionMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .fleet import FleetPPOTrainer
+from .networks import OrchestrationPolicy
 from .ppo import PPOConfig
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
 # callers that import them from this module (tests/test_golden.py).
-from .spec import COST_UNIT_TOKENS, DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
+from .spec import (
+    BEST_WEIGHTS_NAME,
+    COST_UNIT_TOKENS,
+    DEFAULT_PPO,
+    TrainSpec,
+    cached_checkpoint,
+    spec_for,
+)
 from .trainer import PPOTrainer
 
-__all__ = ["Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config", "spec_for",
-           "train_policy"]
+__all__ = ["BestSoFar", "Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config",
+           "spec_for", "train_policy"]
 
 
 class Trained(NamedTuple):
@@ -50,6 +60,40 @@ class Trained(NamedTuple):
 
     checkpoint: Path
     log: pd.DataFrame
+
+
+class BestSoFar:
+    """The weights at the best ``val_return`` of a training so far (ties: the earlier row),
+    and that row. A copy of the state_dict: reading it changes nothing in the training."""
+
+    def __init__(self) -> None:
+        self.state: dict[str, Any] | None = None
+        self.row: dict[str, float] | None = None
+
+    def offer(self, policy: Any, diag: dict[str, float]) -> bool:
+        """Keep ``policy``'s weights if ``diag``'s validation return beats the best so far."""
+        v = diag["val_return"]
+        if not math.isfinite(v) or (self.row is not None and v <= self.row["val_return"]):
+            return False
+        self.state = {k: t.detach().clone() for k, t in policy.state_dict().items()}
+        self.row = dict(diag)
+        return True
+
+    def policy(self, like: Any) -> Any:
+        """A policy of ``like``'s network holding the kept weights (None: nothing kept)."""
+        if self.state is None:
+            return None
+        out = OrchestrationPolicy.from_config(like.config)
+        out.load_state_dict(self.state, strict=True)
+        return out.eval()
+
+    def selection(self, of_updates: int) -> SelectionMeta | None:
+        if self.row is None:
+            return None
+        r = self.row
+        return SelectionMeta(update=int(r["update"]), global_step=int(r["global_step"]),
+                             val_return=r["val_return"], val_tsr=r["val_tsr"],
+                             val_tokens=r["val_tokens"], of_updates=of_updates)
 
 
 def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PPOConfig:
@@ -131,7 +175,8 @@ def train_policy(
     cost_limit: float | None = None,
     **ppo_overrides: Any,
 ) -> Trained:
-    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``train_spec.json``.
+    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``train_spec.json``
+    (and ``policy_best.pt`` / ``policy_best.json`` when it validated: ``BestSoFar``).
 
     Written into a temporary folder renamed to ``out_dir`` at the end (atomic). Returns the
     checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
@@ -146,6 +191,7 @@ def train_policy(
     world = nominal if spec.kind != "constrained_ppo" else without_token_price(nominal)
     rows: list[dict[str, float]] = []
     val_cfg = world_config(world, variant=spec.variant)
+    best = BestSoFar()
 
     def callback(diag: dict[str, float]) -> None:
         diag = dict(diag)
@@ -154,6 +200,7 @@ def train_policy(
         if diag["update"] % VALIDATION_EVERY == 0 or last:
             diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
                 trainer.policy, val_cfg, nominal.evaluation.base_seed)
+            best.offer(trainer.policy, diag)
         rows.append(diag)
         if progress is not None:
             progress(diag)
@@ -171,7 +218,12 @@ def train_policy(
         seed=spec.seed, ppo_config=cfg.to_dict(),
     )
     log = pd.DataFrame(rows)
-    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit))
+    log["selected"] = (log["update"] == best.row["update"]) if best.row else False
+    chosen = best.selection(int(log["update"].iloc[-1])) if len(log) else None
+    best_meta = None if chosen is None else meta.model_copy(
+        update={"selection": chosen, "training_steps": chosen.global_step})
+    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit),
+                  best=(best.policy(policy), best_meta))
     return Trained(path, log)
 
 
@@ -193,11 +245,14 @@ def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
 
 
 def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,
-           spec: dict[str, Any]) -> Path:
-    """The training folder, written atomically; returns its ``policy.pt``."""
+           spec: dict[str, Any], best: tuple[Any, CheckpointMeta | None] = (None, None)) -> Path:
+    """The training folder, written atomically; returns its ``policy.pt``. ``best``: the
+    best-validation policy and its sidecar (``policy_best.pt``; none: not written)."""
     tmp = stage_dir(out_dir, overwrite=True, what="training folder")
     try:
         save_checkpoint(tmp / "policy.pt", policy, meta)
+        if best[0] is not None and best[1] is not None:
+            save_checkpoint(tmp / BEST_WEIGHTS_NAME, best[0], best[1])
         log.to_csv(tmp / "train_log.csv", index=False)
         (tmp / "train_spec.json").write_text(json.dumps(spec))
     except BaseException:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from ..sim.actions import ACTION_NAMES
 from .fields import Int, NonNeg, Pos, PosInt, Seed, Strict
@@ -94,10 +94,23 @@ class LearnedCfg(_PolicyBase):
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
     update_dtype: Literal["float32", "bfloat16"] = "float32"
     deterministic: bool = True
+    #: which weights of the training the entry plays: the last update's, or those of the best
+    #: validation return (``policy_best.pt``, kept by every training; not a new training)
+    select: Literal["last", "best_validation"] = "last"
 
     @property
     def is_learned(self) -> bool:
         return True
+
+    @model_validator(mode="after")
+    def _selectable(self) -> LearnedCfg:
+        if self.select == "best_validation" and self.checkpoint:
+            raise ValueError("select: best_validation picks among a training's own weights; "
+                             "with checkpoint, name the file to play (e.g. its policy_best.pt)")
+        if self.select == "best_validation" and self.history_encoder == "gru":
+            raise ValueError("select: best_validation needs the validation returns, which a "
+                             "gru history encoder has not (no batched path); use pool or flat")
+        return self
 
 
 class TrainingCfg(Strict):

@@ -128,11 +128,14 @@ def plot_learning_curve(log: pd.DataFrame, path: str | os.PathLike[str], title: 
     """Return, TSR and tokens against environment steps, from a training log (``rl.train``):
     the training rollouts' means and, where the log has them, the evaluation on validation
     seeds (a ``val_<metric>`` column, drawn as points: ``rl.train`` writes ``val_return``,
-    ``val_tsr`` and ``val_tokens``; a log without some of them draws the others)."""
+    ``val_tsr`` and ``val_tokens``; a log without some of them draws the others), and the
+    row ``selected`` as the best validation return (a star)."""
     require(log, ["global_step"], "plot_learning_curve")
     panels = [p for p in _CURVE_PANELS if p[0] in log.columns]
     fig, axes = new_grid(4.2 * max(1, len(panels)), 3.8, ncols=max(1, len(panels)))
     steps = log["global_step"].to_numpy(dtype=float)
+    sel = (log["selected"].astype(str).str.lower() == "true").to_numpy() if "selected" in log \
+        else np.zeros(len(log), dtype=bool)
     for ax, (col, label, scale) in zip(axes[0], panels, strict=False):
         ax.plot(steps, log[col].to_numpy(dtype=float) * scale, color="#1f77b4", lw=1.4,
                 label="training rollouts")
@@ -142,6 +145,10 @@ def plot_learning_curve(log: pd.DataFrame, path: str | os.PathLike[str], title: 
             ok = np.isfinite(v)
             ax.plot(steps[ok], v[ok], color="#d62728", marker="o", ms=4, lw=1.0,
                     label="validation seeds")
+            if sel.any():
+                ax.plot(steps[sel], v[sel], linestyle="none", marker="*", ms=13,
+                        color="#ffbf00", markeredgecolor="black",
+                        label="best validation return (policy_best.pt)")
         ax.set_xlabel("environment steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
