@@ -84,6 +84,26 @@ def _frontier(runs: list[Path], prefix: Path) -> str:
     return "\n".join(lines)
 
 
+def _selection(run: Path, best: str, last: str, baseline: str) -> str:
+    """The best-validation experiment of one run: where each training's best validation return
+    was, and the paired comparisons (docs/results-learning.md, "Best-validation weights")."""
+    import json
+
+    learned = json.loads((run / "run.json").read_text())["learned"]
+    logs = {r["train_seed"]: pd.read_csv(Path(r["checkpoint"]).parent / "train_log.csv")
+            for r in learned if r["policy"] == best}
+    pts = headline.selected_points(logs)
+    lines = ["| training seed | best at step | val return best / last | val TSR best / last | "
+             "val tokens best / last | training TSR, tokens at the end |", "|---|---|---|---|---|---|"]
+    for _, r in pts.iterrows():
+        lines.append(f"| {r.train_seed} | {r.best_step:,} of {r.last_step:,} | "
+                     f"{r.best_return:+.4f} / {r.last_return:+.4f} | {100 * r.best_tsr:.1f}% / "
+                     f"{100 * r.last_tsr:.1f}% | {r.best_tokens:,.0f} / {r.last_tokens:,.0f} | "
+                     f"{100 * r.last_train_tsr:.1f}%, {r.last_train_tokens:,.0f} |")
+    df = headline.selection_family(pd.read_parquet(run / "episodes.parquet"), best, last, baseline)
+    return "\n".join(lines) + "\n\n" + _markdown(df)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for name in headline.RUNS:
@@ -97,6 +117,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs whose summaries give one frontier point per policy (their "
                          "first condition): print them and draw TSR against tokens "
                          "(to --figure PREFIX_frontier.png)")
+    ap.add_argument("--selection", type=Path, metavar="RUN",
+                    help="a run with the same trainings played with select: best_validation "
+                         "and last (--selection-policies): where each training's best "
+                         "validation return was, and the paired differences")
+    ap.add_argument("--selection-policies", nargs=3, default=["rarrl_best", "rarrl_last",
+                    "stage_rule"], metavar=("BEST", "LAST", "BASELINE"),
+                    help="the --selection run's policies (default: rarrl_best rarrl_last "
+                         "stage_rule)")
     ap.add_argument("--md", type=Path, help="also write the Markdown table here")
     ap.add_argument("--csv", type=Path, help="write the table as CSV here")
     args = ap.parse_args(argv)
@@ -115,7 +143,12 @@ def main(argv: list[str] | None = None) -> int:
         _curve(args.curve, args.figure)
     if args.frontier:
         print(_frontier(args.frontier, args.figure))
-    if (args.curve or args.frontier) and not frames:
+    if args.selection:
+        text = _selection(args.selection, *args.selection_policies)
+        print(text)
+        if args.md:
+            atomic_write_text(args.md, text + "\n")
+    if (args.curve or args.frontier or args.selection) and not frames:
         return 0
     if not frames:
         raise UserError("name at least one run directory (--delivery, --shock, ...)")

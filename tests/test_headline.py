@@ -127,3 +127,31 @@ def test_identical_seeds_fall_back_to_the_largest_mcnemar_p():
     assert c.diffs == pytest.approx([-0.8] * 3)
     assert c.extra["test"].startswith("McNemar")
     assert c.p == pytest.approx(mcnemar_exact([True, True] + [False] * 8, [True] * 10))
+
+
+def test_selection_family_pairs_best_with_last_of_the_same_seed(episodes):
+    from rarrl_des.studies.headline import selection_family
+
+    ep = episodes[episodes["condition"] == "nominal"]  # (ppo_sampled plays only nominal)
+    ep = ep.assign(return_=ep["success"] - 0.1 * ep["ri"])
+    df = selection_family(ep, "ppo_sampled", "ppo", "rule")
+    assert len(df) == 5  # TSR, tokens, return of best - last; last and best - the rule
+    row = df[df["question"] == "nominal: ppo_sampled - ppo, TSR"].iloc[0]
+    assert row["per_seed"] == "-0.25, -0.5, +0"
+    row = df[df["question"] == "nominal: ppo - rule, TSR"].iloc[0]
+    assert row["mean_diff"] == pytest.approx(0.25)
+    row = df[df["question"] == "nominal: ppo_sampled - ppo, tokens"].iloc[0]
+    assert row["per_seed"] == "+0, +0, +0"  # the same THINKs: 300 tokens in every episode
+
+
+def test_selected_points_reads_the_selected_row_against_the_last():
+    from rarrl_des.studies.headline import selected_points
+
+    log = pd.DataFrame({"global_step": [10, 20, 30], "val_return": [0.1, 0.3, 0.2],
+                        "val_tsr": [0.5, 0.9, 0.8], "val_tokens": [5.0, 9.0, 8.0],
+                        "tsr": [0.4, 0.6, 0.7], "tokens_mean": [1.0, 2.0, 3.0],
+                        "selected": ["False", "True", "False"]})
+    r = selected_points({3: log}).iloc[0]
+    assert (r.train_seed, r.best_step, r.last_step) == (3, 20, 30)
+    assert (r.best_return, r.last_return, r.best_tsr, r.last_tokens) == (0.3, 0.2, 0.9, 8.0)
+    assert (r.last_train_tsr, r.last_train_tokens) == (0.7, 3.0)

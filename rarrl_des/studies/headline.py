@@ -29,7 +29,8 @@ from scipy import stats
 from ..metrics import holm, mcnemar_exact
 
 __all__ = ["Comparison", "cell_means", "condition_change", "difference_of_changes",
-           "holm_family", "independent_difference", "inflation_curve", "policy_difference"]
+           "holm_family", "independent_difference", "inflation_curve", "policy_difference",
+           "selected_points", "selection_family"]
 
 KEY = ["seed", "episode", "robot"]
 
@@ -287,3 +288,34 @@ def family(worlds: dict[str, pd.DataFrame]) -> pd.DataFrame:
     build = {"delivery": _delivery, "shock": _shock, "inspection": _inspection}
     qs = [c for name, ep in worlds.items() for c in build[name](ep)]
     return holm_family(qs)
+
+
+def selection_family(ep: pd.DataFrame, best: str, last: str, baseline: str) -> pd.DataFrame:
+    """Best-validation weights against the last ones of the same trainings (paired by training
+    seed, on the same test episodes) in TSR, tokens and return, and each against ``baseline``
+    in TSR, in every condition of the run; Holm-adjusted together."""
+    qs = []
+    for cond in ep["condition"].unique():
+        qs += [policy_difference(ep, best, last, cond, m,
+                                 question=f"{cond}: {best} - {last}, {label}")
+               for m, label in (("success", "TSR"), ("tokens", "tokens"), ("return_", "return"))]
+        qs += [policy_difference(ep, pol, baseline, cond,
+                                 question=f"{cond}: {pol} - {baseline}, TSR")
+               for pol in (last, best)]
+    return holm_family(qs)
+
+
+def selected_points(logs: dict[int, pd.DataFrame]) -> pd.DataFrame:
+    """Per training seed (``logs``: its ``train_log.csv``), the selected row (best validation
+    return) against the last one: step, validation return, TSR and tokens of each."""
+    rows = []
+    for ts, log in sorted(logs.items()):
+        sel = log[log["selected"].astype(str).str.lower() == "true"].iloc[0]
+        end = log.iloc[-1]
+        rows.append({"train_seed": ts, "best_step": int(sel["global_step"]),
+                     "last_step": int(end["global_step"]),
+                     **{f"{k}_{m}": float(r[f"val_{m}"]) for k, r in (("best", sel), ("last", end))
+                        for m in ("return", "tsr", "tokens")},
+                     "last_train_tsr": float(end["tsr"]), "last_train_tokens": float(end["tokens_mean"])})
+    return pd.DataFrame(rows)
+
