@@ -11,6 +11,7 @@ Any run left out drops its questions. The table is ``rarrl_des.studies.headline.
 """
 
 import argparse
+import json
 from pathlib import Path
 
 import pandas as pd
@@ -87,8 +88,6 @@ def _frontier(runs: list[Path], prefix: Path) -> str:
 def _selection(run: Path, best: str, last: str, baseline: str) -> str:
     """The best-validation experiment of one run: where each training's best validation return
     was, and the paired comparisons (docs/results-learning.md, "Best-validation weights")."""
-    import json
-
     learned = json.loads((run / "run.json").read_text())["learned"]
     logs = {r["train_seed"]: pd.read_csv(Path(r["checkpoint"]).parent / "train_log.csv")
             for r in learned if r["policy"] == best}

@@ -6,6 +6,7 @@ torch, pandas and matplotlib are imported inside the command, when it runs: ``ra
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
@@ -39,6 +40,16 @@ def best_line(log) -> str:
             f"(select: best_validation); the last update's is policy.pt (select: last)")
 
 
+def stop_line(path: Path) -> str:
+    """Where ``early_stop_patience`` ended a training (its ``policy.json``), or nothing."""
+    meta = json.loads(path.with_suffix(".json").read_text())
+    at = meta.get("stopped_early_at_update")
+    if at is None:
+        return ""
+    return (f"; stopped early at update {at} (step {meta['training_steps']:,}): no new best "
+            "validation return in early_stop_patience validations")
+
+
 def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int], backend: str,
                    address: Optional[str]) -> None:
     """``--train-seeds N``: seeds ``spec.seed ..`` in parallel (``rl.cache.train_all``), each
@@ -60,7 +71,7 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
         log = pd.read_csv(t.path.parent / "train_log.csv")
         plot_learning_curve(log, t.path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}, seed {t.spec.seed}) on {scn.name}")
-        echo(f"seed {t.spec.seed}: {best_line(log)}")
+        echo(f"seed {t.spec.seed}: {best_line(log)}{stop_line(t.path)}")
     where = f"{out}/s<seed>" if out else "the training cache (`rarrl-des run` uses them)"
     console.print(f"{n} checkpoints (seeds {spec.seed}-{spec.seed + n - 1}) in {where}: "
                   "policy.pt, policy.json, policy_best.pt, policy_best.json, train_log.csv, "
@@ -108,7 +119,7 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
         plot_learning_curve(log, path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}) on {scn.name}")
     echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
-    echo(best_line(log))
+    echo(best_line(log) + stop_line(path))
 
 
 def train(
@@ -124,6 +135,7 @@ def train(
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
     update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
+    early_stop_patience: Annotated[Optional[int], typer.Option(min=1, help="End training after this many validations (every 5 updates) without a new best validation return (default: run every step). Part of the training: another cache entry.")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
@@ -146,7 +158,8 @@ def train(
                         "in `rarrl-des run` it defaults to RARRL's own cost)")
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
-                     per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)
+                     per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
+                     early_stop_patience=early_stop_patience)
     if train_seeds > 1:
         if out is not None:
             check_replaceable(out, overwrite, "output folder")  # before training, not after

@@ -113,6 +113,8 @@ class CheckpointMeta(BaseModel):
     """Filled in by ``save_checkpoint``."""
     selection: SelectionMeta | None = None
     """``policy_best.json`` only: which update's weights these are (None: the last's)."""
+    stopped_early_at_update: int | None = None
+    """The update at which ``early_stop_patience`` ended the training (None: it ran to the end)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> CheckpointMeta:

@@ -192,18 +192,20 @@ def train_policy(
     rows: list[dict[str, float]] = []
     val_cfg = world_config(world, variant=spec.variant)
     best = BestSoFar()
+    stale = [0]  # validations since the last new best
 
-    def callback(diag: dict[str, float]) -> None:
+    def callback(diag: dict[str, float]) -> bool:
         diag = dict(diag)
         last = diag["update"] >= cfg.num_updates
         diag["val_return"] = diag["val_tsr"] = diag["val_tokens"] = math.nan
         if diag["update"] % VALIDATION_EVERY == 0 or last:
             diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
                 trainer.policy, val_cfg, nominal.evaluation.base_seed)
-            best.offer(trainer.policy, diag)
+            stale[0] = 0 if best.offer(trainer.policy, diag) else stale[0] + 1
         rows.append(diag)
         if progress is not None:
             progress(diag)
+        return spec.early_stop_patience is None or stale[0] < spec.early_stop_patience
 
     trainer = _trainer(world, spec, cfg, callback)
     try:
@@ -216,15 +218,26 @@ def train_policy(
         policy, obs_features=list(feature_names), policy_kind=spec.kind,
         scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
         seed=spec.seed, ppo_config=cfg.to_dict(),
+        stopped_early_at_update=(int(rows[-1]["update"]) if rows and rows[-1]["update"]
+                                 < cfg.num_updates else None),
     )
+    log, kept = _with_selection(rows, best, policy, meta)
+    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit),
+                  best=kept)
+    return Trained(path, log)
+
+
+def _with_selection(rows: list[dict[str, float]], best: BestSoFar, policy: Any,
+                    meta: CheckpointMeta) -> tuple[pd.DataFrame, tuple[Any, Any]]:
+    """The training log with its ``selected`` column, and the best-validation policy with its
+    sidecar (``(None, None)`` when nothing validated)."""
     log = pd.DataFrame(rows)
     log["selected"] = (log["update"] == best.row["update"]) if best.row else False
     chosen = best.selection(int(log["update"].iloc[-1])) if len(log) else None
-    best_meta = None if chosen is None else meta.model_copy(
-        update={"selection": chosen, "training_steps": chosen.global_step})
-    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit),
-                  best=(best.policy(policy), best_meta))
-    return Trained(path, log)
+    if chosen is None:
+        return log, (None, None)
+    return log, (best.policy(policy), meta.model_copy(
+        update={"selection": chosen, "training_steps": chosen.global_step}))
 
 
 def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,

@@ -97,6 +97,9 @@ class LearnedCfg(_PolicyBase):
     #: which weights of the training the entry plays: the last update's, or those of the best
     #: validation return (``policy_best.pt``, kept by every training; not a new training)
     select: Literal["last", "best_validation"] = "last"
+    #: end training after this many validations in a row without a new best ``val_return``
+    #: (None: run every step); part of the training, so of its cache key
+    early_stop_patience: PosInt | None = None
 
     @property
     def is_learned(self) -> bool:
@@ -107,9 +110,12 @@ class LearnedCfg(_PolicyBase):
         if self.select == "best_validation" and self.checkpoint:
             raise ValueError("select: best_validation picks among a training's own weights; "
                              "with checkpoint, name the file to play (e.g. its policy_best.pt)")
-        if self.select == "best_validation" and self.history_encoder == "gru":
-            raise ValueError("select: best_validation needs the validation returns, which a "
-                             "gru history encoder has not (no batched path); use pool or flat")
+        if self.history_encoder == "gru" and (self.select == "best_validation"
+                                              or self.early_stop_patience is not None):
+            what = ("select: best_validation" if self.select == "best_validation"
+                    else "early_stop_patience")
+            raise ValueError(f"{what} needs the validation returns, which a gru history "
+                             "encoder has not (no batched path); use pool or flat")
         return self
 
 

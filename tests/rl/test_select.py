@@ -9,6 +9,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -229,3 +230,45 @@ def test_a_bad_select_in_a_file_ends_the_cli_with_one_line_and_exit_2(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert "bad.yaml" in lines[0] and "select" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_early_stop_patience_is_in_the_cache_key_and_none_keeps_the_old_keys():
+    from rarrl_des.rl.spec import TrainSpec
+
+    # the keys of trainings without early stop are those from before it existed (computed
+    # with the code of 88d3893): no cached training is invalidated
+    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0).key("abc") == \
+        "b7848b259a40f3d7"
+    assert TrainSpec(kind="constrained_ppo", variant="no_budget", steps=4096, seed=3,
+                     cost_limit=1.5, randomize=(("llm.latency.inflation", 1.0, 3.0),)
+                     ).key("abc") == "ffa5bfc89aa149bb"
+    scn = _scenario([{"kind": "ppo"}, {"kind": "ppo", "name": "es", "early_stop_patience": 2}])
+    a, b = training_jobs(scn)
+    assert b.spec.early_stop_patience == 2 and a.checkpoint().parent != b.checkpoint().parent
+
+
+#: Twenty updates: validations after 5, 10, 15 and 20.
+LONG = 128 * 20
+
+
+@pytest.mark.slow
+def test_early_stop_ends_after_patience_validations_without_a_new_best(tmp_path):
+    scn = _scenario([{"kind": "ppo", "train_steps": LONG}])
+    spec = spec_for(scn.policies[1], scn)
+    full = train_policy(scn, spec, tmp_path / "full", **SMALL_PPO).log
+    stopped_spec = replace(spec, early_stop_patience=1)
+    path, log = train_policy(scn, stopped_spec, tmp_path / "stop", **SMALL_PPO)
+    # where it must stop, from the full training's validation returns: the first validation
+    # that is not a new best
+    val = full["val_return"].dropna()
+    stop = next(i for k, i in enumerate(val.index) if k > 0 and val.loc[i] <= val.iloc[:k].max())
+    assert stop < len(full) - 1  # (the fixture's point: it does stop early)
+    same = [c for c in full.columns if c not in ("sps", "selected")]  # (sps: a clock)
+    pd.testing.assert_frame_equal(log[same], full[same].iloc[: stop + 1])  # the same until then
+    assert log["selected"].tolist() == [i == int(log["val_return"].idxmax())
+                                        for i in range(len(log))]
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["stopped_early_at_update"] == int(full["update"].iloc[stop])
+    assert meta["training_steps"] == int(full["global_step"].iloc[stop])
+    assert json.loads((tmp_path / "full" / "policy.json").read_text())[
+        "stopped_early_at_update"] is None
