@@ -94,7 +94,7 @@ def _selection(run: Path, best: str, last: str, baseline: str) -> str:
     pts = headline.selected_points(logs)
     lines = ["| training seed | best at step | val return best / last | val TSR best / last | "
              "val tokens best / last | training TSR, tokens at the end |", "|---|---|---|---|---|---|"]
-    for _, r in pts.iterrows():
+    for r in pts.itertuples(index=False):
         lines.append(f"| {r.train_seed} | {r.best_step:,} of {r.last_step:,} | "
                      f"{r.best_return:+.4f} / {r.last_return:+.4f} | {100 * r.best_tsr:.1f}% / "
                      f"{100 * r.last_tsr:.1f}% | {r.best_tokens:,.0f} / {r.last_tokens:,.0f} | "
