@@ -85,12 +85,31 @@ def _frontier(runs: list[Path], prefix: Path) -> str:
     return "\n".join(lines)
 
 
-def _selection(run: Path, best: str, last: str, baseline: str) -> str:
+def _selection_figures(logs: dict[int, pd.DataFrame], prefix: Path) -> None:
+    """Validation return and tokens against steps, one line per training seed, and the first
+    seed's learning curve with its selected point."""
+    from rarrl_des.report import plot_learning_curve, plot_lines
+
+    val = pd.concat([g.dropna(subset=["val_return"]).assign(seed=f"training seed {ts}")
+                     for ts, g in sorted(logs.items())], ignore_index=True)
+    for m, label in (("val_return", "validation return"), ("val_tokens", "validation tokens")):
+        plot_lines(val, "global_step", m, "seed", f"{prefix}_{m}.png", "environment steps",
+                   label, title=f"{label} (32 validation episodes, every 5 updates)")
+    ts = min(logs)
+    plot_learning_curve(logs[ts], f"{prefix}_curve_seed{ts}.png",
+                        title=f"RARRL on runtime_delivery, training seed {ts}")
+
+
+def _selection(run: Path, best: str, last: str, baseline: str,
+               figure: Path | None = None) -> str:
     """The best-validation experiment of one run: where each training's best validation return
-    was, and the paired comparisons (docs/results-learning.md, "Best-validation weights")."""
+    was, and the paired comparisons (docs/results-learning.md, "Best-validation weights");
+    with ``figure``, its figures (``_selection_figures``)."""
     learned = json.loads((run / "run.json").read_text())["learned"]
     logs = {r["train_seed"]: pd.read_csv(Path(r["checkpoint"]).parent / "train_log.csv")
             for r in learned if r["policy"] == best}
+    if figure is not None:
+        _selection_figures(logs, figure)
     pts = headline.selected_points(logs)
     lines = ["| training seed | best at step | val return best / last | val TSR best / last | "
              "val tokens best / last | training TSR, tokens at the end |", "|---|---|---|---|---|---|"]
@@ -119,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--selection", type=Path, metavar="RUN",
                     help="a run with the same trainings played with select: best_validation "
                          "and last (--selection-policies): where each training's best "
-                         "validation return was, and the paired differences")
+                         "validation return was, and the paired differences (with --figure: "
+                         "PREFIX_val_return.png, PREFIX_val_tokens.png, PREFIX_curve_seed0.png)")
     ap.add_argument("--selection-policies", nargs=3, default=["rarrl_best", "rarrl_last",
                     "stage_rule"], metavar=("BEST", "LAST", "BASELINE"),
                     help="the --selection run's policies (default: rarrl_best rarrl_last "
@@ -143,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.frontier:
         print(_frontier(args.frontier, args.figure))
     if args.selection:
-        text = _selection(args.selection, *args.selection_policies)
+        text = _selection(args.selection, *args.selection_policies, figure=args.figure)
         print(text)
         if args.md:
             atomic_write_text(args.md, text + "\n")

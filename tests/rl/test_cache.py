@@ -282,6 +282,7 @@ def test_a_study_pretrains_on_ray_with_the_serial_checkpoints(tmp_path, monkeypa
         monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / backend))
         pretrain([scn], workers, log=lambda m: None, backend=backend)
         ckpts = sorted((tmp_path / backend).rglob("*.pt"))
-        assert len(ckpts) == 2, ckpts
+        # each training's last and best-validation weights
+        assert [p.name for p in ckpts] == ["policy.pt", "policy_best.pt"] * 2, ckpts
         hashes[backend] = [(p.parent.name, _state_hash(p)) for p in ckpts]
     assert hashes["serial"] == hashes["ray"]
