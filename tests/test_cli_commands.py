@@ -107,7 +107,7 @@ def test_train_writes_checkpoint_log_and_curve(tmp_path):
               "learning_curve.png"):
         assert (out / f).is_file(), f
     # one update: its validation is the best, and the command says where the best was
-    assert "best validation return" in r.stdout and "at update 1 of 1, step 2,048" in r.stdout
+    assert "best validation return" in r.stderr and "at update 1 of 1, step 2,048" in r.stderr
     meta = json.loads((out / "policy.json").read_text())
     assert meta["policy_kind"] == "ppo" and meta["action_n"] == 7
     log = pd.read_csv(out / "train_log.csv")

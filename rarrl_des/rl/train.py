@@ -8,8 +8,10 @@ policy's deterministic return, TSR and tokens on validation-seed episodes every 
 and after the last, NaN between, and ``selected``, true on the row of the best ``val_return``;
 the caller that owns the folder draws the learning curve). The weights of that row are kept
 too (``BestSoFar``): ``policy_best.pt`` beside ``policy.pt``, which a ``select:
-best_validation`` entry plays; keeping them changes no weight of the training. Which policies exist already and training the
-missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
+best_validation`` entry plays; keeping them changes no weight of the training. With
+``early_stop_patience`` the training ends after that many validations without a new best.
+Which policies exist already and training the missing ones is ``rl.cache``'s job; what
+identifies one is ``rl.spec``.
 """
 
 from __future__ import annotations
@@ -241,8 +243,9 @@ def _with_selection(rows: list[dict[str, float]], best: BestSoFar, policy: Any,
 
 
 def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
-             callback: Callable[[dict[str, float]], None]) -> Any:
-    """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any)."""
+             callback: Callable[[dict[str, float]], bool]) -> Any:
+    """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any);
+    ``callback`` after every update, False to stop."""
     worlds = training_worlds(world, spec)
     cfgs = [world_config(w, variant=spec.variant) for w in worlds] if len(worlds) > 1 else []
     if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
