@@ -11,6 +11,7 @@ Any run left out drops its questions. The table is ``rarrl_des.studies.headline.
 """
 
 import argparse
+import json
 from pathlib import Path
 
 import pandas as pd
@@ -84,6 +85,43 @@ def _frontier(runs: list[Path], prefix: Path) -> str:
     return "\n".join(lines)
 
 
+def _selection_figures(logs: dict[int, pd.DataFrame], prefix: Path) -> None:
+    """Validation return and tokens against steps, one line per training seed, and the first
+    seed's learning curve with its selected point."""
+    from rarrl_des.report import plot_learning_curve, plot_lines
+
+    val = pd.concat([g.dropna(subset=["val_return"]).assign(seed=f"training seed {ts}")
+                     for ts, g in sorted(logs.items())], ignore_index=True)
+    for m, label in (("val_return", "validation return"), ("val_tokens", "validation tokens")):
+        plot_lines(val, "global_step", m, "seed", f"{prefix}_{m}.png", "environment steps",
+                   label, title=f"{label} (32 validation episodes, every 5 updates)")
+    ts = min(logs)
+    plot_learning_curve(logs[ts], f"{prefix}_curve_seed{ts}.png",
+                        title=f"RARRL on runtime_delivery, training seed {ts}")
+
+
+def _selection(run: Path, best: str, last: str, baseline: str,
+               figure: Path | None = None) -> str:
+    """The best-validation experiment of one run: where each training's best validation return
+    was, and the paired comparisons (docs/results-learning.md, "Best-validation weights");
+    with ``figure``, its figures (``_selection_figures``)."""
+    learned = json.loads((run / "run.json").read_text())["learned"]
+    logs = {r["train_seed"]: pd.read_csv(Path(r["checkpoint"]).parent / "train_log.csv")
+            for r in learned if r["policy"] == best}
+    if figure is not None:
+        _selection_figures(logs, figure)
+    pts = headline.selected_points(logs)
+    lines = ["| training seed | best at step | val return best / last | val TSR best / last | "
+             "val tokens best / last | training TSR, tokens at the end |", "|---|---|---|---|---|---|"]
+    for r in pts.itertuples(index=False):
+        lines.append(f"| {r.train_seed} | {r.best_step:,} of {r.last_step:,} | "
+                     f"{r.best_return:+.4f} / {r.last_return:+.4f} | {100 * r.best_tsr:.1f}% / "
+                     f"{100 * r.last_tsr:.1f}% | {r.best_tokens:,.0f} / {r.last_tokens:,.0f} | "
+                     f"{100 * r.last_train_tsr:.1f}%, {r.last_train_tokens:,.0f} |")
+    df = headline.selection_family(pd.read_parquet(run / "episodes.parquet"), best, last, baseline)
+    return "\n".join(lines) + "\n\n" + _markdown(df)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for name in headline.RUNS:
@@ -97,6 +135,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs whose summaries give one frontier point per policy (their "
                          "first condition): print them and draw TSR against tokens "
                          "(to --figure PREFIX_frontier.png)")
+    ap.add_argument("--selection", type=Path, metavar="RUN",
+                    help="a run with the same trainings played with select: best_validation "
+                         "and last (--selection-policies): where each training's best "
+                         "validation return was, and the paired differences (with --figure: "
+                         "PREFIX_val_return.png, PREFIX_val_tokens.png, PREFIX_curve_seed0.png)")
+    ap.add_argument("--selection-policies", nargs=3, default=["rarrl_best", "rarrl_last",
+                    "stage_rule"], metavar=("BEST", "LAST", "BASELINE"),
+                    help="the --selection run's policies (default: rarrl_best rarrl_last "
+                         "stage_rule)")
     ap.add_argument("--md", type=Path, help="also write the Markdown table here")
     ap.add_argument("--csv", type=Path, help="write the table as CSV here")
     args = ap.parse_args(argv)
@@ -115,7 +162,12 @@ def main(argv: list[str] | None = None) -> int:
         _curve(args.curve, args.figure)
     if args.frontier:
         print(_frontier(args.frontier, args.figure))
-    if (args.curve or args.frontier) and not frames:
+    if args.selection:
+        text = _selection(args.selection, *args.selection_policies, figure=args.figure)
+        print(text)
+        if args.md:
+            atomic_write_text(args.md, text + "\n")
+    if (args.curve or args.frontier or args.selection) and not frames:
         return 0
     if not frames:
         raise UserError("name at least one run directory (--delivery, --shock, ...)")

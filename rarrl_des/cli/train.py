@@ -6,6 +6,7 @@ torch, pandas and matplotlib are imported inside the command, when it runs: ``ra
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
@@ -28,6 +29,27 @@ def _kind_and_variant(policy: str, kinds: tuple[str, ...]) -> tuple[str, str]:
     raise UserError(f"--policy {policy!r}: expected ppo, constrained_ppo or one of {list(VARIANTS)}")
 
 
+def best_line(log) -> str:
+    """Where a training's best validation return was (its ``policy_best.pt``), from its log."""
+    if "selected" not in log or not (log["selected"].astype(str).str.lower() == "true").any():
+        return "no validation return (no policy_best.pt)"
+    r = log[log["selected"].astype(str).str.lower() == "true"].iloc[0]
+    return (f"best validation return {r['val_return']:.4f} (TSR {100 * r['val_tsr']:.1f}%, "
+            f"{r['val_tokens']:,.0f} tokens) at update {int(r['update'])} of "
+            f"{int(log['update'].iloc[-1])}, step {int(r['global_step']):,}: policy_best.pt "
+            f"(select: best_validation); the last update's is policy.pt (select: last)")
+
+
+def stop_line(path: Path) -> str:
+    """Where ``early_stop_patience`` ended a training (its ``policy.json``), or nothing."""
+    meta = json.loads(path.with_suffix(".json").read_text())
+    at = meta.get("stopped_early_at_update")
+    if at is None:
+        return ""
+    return (f"; stopped early at update {at} (step {meta['training_steps']:,}): no new best "
+            "validation return in early_stop_patience validations")
+
+
 def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int], backend: str,
                    address: Optional[str]) -> None:
     """``--train-seeds N``: seeds ``spec.seed ..`` in parallel (``rl.cache.train_all``), each
@@ -46,12 +68,14 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
     with progress_bars() as bars:
         train_all(todo, bars, workers or cpu_count(), backend, address)
     for t in todo:
-        plot_learning_curve(pd.read_csv(t.path.parent / "train_log.csv"),
-                            t.path.parent / "learning_curve.png",
+        log = pd.read_csv(t.path.parent / "train_log.csv")
+        plot_learning_curve(log, t.path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}, seed {t.spec.seed}) on {scn.name}")
+        echo(f"seed {t.spec.seed}: {best_line(log)}{stop_line(t.path)}")
     where = f"{out}/s<seed>" if out else "the training cache (`rarrl-des run` uses them)"
     console.print(f"{n} checkpoints (seeds {spec.seed}-{spec.seed + n - 1}) in {where}: "
-                  "policy.pt, policy.json, train_log.csv, learning_curve.png")
+                  "policy.pt, policy.json, policy_best.pt, policy_best.json, train_log.csv, "
+                  "learning_curve.png")
 
 
 def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
@@ -95,6 +119,7 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
         plot_learning_curve(log, path.parent / "learning_curve.png",
                             title=f"{spec.kind} ({spec.variant}) on {scn.name}")
     echo(f"checkpoint {path} (+ policy.json), train_log.csv, learning_curve.png in {out}")
+    echo(best_line(log) + stop_line(path))
 
 
 def train(
@@ -110,6 +135,7 @@ def train(
     cost_limit: Annotated[Optional[float], typer.Option(help="Constrained PPO: C_max in kilo-tokens per episode.")] = None,
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
     update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
+    early_stop_patience: Annotated[Optional[int], typer.Option(min=1, help="End training after this many validations (every 5 updates) without a new best validation return (default: run every step). Part of the training: another cache entry.")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
@@ -132,7 +158,8 @@ def train(
                         "in `rarrl-des run` it defaults to RARRL's own cost)")
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
-                     per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype)
+                     per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
+                     early_stop_patience=early_stop_patience)
     if train_seeds > 1:
         if out is not None:
             check_replaceable(out, overwrite, "output folder")  # before training, not after

@@ -5,9 +5,13 @@ on ``train`` seeds, and writes a checkpoint (state_dict + JSON sidecar), ``train
 ``train_spec.json`` into a folder; returns the checkpoint and the training log (one row per
 update: the trainer's diagnostics plus ``val_return`` / ``val_tsr`` / ``val_tokens``, the
 policy's deterministic return, TSR and tokens on validation-seed episodes every ``VALIDATION_EVERY`` updates
-and after the last, NaN between; the caller
-that owns the folder draws the learning curve). Which policies exist already and training the
-missing ones is ``rl.cache``'s job; what identifies one is ``rl.spec``.
+and after the last, NaN between, and ``selected``, true on the row of the best ``val_return``;
+the caller that owns the folder draws the learning curve). The weights of that row are kept
+too (``BestSoFar``): ``policy_best.pt`` beside ``policy.pt``, which a ``select:
+best_validation`` entry plays; keeping them changes no weight of the training. With
+``early_stop_patience`` the training ends after that many validations without a new best.
+Which policies exist already and training the missing ones is ``rl.cache``'s job; what
+identifies one is ``rl.spec``.
 """
 
 from __future__ import annotations
@@ -31,18 +35,26 @@ from ..scenario import Scenario, condition_scenarios, scenario_from_dict, set_pa
 from ..scenario.policy_schema import RANDOMIZE_POINTS
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
-from .checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointMeta, SelectionMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .fleet import FleetPPOTrainer
+from .networks import OrchestrationPolicy
 from .ppo import PPOConfig
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
 # callers that import them from this module (tests/test_golden.py).
-from .spec import COST_UNIT_TOKENS, DEFAULT_PPO, TrainSpec, cached_checkpoint, spec_for
+from .spec import (
+    BEST_WEIGHTS_NAME,
+    COST_UNIT_TOKENS,
+    DEFAULT_PPO,
+    TrainSpec,
+    cached_checkpoint,
+    spec_for,
+)
 from .trainer import PPOTrainer
 
-__all__ = ["Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config", "spec_for",
-           "train_policy"]
+__all__ = ["BestSoFar", "Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config",
+           "spec_for", "train_policy"]
 
 
 class Trained(NamedTuple):
@@ -50,6 +62,40 @@ class Trained(NamedTuple):
 
     checkpoint: Path
     log: pd.DataFrame
+
+
+class BestSoFar:
+    """The weights at the best ``val_return`` of a training so far (ties: the earlier row),
+    and that row. A copy of the state_dict: reading it changes nothing in the training."""
+
+    def __init__(self) -> None:
+        self.state: dict[str, Any] | None = None
+        self.row: dict[str, float] | None = None
+
+    def offer(self, policy: Any, diag: dict[str, float]) -> bool:
+        """Keep ``policy``'s weights if ``diag``'s validation return beats the best so far."""
+        v = diag["val_return"]
+        if not math.isfinite(v) or (self.row is not None and v <= self.row["val_return"]):
+            return False
+        self.state = {k: t.detach().clone() for k, t in policy.state_dict().items()}
+        self.row = dict(diag)
+        return True
+
+    def policy(self, like: Any) -> Any:
+        """A policy of ``like``'s network holding the kept weights (None: nothing kept)."""
+        if self.state is None:
+            return None
+        out = OrchestrationPolicy.from_config(like.config)
+        out.load_state_dict(self.state, strict=True)
+        return out.eval()
+
+    def selection(self, of_updates: int) -> SelectionMeta | None:
+        if self.row is None:
+            return None
+        r = self.row
+        return SelectionMeta(update=int(r["update"]), global_step=int(r["global_step"]),
+                             val_return=r["val_return"], val_tsr=r["val_tsr"],
+                             val_tokens=r["val_tokens"], of_updates=of_updates)
 
 
 def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PPOConfig:
@@ -131,7 +177,8 @@ def train_policy(
     cost_limit: float | None = None,
     **ppo_overrides: Any,
 ) -> Trained:
-    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``train_spec.json``.
+    """Train and write ``policy.pt``, ``policy.json``, ``train_log.csv``, ``train_spec.json``
+    (and ``policy_best.pt`` / ``policy_best.json`` when it validated: ``BestSoFar``).
 
     Written into a temporary folder renamed to ``out_dir`` at the end (atomic). Returns the
     checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
@@ -146,17 +193,21 @@ def train_policy(
     world = nominal if spec.kind != "constrained_ppo" else without_token_price(nominal)
     rows: list[dict[str, float]] = []
     val_cfg = world_config(world, variant=spec.variant)
+    best = BestSoFar()
+    stale = [0]  # validations since the last new best
 
-    def callback(diag: dict[str, float]) -> None:
+    def callback(diag: dict[str, float]) -> bool:
         diag = dict(diag)
         last = diag["update"] >= cfg.num_updates
         diag["val_return"] = diag["val_tsr"] = diag["val_tokens"] = math.nan
         if diag["update"] % VALIDATION_EVERY == 0 or last:
             diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
                 trainer.policy, val_cfg, nominal.evaluation.base_seed)
+            stale[0] = 0 if best.offer(trainer.policy, diag) else stale[0] + 1
         rows.append(diag)
         if progress is not None:
             progress(diag)
+        return spec.early_stop_patience is None or stale[0] < spec.early_stop_patience
 
     trainer = _trainer(world, spec, cfg, callback)
     try:
@@ -169,15 +220,32 @@ def train_policy(
         policy, obs_features=list(feature_names), policy_kind=spec.kind,
         scenario_hash=nominal.world_hash(), training_steps=trainer.global_step,
         seed=spec.seed, ppo_config=cfg.to_dict(),
+        stopped_early_at_update=(int(rows[-1]["update"]) if rows and rows[-1]["update"]
+                                 < cfg.num_updates else None),
     )
-    log = pd.DataFrame(rows)
-    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit))
+    log, kept = _with_selection(rows, best, policy, meta)
+    path = _write(Path(out_dir), policy, meta, log, dict(spec.__dict__, cost_limit_used=limit),
+                  best=kept)
     return Trained(path, log)
 
 
+def _with_selection(rows: list[dict[str, float]], best: BestSoFar, policy: Any,
+                    meta: CheckpointMeta) -> tuple[pd.DataFrame, tuple[Any, Any]]:
+    """The training log with its ``selected`` column, and the best-validation policy with its
+    sidecar (``(None, None)`` when nothing validated)."""
+    log = pd.DataFrame(rows)
+    log["selected"] = (log["update"] == best.row["update"]) if best.row else False
+    chosen = best.selection(int(log["update"].iloc[-1])) if len(log) else None
+    if chosen is None:
+        return log, (None, None)
+    return log, (best.policy(policy), meta.model_copy(
+        update={"selection": chosen, "training_steps": chosen.global_step}))
+
+
 def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
-             callback: Callable[[dict[str, float]], None]) -> Any:
-    """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any)."""
+             callback: Callable[[dict[str, float]], bool]) -> Any:
+    """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any);
+    ``callback`` after every update, False to stop."""
     worlds = training_worlds(world, spec)
     cfgs = [world_config(w, variant=spec.variant) for w in worlds] if len(worlds) > 1 else []
     if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
@@ -193,11 +261,14 @@ def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
 
 
 def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,
-           spec: dict[str, Any]) -> Path:
-    """The training folder, written atomically; returns its ``policy.pt``."""
+           spec: dict[str, Any], best: tuple[Any, CheckpointMeta | None] = (None, None)) -> Path:
+    """The training folder, written atomically; returns its ``policy.pt``. ``best``: the
+    best-validation policy and its sidecar (``policy_best.pt``; none: not written)."""
     tmp = stage_dir(out_dir, overwrite=True, what="training folder")
     try:
         save_checkpoint(tmp / "policy.pt", policy, meta)
+        if best[0] is not None and best[1] is not None:
+            save_checkpoint(tmp / BEST_WEIGHTS_NAME, best[0], best[1])
         log.to_csv(tmp / "train_log.csv", index=False)
         (tmp / "train_spec.json").write_text(json.dumps(spec))
     except BaseException:
