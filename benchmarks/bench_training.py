@@ -17,7 +17,7 @@ A third variant is ours with ``update_dtype="bfloat16"`` (the update's matrix pr
 bfloat16 via ``torch.autocast``; the rollout and everything else as in float32).
 The final policies of the last round are evaluated deterministically on the same
 ``--eval-episodes`` test episodes (``episode_seed_sequence("test", 0, e)``): mean return and
-task success. Target: ours >= 1.5x SB3's steps per second at equal or better return.
+task success. Target (issue 15): ours >= 2x SB3's steps per second at equal or better return.
 """
 
 from __future__ import annotations
@@ -143,9 +143,9 @@ def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
           "return ± standard error, task success).\n\n"
           + table(["trainer", "env steps / CPU s", "(range)", "vs SB3", "test return",
                    "test TSR"], rows)
-          + f"\n\nfloat32: ours / SB3 = {speed:.2f}x: target >= 1.5x {verdict(speed >= 1.5)}; "
+          + f"\n\nfloat32: ours / SB3 = {speed:.2f}x: target >= 2x (issue 15) {verdict(speed >= 2.0)}; "
             f"return equal or better (within 2 SE): {verdict(as_good(r_ours))}. "
-            f"bfloat16 update: {speed_bf16:.2f}x {verdict(speed_bf16 >= 1.5)}; return "
+            f"bfloat16 update: {speed_bf16:.2f}x {verdict(speed_bf16 >= 2.0)}; return "
             f"{verdict(as_good(r_bf16))}.")
     data = {"steps": steps, "repeats": repeats, "ours_sps": ours, "ours_bf16_sps": bf16,
             "sb3_sps": sb3, "speedup": speed, "speedup_bf16": speed_bf16, "ours_eval": r_ours,

@@ -65,7 +65,7 @@ from ..sim.tokens import COST_UNIT_TOKENS
 from .env import episode_end, time_is_observed
 from .fast import RolloutSampler
 from .fleet_batch import FleetBatch, Transition, fleet_gae
-from .networks import HistorySpec, OrchestrationPolicy
+from .networks import HistorySpec, OrchestrationPolicy, set_think_prior
 from .ppo import PPOConfig, make_optimizer
 from .rollout import EpisodeStats
 from .trainer import PPOLoop
@@ -245,6 +245,7 @@ class FleetPPOTrainer(PPOLoop):
                 actor_hidden=cfg.actor_hidden, critic_hidden=cfg.critic_hidden,
                 gru_hidden=cfg.gru_hidden,
             )  # fmt: skip
+            set_think_prior(policy, cfg.think_prior)
         if policy.config.obs_dim != self.obs_dim:
             raise ValueError(f"policy expects obs_dim {policy.config.obs_dim}, world gives {self.obs_dim}")
         self.policy = policy

@@ -150,6 +150,23 @@ class HistoryEncoder(nn.Module):
         return torch.cat((enc, obs[:, : self._lo], obs[:, self._hi :]), dim=1)
 
 
+#: ``think_prior`` names: the initial P(think) of the factored head. "even": 1/2 (its zero-bias
+#: start); "uniform": 6/7, so that the initial joint is uniform over the 7 actions, as a flat
+#: 7-way categorical (SB3's) starts.
+THINK_PRIORS = {"even": 0.5, "uniform": 6.0 / 7.0}
+
+
+def set_think_prior(policy: OrchestrationPolicy, p_think: float) -> None:
+    """Set the think-vs-act head's biases so that a fresh policy thinks with probability
+    ``p_think`` (its head weights are near 0: gain 0.01); 1/2 leaves the zero biases as they are."""
+    if p_think == 0.5:
+        return
+    with torch.no_grad():
+        policy.policy_head.bias[0] = 0.0
+        policy.policy_head.bias[1] = math.log(p_think / (1.0 - p_think))
+    policy.weights_changed()
+
+
 class OrchestrationPolicy(nn.Module):
     """Separate actor and critic MLPs; factored masked 7-action head; scalar value."""
 

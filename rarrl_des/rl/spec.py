@@ -82,11 +82,14 @@ class TrainSpec:
     update_dtype: str = "float32"
     randomize: tuple[tuple[str, float, float], ...] = ()  # the scenario's training.randomize
     early_stop_patience: int | None = None  # validations without a new best before it stops
+    think_prior: str = "even"  # a fresh policy's P(think): networks.THINK_PRIORS
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
         if d["early_stop_patience"] is None:  # (absent: the keys of trainings before it)
             del d["early_stop_patience"]
+        if d["think_prior"] == "even":  # (likewise)
+            del d["think_prior"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -101,6 +104,7 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      per_second_discount=scn.reward.per_second_discount,
                      update_dtype=pcfg.update_dtype,
                      early_stop_patience=pcfg.early_stop_patience,
+                     think_prior=pcfg.think_prior,
                      randomize=tuple((k, float(lo), float(hi))
                                      for k, (lo, hi) in sorted(scn.training.randomize.items())))
 

@@ -38,7 +38,7 @@ from ..sim.world import World
 from .checkpoint import CheckpointMeta, SelectionMeta, load_checkpoint, save_checkpoint
 from .env import make_env
 from .fleet import FleetPPOTrainer
-from .networks import OrchestrationPolicy
+from .networks import THINK_PRIORS, OrchestrationPolicy
 from .ppo import PPOConfig
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
@@ -102,7 +102,8 @@ def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PP
     kw = dict(DEFAULT_PPO)
     kw.update(total_steps=spec.steps, seed=spec.seed, history_encoder=spec.history_encoder,
               per_second_discount=spec.per_second_discount, update_dtype=spec.update_dtype,
-              constrained=spec.kind == "constrained_ppo", cost_limit=cost_limit)
+              constrained=spec.kind == "constrained_ppo", cost_limit=cost_limit,
+              think_prior=THINK_PRIORS[spec.think_prior])
     kw.update(overrides)
     return PPOConfig(**kw)
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from rarrl_des.rl.fast import RolloutSampler
-from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
+from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy, set_think_prior
 from rarrl_des.rl.ppo import (
     PPOConfig,
     explained_variance,
@@ -213,6 +213,7 @@ class PPOTrainer(PPOLoop):
                 critic_hidden=cfg.critic_hidden,
                 gru_hidden=cfg.gru_hidden,
             )
+            set_think_prior(policy, cfg.think_prior)
         if policy.config.obs_dim != self.pool.obs_dim:
             raise ValueError(
                 f"policy expects obs_dim {policy.config.obs_dim}, env gives {self.pool.obs_dim}"
