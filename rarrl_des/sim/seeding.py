@@ -106,10 +106,15 @@ def _pool(words: tuple[int, ...]) -> list[int]:
             r = (_MIX_L * pool[dst] - _MIX_R * v) & _M32
             pool[dst] = r ^ (r >> 16)
             k += 1
+    _remember(words, pool)
+    return pool
+
+
+def _remember(words: tuple[int, ...], pool: list[int]) -> None:
+    """Cache the pool of ``words`` (cleared when it holds 4,096)."""
     if len(_MIXED) >= 4096:
         _MIXED.clear()
     _MIXED[words] = pool
-    return pool
 
 
 def seed_words(entropy: Any, spawn_key: tuple[int, ...]) -> tuple[int, ...] | None:
@@ -178,6 +183,4 @@ def adopt_pool(seed: Any) -> None:
         return
     words = seed_words(seed.entropy, tuple(seed.spawn_key))
     if words is not None and words not in _MIXED:
-        if len(_MIXED) >= 4096:
-            _MIXED.clear()
-        _MIXED[words] = seed.pool.tolist()
+        _remember(words, seed.pool.tolist())
