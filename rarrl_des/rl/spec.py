@@ -82,7 +82,7 @@ class TrainSpec:
     update_dtype: str = "float32"
     randomize: tuple[tuple[str, float, float], ...] = ()  # the scenario's training.randomize
     early_stop_patience: int | None = None  # validations without a new best before it stops
-    think_prior: str = "even"  # a fresh policy's P(think): networks.THINK_PRIORS
+    think_prior: str = "uniform"  # a fresh policy's P(think): networks.THINK_PRIORS (D65)
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)

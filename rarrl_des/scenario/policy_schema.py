@@ -100,9 +100,10 @@ class LearnedCfg(_PolicyBase):
     #: end training after this many validations in a row without a new best ``val_return``
     #: (None: run every step); part of the training, so of its cache key
     early_stop_patience: PosInt | None = None
-    #: a fresh policy's P(think): "even" 1/2 (the factored head's zero-bias start), "uniform"
-    #: 6/7, a joint uniform over the 7 actions as a flat categorical starts; part of the training
-    think_prior: Literal["even", "uniform"] = "even"
+    #: a fresh policy's P(think): "uniform" 6/7, a joint uniform over the 7 actions as a flat
+    #: categorical starts (the default), or "even" 1/2 (the factored head's zero-bias start, the
+    #: default before D65); part of the training
+    think_prior: Literal["even", "uniform"] = "uniform"
 
     @property
     def is_learned(self) -> bool:

@@ -102,7 +102,7 @@ def recorded_drivers(monkeypatch):
 
 def test_each_robots_rewards_go_to_its_own_decisions(recorded_drivers):
     wc = world_config(fleet_scenario(robots=3))
-    tr = FleetPPOTrainer(wc, config(num_envs=2, n_steps=40), record_steps=True)
+    tr = FleetPPOTrainer(wc, config(num_envs=2, n_steps=41), record_steps=True)
     batches = []
     for _ in range(3):
         tr.collect_rollout()

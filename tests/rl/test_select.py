@@ -235,13 +235,13 @@ def test_a_bad_select_in_a_file_ends_the_cli_with_one_line_and_exit_2(tmp_path):
 def test_early_stop_patience_is_in_the_cache_key_and_none_keeps_the_old_keys():
     from rarrl_des.rl.spec import TrainSpec
 
-    # the keys of trainings without early stop are those from before it existed (computed
-    # with the code of 88d3893): no cached training is invalidated
-    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0).key("abc") == \
-        "b7848b259a40f3d7"
+    # the keys of trainings without early stop (and with the even start, D65) are those from
+    # before it existed (computed with the code of 88d3893): no cached training is invalidated
+    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0,
+                     think_prior="even").key("abc") == "b7848b259a40f3d7"
     assert TrainSpec(kind="constrained_ppo", variant="no_budget", steps=4096, seed=3,
-                     cost_limit=1.5, randomize=(("llm.latency.inflation", 1.0, 3.0),)
-                     ).key("abc") == "ffa5bfc89aa149bb"
+                     cost_limit=1.5, randomize=(("llm.latency.inflation", 1.0, 3.0),),
+                     think_prior="even").key("abc") == "ffa5bfc89aa149bb"
     scn = _scenario([{"kind": "ppo"}, {"kind": "ppo", "name": "es", "early_stop_patience": 2}])
     a, b = training_jobs(scn)
     assert b.spec.early_stop_patience == 2 and a.checkpoint().parent != b.checkpoint().parent

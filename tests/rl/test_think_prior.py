@@ -1,7 +1,7 @@
 """``think_prior`` (a learned entry's key): a fresh policy's P(think), "even" (1/2, the factored
-head's zero-bias start, the default) or "uniform" (6/7: the initial joint uniform over the 7
-actions, as a flat 7-way categorical starts). It is part of the training's cache key, and
-"even" keeps every key of before."""
+head's zero-bias start, the default before D65) or "uniform" (6/7, the default: the initial
+joint uniform over the 7 actions, as a flat 7-way categorical starts). It is part of the
+training's cache key, and "even" keeps every key of before."""
 
 from __future__ import annotations
 
@@ -50,10 +50,11 @@ def test_even_leaves_the_weights_as_they_were():
 
 
 def test_think_prior_is_in_the_cache_key_and_even_keeps_the_old_keys():
-    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0).key("abc") == \
-        "b7848b259a40f3d7"  # (the key from before think_prior existed)
+    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0, think_prior="even").key(
+        "abc") == "b7848b259a40f3d7"  # (the key from before think_prior existed)
+    assert TrainSpec(kind="ppo", variant="full", steps=2048, seed=0).think_prior == "uniform"
     d = load_scenario(SCENARIOS / "runtime_delivery.yaml").model_dump(mode="json")
-    d["policies"] = [{"kind": "ppo"}, {"kind": "ppo", "name": "u", "think_prior": "uniform"}]
+    d["policies"] = [{"kind": "ppo", "think_prior": "even"}, {"kind": "ppo", "name": "u"}]
     d["conditions"] = []
     d["evaluation"]["reference"] = "ppo"
     a, b = training_jobs(scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml"))
