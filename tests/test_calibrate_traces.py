@@ -274,6 +274,7 @@ def test_calibrate_out_existing_file(tmp_path, monkeypatch, capsys):
 def test_calibrate_values_no_block_validate_refuses(tmp_path, monkeypatch, capsys, values):
     trace = tmp_path / "t.csv"
     trace.write_text("latency_s\n" + "\n".join(repr(v) for v in values) + "\n")
+    monkeypatch.chdir(tmp_path)  # the default --out is runs/calibrate-t-<time>/ under it
     err = _one_line_exit_2(monkeypatch, capsys, trace)
     assert str(trace) in err
-    assert not (tmp_path / "t_calibration" / "latency_block.yaml").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]  # no folder left behind

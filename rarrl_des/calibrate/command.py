@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -91,6 +92,7 @@ def _write(out: Path, report: CalibrationReport, samples: np.ndarray, qt: pd.Dat
            block: str, faults: str | None) -> dict[str, Path]:
     files = {"plot": out / "calibration_fit.png", "block": out / "latency_block.yaml",
              "fits": out / "calibration.csv", "quantiles": out / "calibration_quantiles.csv"}
+    out.mkdir(parents=True, exist_ok=True)
     plot_fit(report, samples, files["plot"])
     atomic_write(files["block"], lambda fh: fh.write(block))
     atomic_write(files["fits"], lambda fh: report.fit_table().to_csv(fh, index=False))
@@ -102,14 +104,21 @@ def _write(out: Path, report: CalibrationReport, samples: np.ndarray, qt: pd.Dat
 
 
 def _check_out(out: Path) -> None:
-    """Fail before fitting if the output folder cannot be written (one line)."""
+    """Fail before fitting if the output folder cannot be written (one line). The folders the
+    probe makes are removed again, so a calibration that fails later leaves nothing behind;
+    ``_write`` makes them when there is something to write."""
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: --out is an existing file; give a folder")
+    made = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
     try:
         out.mkdir(parents=True, exist_ok=True)
         Path(tempfile.mkdtemp(prefix=f".probe-{os.getpid()}-", dir=out)).rmdir()
     except OSError as e:
         raise UserError(f"{out}: cannot write the calibration folder ({e.strerror or e})") from None
+    finally:
+        for p in made:
+            with contextlib.suppress(OSError):
+                p.rmdir()
 
 
 def _check_range(trace: Path, x: np.ndarray) -> None:
