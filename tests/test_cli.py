@@ -169,9 +169,9 @@ def _cli_without_click(*args: str) -> subprocess.CompletedProcess:
 ])
 def test_usage_error_without_click_is_exit_2_without_traceback(args):
     r = _cli_without_click(*args)
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr and "ModuleNotFoundError" not in r.stderr
-    assert "Error:" in r.stderr and "Usage: rarrl-des" in r.stderr
+    assert "ModuleNotFoundError" not in r.stderr
+    line = one_line_error(r)
+    assert line.startswith(f"error: rarrl-des {args[0]}: ") and line.endswith(f"(see rarrl-des {args[0]} --help)")
 
 
 def test_help_starts_without_the_heavy_libraries():
@@ -243,3 +243,9 @@ def test_reproduce_with_an_unknown_backend_is_one_line_and_writes_nothing(tmp_pa
     line = one_line_error(cli("reproduce", "--backend", "nope", "--out", str(out)))
     assert "--backend 'nope'" in line and "ray" in line
     assert not out.exists()
+
+
+def test_no_command_prints_the_help_with_exit_2():
+    r = cli()
+    assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
+    assert "Usage: rarrl-des" in r.stderr + r.stdout and "reproduce" in r.stderr + r.stdout

@@ -70,6 +70,13 @@ def _error_line(msg: str, hint: str = "") -> None:
     console.print(Text.assemble(("error:", "red"), " ", msg, hint), soft_wrap=True)
 
 
+def _usage_line(e: Exception) -> str:
+    """A usage error in one line: the command, click's message and where the help is."""
+    ctx = getattr(e, "ctx", None)
+    path = ctx.command_path if ctx is not None else "rarrl-des"
+    return f"{path}: {e.format_message()} (see {path} --help)"  # type: ignore[attr-defined]
+
+
 def _interrupted(code: int | None = None) -> None:
     """Say what an interrupt kept and exit with ``code`` (default: 130, or 128 + the signal
     that stopped the command: 143 for SIGTERM)."""
@@ -115,10 +122,13 @@ def main() -> None:
         _interrupted()
     except Exception as e:  # usage errors (bad option, missing argument, value out of range)
         usage, abort = _usage_error_types()
-        if isinstance(e, usage) and hasattr(e, "show"):
+        if isinstance(e, usage) and hasattr(e, "format_message"):
             if debug:
                 raise
-            e.show()
+            if type(e).__name__ == "NoArgsIsHelpError":  # `rarrl-des` alone: the help
+                e.show()  # type: ignore[attr-defined]
+            else:
+                _error_line(_usage_line(e))
             sys.exit(2)
         if isinstance(e, abort):
             _interrupted(130)

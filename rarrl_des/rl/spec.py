@@ -83,6 +83,7 @@ class TrainSpec:
     randomize: tuple[tuple[str, float, float], ...] = ()  # the scenario's training.randomize
     early_stop_patience: int | None = None  # validations without a new best before it stops
     think_prior: str = "uniform"  # a fresh policy's P(think): networks.THINK_PRIORS (D65)
+    lagrange_lr: float | None = None  # constrained: the dual step (None: PPOConfig's)
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
@@ -90,6 +91,8 @@ class TrainSpec:
             del d["early_stop_patience"]
         if d["think_prior"] == "even":  # (likewise)
             del d["think_prior"]
+        if d["lagrange_lr"] is None:  # (likewise)
+            del d["lagrange_lr"]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -105,6 +108,7 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      update_dtype=pcfg.update_dtype,
                      early_stop_patience=pcfg.early_stop_patience,
                      think_prior=pcfg.think_prior,
+                     lagrange_lr=pcfg.lagrange_lr,
                      randomize=tuple((k, float(lo), float(hi))
                                      for k, (lo, hi) in sorted(scn.training.randomize.items())))
 

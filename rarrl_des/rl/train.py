@@ -104,6 +104,8 @@ def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PP
               per_second_discount=spec.per_second_discount, update_dtype=spec.update_dtype,
               constrained=spec.kind == "constrained_ppo", cost_limit=cost_limit,
               think_prior=THINK_PRIORS[spec.think_prior])
+    if spec.lagrange_lr is not None:
+        kw.update(lagrange_lr=spec.lagrange_lr)
     kw.update(overrides)
     return PPOConfig(**kw)
 

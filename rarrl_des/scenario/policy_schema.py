@@ -104,6 +104,10 @@ class LearnedCfg(_PolicyBase):
     #: categorical starts (the default), or "even" 1/2 (the factored head's zero-bias start, the
     #: default before D65); part of the training
     think_prior: Literal["even", "uniform"] = "uniform"
+    #: constrained_ppo only: the dual step of the Lagrange multiplier per update, lambda +=
+    #: lagrange_lr x (mean episode cost - C_max), costs in kilo-tokens (None: PPOConfig's
+    #: 0.01); part of the training
+    lagrange_lr: Pos | None = None
 
     @property
     def is_learned(self) -> bool:
@@ -111,6 +115,9 @@ class LearnedCfg(_PolicyBase):
 
     @model_validator(mode="after")
     def _selectable(self) -> LearnedCfg:
+        if self.lagrange_lr is not None and self.kind != "constrained_ppo":
+            raise ValueError("lagrange_lr is the dual step of constrained_ppo; "
+                             f"a {self.kind} policy has no Lagrange multiplier")
         if self.select == "best_validation" and self.checkpoint:
             raise ValueError("select: best_validation picks among a training's own weights; "
                              "with checkpoint, name the file to play (e.g. its policy_best.pt)")

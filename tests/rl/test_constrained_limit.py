@@ -42,6 +42,25 @@ def test_a_relative_cost_limit_is_its_own_cache_key():
     assert s_abs.cost_limit == 2.0 and s_abs.cost_limit_relative is None
 
 
+def test_lagrange_lr_reaches_the_trainer_and_is_its_own_cache_key():
+    from rarrl_des.errors import ScenarioError
+    from rarrl_des.rl.ppo import PPOConfig
+    from rarrl_des.rl.train import ppo_config
+
+    base = _scenario(1.0)
+    d = base.model_dump(mode="json")
+    d["policies"][0]["lagrange_lr"] = 0.5
+    fast = scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+    s_base, s_fast = spec_for(base.policies[0], base), spec_for(fast.policies[0], fast)
+    assert s_base.lagrange_lr is None and s_fast.lagrange_lr == 0.5
+    assert s_base.key("w") != s_fast.key("w")
+    assert ppo_config(s_fast, cost_limit=1.0).lagrange_lr == 0.5
+    assert ppo_config(s_base, cost_limit=1.0).lagrange_lr == PPOConfig.lagrange_lr
+    d["policies"][0]["kind"] = "ppo"
+    with pytest.raises(ScenarioError, match="lagrange_lr"):
+        scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+
+
 def test_full_reasoning_cost_is_always_thinkings_mean_cost_through_the_adapter():
     """The same train-split episodes played through the adapter with THINK(both, 2) always."""
     nominal = condition_scenarios(_scenario({"relative_to_full": 1.0}))[0][1]
