@@ -83,6 +83,22 @@ def test_paired_diff_on_common_episodes():
     assert same["diff"] == 0 and math.isnan(same["p"])
 
 
+def test_paired_diff_of_a_policy_with_several_training_seeds_pairs_their_mean():
+    """Policy b trained with 2 seeds plays every episode twice: each episode's value is the
+    mean over them (the full reproduction's ceiling study crashed on the 2x longer side)."""
+    ep = _episodes().assign(train_seed=-1)
+    b = ep[ep["policy"] == "b"]
+    twice = pd.concat([b.assign(train_seed=0),
+                       b.assign(train_seed=1, success=b["episode"] < 2)])  # 2 of 4 succeed
+    ep = pd.concat([ep[ep["policy"] == "a"], twice], ignore_index=True)
+    d = paired_diff(ep, "success", {"policy": "a"}, {"policy": "b"})
+    assert d["n"] == 8
+    # per episode e of either seed: b = (1 + [e < 2]) / 2, a = [e even]
+    expect = [(1 + (e < 2)) / 2 - (e % 2 == 0) for e in range(4)] * 2
+    assert d["diff"] == pytest.approx(np.mean(expect))
+    assert d["diff_se"] == pytest.approx(np.std(expect, ddof=1) / math.sqrt(8))
+
+
 def test_formatting():
     assert format_pm(0.825, 0.0123, scale=100) == "82.5 ± 1.2"
     assert format_pm(float("nan")) == "—"

@@ -54,14 +54,16 @@ def per_seed(episodes: pd.DataFrame, by: Sequence[str] = ("policy", "condition")
 def paired_diff(episodes: pd.DataFrame, col: str, a: dict[str, str], b: dict[str, str]) -> dict[str, float]:
     """``paired_difference`` of ``col`` between the episodes selected by ``b`` and by ``a``
     (each a mapping column -> value), on the episodes both have (same seed, episode and robot:
-    common random numbers)."""
+    common random numbers). A learned policy trained with several seeds plays each episode
+    once per training seed: its value of an episode is the mean over them (episodes stay the
+    units, as in the summary's t-tests)."""
     key = ["seed", "episode", "robot"]
 
     def pick(sel: dict[str, str]) -> pd.Series:
         m = np.ones(len(episodes), dtype=bool)
         for k, v in sel.items():
             m &= (episodes[k] == v).to_numpy()
-        return episodes[m].set_index(key)[col].astype(float)
+        return episodes[m].groupby(key, sort=True)[col].mean().astype(float)
 
     xa, xb = pick(a), pick(b)
     common = xa.index.intersection(xb.index)
