@@ -390,3 +390,32 @@ def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
         for csv in d.glob("*.csv"):
             assert len(pd.read_csv(csv)) > 0, csv
     assert "Main results" in readme.read_text()
+    # every learned row (2 training seeds in quick mode) against the rule and the best baseline
+    vs = pd.read_csv(out / "learned_vs_rules.csv")
+    assert (vs["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    assert "Learned policies against the stage rule" in readme.read_text()
+
+
+def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_baseline(tmp_path):
+    from rarrl_des.studies.learned_vs_rules import compare, markdown
+
+    rows = []
+    for seed in (0, 1):
+        for e in range(10):
+            base = dict(condition="nominal", seed=seed, episode=e, robot=0, tokens=0.0)
+            rows.append(dict(base, policy="never", train_seed=-1, success=e < 3))
+            rows.append(dict(base, policy="stage_rule", train_seed=-1, success=e < 6))
+            rows.append(dict(base, policy="ppo", train_seed=0, success=e < 8))
+            rows.append(dict(base, policy="ppo", train_seed=1, success=e < 4))
+    run = tmp_path / "study" / "runs" / "r"
+    run.mkdir(parents=True)
+    pd.DataFrame(rows).to_parquet(run / "episodes.parquet")
+    df = compare([("study", run)])
+    assert list(df["policy"]) == ["ppo"]  # the baselines are not compared
+    r = df.iloc[0]
+    assert r["n_train_seeds"] == 2 and r["tsr"] == pytest.approx(0.6)
+    assert r["rule_policy"] == "stage_rule" and r["best_policy"] == "stage_rule"
+    assert r["diff_rule"] == pytest.approx(np.mean([0.8 - 0.6, 0.4 - 0.6]))
+    assert r["diff_rule_train_std"] == pytest.approx(np.std([0.2, -0.2], ddof=1))
+    assert r["poi_rule"] == pytest.approx(0.5)  # seed 0 above in both test seeds, seed 1 below
+    assert "| study | r | nominal | ppo | 2 | 60.0 [" in markdown(df)

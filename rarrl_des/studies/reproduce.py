@@ -10,12 +10,16 @@
 2. **Studies.** The seven studies run, ``workers`` at a time, each in its own folder
    ``<out_dir>/<study>/`` (run directories, CSV and Markdown tables, PNG figures, a
    ``report.md`` with the command and every seed).
-3. ``<out_dir>/README.md`` indexes them with every table; ``timing.json`` has the times.
+3. ``<out_dir>/README.md`` indexes them with every table, and ends with every learned row
+   against the tuned stage rule and the best baseline of its run (``learned_vs_rules``, also
+   ``learned_vs_rules.csv``); ``timing.json`` has the times.
 
 ``quick=True`` runs the same code paths with 2 test seeds x 20 episodes, 1 validation seed x 20
-episodes and 2,048 training steps (smaller grids in the ceiling and latency studies): a smoke
-test whose numbers mean nothing. The full mode uses each scenario's own sizes (5 seeds x 200
-episodes for most; 1 x 50 for the runtime table, as the paper) and 60,000 training steps.
+episodes, 2,048 training steps and 2 training seeds per learned entry (smaller grids in the
+ceiling and latency studies): a smoke test whose numbers mean nothing, but whose learned rows
+go through the statistics over training seeds as the full mode's do. The full mode uses each
+scenario's own sizes (5 seeds x 200 episodes for most; 1 x 50 for the runtime table, as the
+paper), 60,000 training steps and 5 training seeds.
 
 The studies read the shipped scenarios in the repository's ``scenarios/``: this needs a
 checkout of the repository (an editable install), not only the installed package.
@@ -42,6 +46,7 @@ from . import (
     calibration_transfer,
     ceiling,
     latency_robustness,
+    learned_vs_rules,
     main_results,
     runtime_table,
 )
@@ -89,13 +94,15 @@ def _cache_env(out: Path) -> Iterator[Path]:
 
 
 #: Training seeds per learned policy in a full reproduction (issue 12: results carry their
-#: training-seed uncertainty); ``--quick`` trains one.
+#: training-seed uncertainty) ...
 TRAIN_SEEDS = 5
+#: ... and with ``quick``: more than one, so that the quick run takes the multi-seed paths.
+QUICK_TRAIN_SEEDS = 2
 
 
 def _opts(name: str, out: Path, quick: bool, log: Callable[[str], None] | None) -> StudyOpts:
     return StudyOpts(out=out / name, quick=quick, workers=1, log=log,
-                     train_seeds=None if quick else TRAIN_SEEDS)
+                     train_seeds=QUICK_TRAIN_SEEDS if quick else TRAIN_SEEDS)
 
 
 def study_scenarios(out_dir: Path, quick: bool, studies: Sequence[str],
@@ -236,6 +243,12 @@ def _write_index(out: Path, chosen: Sequence[str], quick: bool, times: dict, cac
                 parts += [md.read_text().strip(), ""]
         for png in sorted((out / s).glob("*.png")):
             parts += [f"![{png.stem}]({s}/{png.name})", ""]
+    vs = learned_vs_rules.compare(learned_vs_rules.reproduction_runs(out))
+    if len(vs):
+        atomic_write_text(out / "learned_vs_rules.csv", vs.to_csv(index=False))
+        parts += ["## Learned policies against the stage rule and the best baseline", "",
+                  learned_vs_rules.__doc__.split("\n\n", 1)[1].strip(), "",
+                  learned_vs_rules.markdown(vs)]
     path = out / "README.md"
     atomic_write_text(path, "\n".join(parts))
     return path
