@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import SCENARIOS
 
 from rarrl_des.errors import UserError
 from rarrl_des.metrics import paired_diff, per_seed, summarize
@@ -24,7 +25,7 @@ from rarrl_des.report import format_num, format_pm, write_table
 from rarrl_des.report.labels import paper_key, paper_name
 from rarrl_des.report.markdown import study_markdown
 from rarrl_des.report.tables import format_change, pipe_table
-from rarrl_des.scenario import condition_scenarios, load_scenario, world_config
+from rarrl_des.scenario import condition_scenarios, load_scenario, scenario_from_dict, world_config
 from rarrl_des.studies import ablation, budget_shock, ceiling, main_results, runtime_table
 from rarrl_des.studies import calibration_transfer as T
 from rarrl_des.studies import latency_robustness as L
@@ -316,7 +317,8 @@ SCRIPTS = sorted(p.name for p in (REPO / "analysis").glob("[a-z]*.py"))
 
 def test_every_study_has_a_script():
     modules = {p.stem for p in (REPO / "rarrl_des" / "studies").glob("[a-z]*.py")}
-    helpers = {"study", "reproduce", "fleet_latency_tables", "validate_queueing", "validate_faults"}
+    helpers = {"study", "study_seeds", "reproduce", "fleet_latency_tables", "validate_queueing",
+               "validate_faults"}
     assert {s[:-3] for s in SCRIPTS} == (modules - helpers) | {"reproduce_all"}
 
 
@@ -419,3 +421,17 @@ def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_ba
     assert r["diff_rule_train_std"] == pytest.approx(np.std([0.2, -0.2], ddof=1))
     assert r["poi_rule"] == pytest.approx(0.5)  # seed 0 above in both test seeds, seed 1 below
     assert "| study | r | nominal | ppo | 2 | 60.0 [" in markdown(df)
+
+
+def test_a_study_report_names_every_training_seed_and_the_tuned_stage_rule():
+    from rarrl_des.studies.study_seeds import seeds_record, seeds_text
+
+    d = load_scenario(SCENARIOS / "budget_shock.yaml").model_dump(mode="json")
+    for p in d["policies"]:
+        if p["kind"] in ("ppo", "constrained_ppo"):
+            p["train_seeds"] = 5
+    scn = scenario_from_dict(d, source=SCENARIOS / "budget_shock.yaml")
+    text = seeds_text(scn, 7)
+    assert "training on split `train`: train_seeds 0..4, 60,000 steps" in text
+    assert "tuning of fixed, heuristic, stage_rule on validation seeds" in text
+    assert seeds_record(scn)["train"]["ppo"]["train_seeds"] == 5

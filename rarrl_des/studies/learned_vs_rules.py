@@ -19,6 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..metrics.training_seeds import holm, improvement_over, seed_statistics
+from ..report.labels import SAMPLED
 
 RULE = "stage_rule"
 
@@ -63,10 +64,12 @@ def compare_run(run: Path, study: str = "") -> list[dict[str, object]]:
     return rows
 
 
-def compare(runs: Sequence[tuple[str, Path]]) -> pd.DataFrame:
-    """Rows of every ``(study, run directory)``, with Holm-adjusted p-values ``p_rule_holm``
-    and ``p_best_holm`` over the rows of the whole table that have a p-value."""
-    df = pd.DataFrame([r for study, run in runs for r in compare_run(run, study)])
+def compare(runs: Sequence[tuple[str, Path]], greedy: bool = False) -> pd.DataFrame:
+    """Rows of every ``(study, run directory)`` (``greedy``: without the sampled evaluations),
+    with Holm-adjusted p-values ``p_rule_holm`` and ``p_best_holm`` over the rows of the table
+    that have a p-value."""
+    df = pd.DataFrame([r for study, run in runs for r in compare_run(run, study)
+                       if not (greedy and str(r["policy"]).endswith(SAMPLED))])
     for col in ("p_rule", "p_best"):
         if col in df:
             df[f"{col}_holm"] = holm(df[col].to_numpy(dtype=float))

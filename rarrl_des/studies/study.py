@@ -37,6 +37,7 @@ from ..scenario import (
     scenario_from_dict,
     set_path,
 )
+from .study_seeds import seeds_record, seeds_text
 
 #: The repository checkout the package lives in: the studies read its ``scenarios/``.
 REPO = Path(__file__).resolve().parents[2]
@@ -341,47 +342,6 @@ def run_rel(scn: Scenario) -> str:
 # The study's report
 
 
-def seeds_text(scn: Scenario) -> str:
-    """Every seed a run used, in words (test, validation, train)."""
-    ev = scn.evaluation
-    parts = [f"test seeds {ev.base_seed}..{ev.base_seed + ev.seeds - 1} x {ev.episodes} episodes "
-             f"(split `test`)"]
-    tunable = [p.label for p in scn.policies
-               if (p.kind == "fixed" and isinstance(p.k, list) and len(p.k) > 1)
-               or (p.kind == "heuristic" and isinstance(p.threshold, list) and len(p.threshold) > 1)]
-    if tunable:
-        parts.append(f"tuning of {', '.join(tunable)} on validation seeds {ev.base_seed}.."
-                     f"{ev.base_seed + ev.validation_seeds - 1} x {ev.validation_episodes} episodes "
-                     f"(split `validation`)")
-    learned = [p for p in scn.policies if p.is_learned]
-    trained = sorted({(p.train_seed, p.train_steps) for p in learned if not p.checkpoint})
-    if trained:
-        parts.append("training on split `train`: " + "; ".join(
-            f"train_seed {s}, {n:,} steps" for s, n in trained))
-    loaded = [p.label for p in learned if p.checkpoint]
-    if loaded:
-        parts.append(f"{', '.join(loaded)} loaded from checkpoint(s), not retrained")
-    sampled = [p.label for p in learned if not p.deterministic]
-    if sampled:
-        parts.append(f"{', '.join(sampled)}: actions sampled, torch seed {SAMPLING_SEED + ev.base_seed}, "
-                     "one process")
-    return "; ".join(parts)
-
-
-def seeds_record(scn: Scenario) -> dict[str, Any]:
-    ev = scn.evaluation
-    return {
-        "test": {"split": "test", "seeds": list(range(ev.base_seed, ev.base_seed + ev.seeds)),
-                 "episodes": ev.episodes},
-        "validation": {"split": "validation",
-                       "seeds": list(range(ev.base_seed, ev.base_seed + ev.validation_seeds)),
-                       "episodes": ev.validation_episodes},
-        "train": {p.label: {"train_seed": p.train_seed, "train_steps": p.train_steps,
-                            "checkpoint": p.checkpoint}
-                  for p in scn.policies if p.is_learned},
-    }
-
-
 def write_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, default=str) + "\n")
 
@@ -395,6 +355,6 @@ def write_study_report(out_dir: Path, title: str, question: str, command: str,
     out = out_dir / "report.md"
     elapsed_s = None if t0 is None else time.perf_counter() - t0
     atomic_write_text(out, study_markdown(title, question, command, sections, figures,
-                                          [(run_rel(s), seeds_text(s)) for s in runs], notes, elapsed_s))
+                                          [(run_rel(s), seeds_text(s, SAMPLING_SEED)) for s in runs], notes, elapsed_s))
     write_json(out_dir / "seeds.json", {run_rel(s): seeds_record(s) for s in runs})
     return out
