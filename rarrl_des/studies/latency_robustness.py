@@ -164,11 +164,11 @@ def _inflation_rows(res: S.Results) -> tuple[list[dict], list[dict], str]:
                 "Method": paper_name(pol) + (f" ({a['params']})" if a["params"] else ""),
                 "condition": cond,
                 f"TSR {nominal} (%)": format_pm(a["tsr"], a["tsr_std"], scale=100),
-                f"TSR {cond} (%)": format_pm(b["tsr"], b["tsr_std"], scale=100),
+                "TSR in the condition (%)": format_pm(b["tsr"], b["tsr_std"], scale=100),
                 "ΔTSR (pp)": format_pm(dt["diff"], dt["diff_se"], scale=100, mark=significance_mark(dt["p"])),
-                f"RI {nominal} → {cond}": f"{format_num(a['ri'], decimals=2)} → {format_num(b['ri'], decimals=2)}",
+                f"RI {nominal} → condition": f"{format_num(a['ri'], decimals=2)} → {format_num(b['ri'], decimals=2)}",
                 "ΔRI (%)": format_num(rel_ri, scale=100, signed=True),
-                f"Time {nominal} → {cond} (s)": f"{format_num(a['time_s'])} → {format_num(b['time_s'])}",
+                f"Time {nominal} → condition (s)": f"{format_num(a['time_s'])} → {format_num(b['time_s'])}",
             })
     return rows, shown, nominal
 

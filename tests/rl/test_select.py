@@ -31,9 +31,12 @@ from rarrl_des.scenario import condition_scenarios, load_scenario, scenario_from
 
 #: A small PPO (2 envs x 64 steps a rollout) so that ten updates take a few CPU seconds.
 SMALL_PPO = dict(num_envs=2, n_steps=64, minibatch_size=64)
-#: Ten updates: validations after 5 and 10; on runtime_delivery with seed 0 the first is the
-#: better one (checked in the tests), so the best weights are not the last.
+#: Ten updates: validations after 5 and 10; on runtime_delivery with seed 0 and the even start
+#: the first is the better one (checked in the tests), so the best weights are not the last.
 STEPS = 128 * 10
+#: The start these trainings use: with the default (uniform, D65) the validation returns of so
+#: short a training rise at every validation, and the selection has nothing to choose.
+EVEN = {"think_prior": "even"}
 
 
 def _scenario(policies: list[dict]) -> object:
@@ -76,7 +79,7 @@ def test_best_so_far_keeps_the_first_of_equal_returns_and_skips_nan():
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    scn = _scenario([{"kind": "ppo", "train_steps": STEPS}])
+    scn = _scenario([{"kind": "ppo", "train_steps": STEPS, **EVEN}])
     spec = spec_for(scn.policies[1], scn)
     out = tmp_path_factory.mktemp("select") / "t"
     return scn, spec, train_policy(scn, spec, out, **SMALL_PPO)
@@ -253,7 +256,7 @@ LONG = 128 * 20
 
 @pytest.mark.slow
 def test_early_stop_ends_after_patience_validations_without_a_new_best(tmp_path):
-    scn = _scenario([{"kind": "ppo", "train_steps": LONG}])
+    scn = _scenario([{"kind": "ppo", "train_steps": LONG, **EVEN}])
     spec = spec_for(scn.policies[1], scn)
     full = train_policy(scn, spec, tmp_path / "full", **SMALL_PPO).log
     stopped_spec = replace(spec, early_stop_patience=1)
