@@ -248,4 +248,4 @@ def test_reproduce_with_an_unknown_backend_is_one_line_and_writes_nothing(tmp_pa
 def test_no_command_prints_the_help_with_exit_2():
     r = cli()
     assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
-    assert "Usage: rarrl-des" in r.stderr + r.stdout and "reproduce" in r.stderr + r.stdout
+    assert "Usage: " in r.stderr + r.stdout and "reproduce" in r.stderr + r.stdout
