@@ -227,3 +227,19 @@ def test_reproduce_plan_counts_the_training_seeds_reproduce_trains(tmp_path, mon
     n = sum(len(g) for g in training_groups(scns))
     line = _reproduce_plan(tmp_path, False, 2, ["budget_shock"])[1]
     assert line.startswith(f"{n} learned policies: 0 cached, {n} to train"), line
+
+
+def test_reproduce_plan_estimates_the_studies_from_their_measured_times(tmp_path, monkeypatch):
+    from rarrl_des.cli.tools import _reproduce_plan
+    from rarrl_des.studies.reproduce import STUDIES, STUDY_WALL_S
+
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    assert set(STUDY_WALL_S) == set(STUDIES)
+    total = sum(STUDY_WALL_S.values())
+    # two at a time: half the sum (the ceiling's 960 s is shorter than that)
+    assert _reproduce_plan(tmp_path, False, 2, None)[-1].startswith(
+        f"studies: ~{total / 2 / 60:.0f} min on 2 workers")
+    # one study: its own time, whatever the workers
+    assert _reproduce_plan(tmp_path, False, 8, ["ceiling"])[-1].startswith(
+        f"studies: ~{960 / 60:.0f} min on 8 workers")
+    assert "not estimated" in _reproduce_plan(tmp_path, True, 2, ["ceiling"])[0]

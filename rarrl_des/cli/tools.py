@@ -49,7 +49,7 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
 
     from ..errors import UserError
     from ..experiment.preview import training_lines
-    from ..studies.reproduce import STUDIES, study_scenarios
+    from ..studies.reproduce import STUDIES, STUDY_WALL_S, study_scenarios
 
     chosen = list(study or STUDIES)
     if any(s not in STUDIES for s in chosen):
@@ -62,8 +62,16 @@ def _reproduce_plan(out: Path, quick: bool, workers: int, study: list[str] | Non
     finally:
         if old is None:
             os.environ.pop("RARRL_DES_CACHE", None)
-    return [f"reproduce {'--quick ' if quick else ''}{len(chosen)} studies into {out}: "
-            "first the trainings, then the studies (their episodes are not estimated)"] + lines
+    head = (f"reproduce {'--quick ' if quick else ''}{len(chosen)} studies into {out}: "
+            "first the trainings, then the studies")
+    if quick:
+        return [head + " (their episodes are not estimated)"] + lines
+    # ``workers`` studies at a time: their summed time over the workers, the longest at least
+    times = [STUDY_WALL_S[s] for s in chosen]
+    est = max(max(times), sum(times) / workers)
+    return [head] + lines + [
+        f"studies: ~{est / 60:.0f} min on {workers} worker{'s' if workers > 1 else ''} "
+        "(measured on a 2 GHz Xeon, docs/benchmarks.md 9; longer on a loaded machine)"]
 
 
 def calibrate(
