@@ -29,6 +29,11 @@ reward:
 observation:
   include_latency: true   # recent service times over latency_ref_s
   include_load: true      # the endpoint's queue, the time left
+training:
+  # a learned entry trains on a grid of slower and more variable providers (5 x 5 worlds,
+  # each episode draws one), so that a slow provider is both visible and familiar; an entry
+  # with `randomize: {}` trains at the nominal latency only
+  randomize: {llm.latency.inflation: [1, 3], llm.latency.cv_scale: [1, 3]}
 policies:
   - kind: always
   - kind: never

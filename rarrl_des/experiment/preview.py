@@ -24,6 +24,7 @@ from ..rl.cache import train_seeds_of
 from ..rl.spec import (
     TRAIN_STEPS_PER_CPU_S,
     cached_checkpoint,
+    rarrl_partner,
     rollout_steps,
     selected_weights,
     spec_for,
@@ -113,7 +114,7 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
             spec = replace(spec_for(p, scn), seed=seed)
             if (p.kind == "constrained_ppo" and spec.cost_limit is None
                     and spec.cost_limit_relative is None):  # C_max is RARRL's own cost
-                partner = replace(spec, kind="ppo", cost_limit=None)
+                partner = rarrl_partner(spec)
                 path = cached_checkpoint(scn, partner, nominal=nominal)
                 add(Training(f"ppo for {p.label}'s cost limit", "ppo", p.variant,
                              spec.steps, spec.seed, path, _status(path), robots))

@@ -11,6 +11,8 @@ PAPER_NAMES: dict[str, str] = {
     "never": "No Reasoning", "always": "Full Reasoning", "fixed": "Fixed", "heuristic": "Heuristic",
     "ppo": "RARRL", "constrained_ppo": "Constrained PPO",
     "stage_rule": "Stage rule",  # ours (issue 12), not a row of the paper: named alike
+    # the latency study's RARRL trained without the scenario's training.randomize
+    "ppo_nominal": "RARRL (trained at 1x)",
 }
 #: Label suffix of a learned policy evaluated by sampling.
 SAMPLED = "_sampled"

@@ -45,6 +45,7 @@ from .spec import (
     cache_root,
     cached_checkpoint,
     check_randomize,
+    rarrl_partner,
     selected_weights,
     spec_for,
 )
@@ -216,7 +217,7 @@ def _todo(jobs: Sequence[TrainJob], note: Callable[[str], None]
         spec, partner = job.spec, None
         if (spec.kind == "constrained_ppo" and spec.cost_limit is None
                 and spec.cost_limit_relative is None):
-            pspec = replace(spec, kind="ppo")
+            pspec = rarrl_partner(spec)
             partner = cached_checkpoint(job.scenario, pspec, nominal=job.nominal)
             add(Training(job.scenario, pspec, partner), job)
         add(Training(job.scenario, spec, path, partner), job)

@@ -133,8 +133,9 @@ class PPOConfig:
     """Lagrangian constrained PPO on the expected episode reasoning cost (info["cost"])."""
     cost_limit: float = 0.0
     """C_max: the limit on the expected episode cost E[C]."""
-    lagrange_lr: float = 0.01
-    """eta_lambda: step size of the dual update."""
+    lagrange_lr: float = 0.1
+    """eta_lambda: step size of the dual update (per update, costs in kilo-tokens; 0.1 meets
+    C_max within a few per cent in 60k steps where 0.01 never binds: D66)."""
     lagrange_init: float = 0.0
     """Initial Lagrange multiplier."""
 

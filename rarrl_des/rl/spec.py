@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: ki
 
 __all__ = ["BEST_WEIGHTS_NAME", "COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION",
            "TRAIN_STEPS_PER_CPU_S", "TrainSpec", "cache_root", "cached_checkpoint",
-           "check_randomize", "rollout_steps", "selected_weights", "spec_for",
+           "check_randomize", "rarrl_partner", "rollout_steps", "selected_weights", "spec_for",
            "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
@@ -80,10 +80,10 @@ class TrainSpec:
     cost_limit_relative: float | None = None  # C_max / Full Reasoning's cost; both None: RARRL's
     per_second_discount: bool = False
     update_dtype: str = "float32"
-    randomize: tuple[tuple[str, float, float], ...] = ()  # the scenario's training.randomize
+    randomize: tuple[tuple[str, float, float], ...] = ()  # the entry's or scenario's randomize
     early_stop_patience: int | None = None  # validations without a new best before it stops
     think_prior: str = "uniform"  # a fresh policy's P(think): networks.THINK_PRIORS (D65)
-    lagrange_lr: float | None = None  # constrained: the dual step (None: PPOConfig's)
+    lagrange_lr: float | None = None  # constrained: the dual step (None: not constrained)
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
@@ -97,9 +97,18 @@ class TrainSpec:
 
 
 def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
-    """The training spec of a scenario's learned-policy entry."""
-    limit = pcfg.cost_limit if pcfg.kind == "constrained_ppo" else None
+    """The training spec of a scenario's learned-policy entry. A constrained entry's dual step
+    is always in its key (PPOConfig's when the entry names none: the 0.01 of the trainings
+    before D66 had no key entry, so they are not reused at the 0.1 of today)."""
+    constrained = pcfg.kind == "constrained_ppo"
+    limit = pcfg.cost_limit if constrained else None
     relative = getattr(limit, "relative_to_full", None)
+    lagrange_lr = pcfg.lagrange_lr
+    if constrained and lagrange_lr is None:
+        from .ppo import PPOConfig  # (torch: only where a constrained entry is)
+
+        lagrange_lr = PPOConfig.lagrange_lr
+    randomize = pcfg.randomize if pcfg.randomize is not None else scn.training.randomize
     return TrainSpec(kind=pcfg.kind, variant=pcfg.variant, steps=pcfg.train_steps,
                      seed=pcfg.train_seed, history_encoder=pcfg.history_encoder,
                      cost_limit=None if relative is not None else limit,
@@ -108,9 +117,15 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      update_dtype=pcfg.update_dtype,
                      early_stop_patience=pcfg.early_stop_patience,
                      think_prior=pcfg.think_prior,
-                     lagrange_lr=pcfg.lagrange_lr,
+                     lagrange_lr=lagrange_lr,
                      randomize=tuple((k, float(lo), float(hi))
-                                     for k, (lo, hi) in sorted(scn.training.randomize.items())))
+                                     for k, (lo, hi) in sorted(randomize.items())))
+
+
+def rarrl_partner(spec: TrainSpec) -> TrainSpec:
+    """The RARRL training whose cost is a constrained ``spec``'s C_max when it sets none: the
+    same world, variant, seed, steps and randomisation, as ``ppo`` (no limit, no dual step)."""
+    return replace(spec, kind="ppo", cost_limit=None, cost_limit_relative=None, lagrange_lr=None)
 
 
 def cached_checkpoint(scn: Scenario, spec: TrainSpec, *, nominal: Scenario | None = None) -> Path:
@@ -134,13 +149,19 @@ def with_train_seeds(scn: Scenario, n: int) -> Scenario:
 
 
 def check_randomize(scn: Scenario) -> None:
-    """Fail before training if a ``training.randomize`` path or end is not a valid scenario
-    value (a ``ScenarioError`` naming the file and the key)."""
+    """Fail before training if a ``training.randomize`` (or a learned entry's ``randomize``)
+    path or end is not a valid scenario value (a ``ScenarioError`` naming the file and key)."""
     base = scn.model_dump(mode="json")
-    where = f"{scn.source or '<scenario>'}: training.randomize"
-    for path, ends in scn.training.randomize.items():
-        for v in ends:
-            d = json.loads(json.dumps(base))
-            set_path(d, path, float(v), where=where)
-            d["training"] = {}
-            scenario_from_dict(d, source=scn.source)
+    src = scn.source or "<scenario>"
+    ranges = [("training.randomize", scn.training.randomize)]
+    ranges += [(f"policies[{p.label}].randomize", p.randomize) for p in scn.policies
+               if p.is_learned and p.randomize]
+    for key, rng in ranges:
+        for path, ends in rng.items():
+            for v in ends:
+                d = json.loads(json.dumps(base))
+                set_path(d, path, float(v), where=f"{src}: {key}")
+                d["training"] = {}
+                for p in d["policies"]:
+                    p.pop("randomize", None)
+                scenario_from_dict(d, source=scn.source)

@@ -74,6 +74,17 @@ Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_o
 LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
 
 
+Ranges = dict[str, tuple[float, float]]
+
+
+def check_ranges(v: Ranges) -> Ranges:
+    """Each ``randomize`` range is ``[low, high]`` with low <= high."""
+    for path, (lo, hi) in v.items():
+        if not lo <= hi:
+            raise ValueError(f"{path}: low {lo} > high {hi}")
+    return v
+
+
 class RelativeCostLimit(Strict):
     """C_max as a multiple of Full Reasoning's mean episode cost on the nominal world."""
 
@@ -106,8 +117,16 @@ class LearnedCfg(_PolicyBase):
     think_prior: Literal["even", "uniform"] = "uniform"
     #: constrained_ppo only: the dual step of the Lagrange multiplier per update, lambda +=
     #: lagrange_lr x (mean episode cost - C_max), costs in kilo-tokens (None: PPOConfig's
-    #: 0.01); part of the training
+    #: 0.1, D66); part of the training
     lagrange_lr: Pos | None = None
+    #: this entry's domain randomisation, in place of the scenario's ``training.randomize``
+    #: (None: the scenario's; ``{}``: the nominal world only); part of the training
+    randomize: Ranges | None = None
+
+    @field_validator("randomize")
+    @classmethod
+    def _ranges(cls, v: Ranges | None) -> Ranges | None:
+        return None if v is None else check_ranges(v)
 
     @property
     def is_learned(self) -> bool:
@@ -136,15 +155,12 @@ class TrainingCfg(Strict):
     #: ``--set`` path -> [low, high]: each training episode (train split) draws the value
     #: uniformly from ``RANDOMIZE_POINTS`` evenly spaced points of the range (the worlds are
     #: built once, not per episode); e.g. ``llm.latency.inflation: [1, 3]``.
-    randomize: dict[str, tuple[float, float]] = {}
+    randomize: Ranges = {}
 
     @field_validator("randomize")
     @classmethod
-    def _ranges(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-        for path, (lo, hi) in v.items():
-            if not lo <= hi:
-                raise ValueError(f"{path}: low {lo} > high {hi}")
-        return v
+    def _ranges(cls, v: Ranges) -> Ranges:
+        return check_ranges(v)
 
 
 #: Points of each ``training.randomize`` range (the grid of worlds training draws from).

@@ -10,7 +10,11 @@ latency inflation (paper appendix, "Shift Robustness").
    the paired change in TSR (same episodes), and the change in reasoning (the paper: TSR falls
    by less than 2.5 points at 1.5x while the policy reduces its reasoning frequency).
 
-A ``ppo`` policy (RARRL) is added to both scenarios when they have none.
+A ``ppo`` policy (RARRL) is added to both scenarios when they have none; it trains as the
+scenario says (the shipped latency scenarios: ``training.randomize`` over inflation and CV 1-3x).
+Where the scenario randomises, ``ppo_nominal`` (the same entry with ``randomize: {}``: trained
+at the nominal latency only, greedy) is added too, so that the tables show what the
+randomisation changes.
 """
 
 from __future__ import annotations
@@ -51,15 +55,24 @@ def _scales(opts: S.StudyOpts) -> list[float]:
     return list(opts.extra.get("cv") or (CV_QUICK if opts.quick else CV))
 
 
+#: RARRL trained at the nominal latency only, beside a scenario's randomised-training RARRL.
+NOMINAL_TRAINED = {"kind": "ppo", "name": "ppo_nominal", "randomize": {}}
+
+
+def with_rarrl(path: Path) -> Scenario:
+    """The scenario with RARRL (greedy and sampled) and, if it randomises training, RARRL
+    trained at the nominal latency (greedy)."""
+    scn = S.with_learned(path, [{"kind": "ppo"}])
+    return S.ensure_policies(scn, [NOMINAL_TRAINED]) if scn.training.randomize else scn
+
+
 def prepared(opts: S.StudyOpts) -> tuple[list[Scenario], Scenario]:
     conds = cv_conditions(_scales(opts))
     variance = []
     for path in opts.extra.get("variance") or VARIANCE:
-        var = S.with_learned(path, [{"kind": "ppo"}])
-        var = S.modify(var, lambda d: d.__setitem__("conditions", conds))
+        var = S.modify(with_rarrl(path), lambda d: d.__setitem__("conditions", conds))
         variance.append(S.prepare(var, opts))
-    inf = S.with_learned(opts.extra.get("inflation") or INFLATION, [{"kind": "ppo"}])
-    return variance, S.prepare(inf, opts)
+    return variance, S.prepare(with_rarrl(opts.extra.get("inflation") or INFLATION), opts)
 
 
 def plan(opts: S.StudyOpts) -> list[Scenario]:
@@ -123,8 +136,18 @@ def _variance(var: Scenario, res: S.Results, scales: list[float], out: Path) -> 
         legend=(f"Mean ± std over {n_seeds} test seeds ({var.evaluation.episodes} episodes each). "
                 "CV x s: `llm.latency.cv_scale = robot.cv_scale = s` at constant means. RI: THINKs "
                 "per episode; deadline misses: episodes ended by the wall-clock deadline. Baselines "
-                "tuned and RARRL trained at x1 only."))
+                f"tuned at x1 only; {_trained(var)}."))
     return section, _variance_figures(stats, var, out) + [_change_figure(res, var.name, out)]
+
+
+def _trained(scn: Scenario) -> str:
+    """How the scenario's RARRL rows trained, for a table's legend."""
+    rnd = scn.training.randomize
+    if not rnd:
+        return "RARRL trained at the nominal condition only"
+    ranges = ", ".join(f"`{k}` {lo:g}-{hi:g}" for k, (lo, hi) in sorted(rnd.items()))
+    return (f"RARRL trained with each episode's {ranges} drawn from a grid (`training.randomize`), "
+            f"{NOMINAL_TRAINED['name']} at the nominal condition only")
 
 
 def _change_figure(res: S.Results, name: str, out: Path) -> tuple[str, str]:
@@ -182,7 +205,7 @@ def _inflation(inf: Scenario, res: S.Results, out: Path) -> tuple[str, list]:
         title=f"Latency inflation ({inf.name}): each condition against {nominal}",
         legend=(f"TSR ± std over test seeds; ΔTSR: condition minus nominal on the same {n} episodes "
                 "(paired, ± SE; `*` p < 0.05, `**` p < 0.01). RI: THINKs per episode; ΔRI relative. "
-                "Paper appendix: under 1.5x inflation TSR falls by less than 2.5 points while the "
+                f"Baselines tuned at {nominal} only; {_trained(inf)}. Paper appendix: under 1.5x inflation TSR falls by less than 2.5 points while the "
                 "policy reduces its reasoning frequency."))
     si = res.summary.copy()
     si["policy"] = si["policy"].map(paper_name)

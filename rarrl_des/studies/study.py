@@ -28,7 +28,7 @@ from ..experiment.run import ProgressFactory
 from ..report.labels import SAMPLED
 from ..report.markdown import study_markdown
 from ..rl.cache import ensure_trained, make_learned_decider, train_seeds_of
-from ..rl.spec import cached_checkpoint, spec_for
+from ..rl.spec import cached_checkpoint, rarrl_partner, spec_for
 from ..scenario import (
     LEARNED_KINDS,
     Scenario,
@@ -271,7 +271,7 @@ def training_groups(scns: Iterable[Scenario]) -> list[list[Scenario]]:
                 if path in seen:
                     continue
                 seen.add(path)
-                partner = dc_replace(spec, kind="ppo", cost_limit=None)
+                partner = rarrl_partner(spec)
                 key = str(cached_checkpoint(scn, partner)) if p.cost_limit is None else path
                 entry = {**p.model_dump(mode="json"), "train_seed": seed, "train_seeds": 1}
                 groups.setdefault(key, []).append(set_policies(scn, [entry], reference=None))

@@ -25,6 +25,7 @@ policies:
     k: [3, 5]
   - kind: heuristic
     threshold: [0.2, 0.4, 0.6, 0.8]
+  - kind: stage_rule   # one action per stage, tuned on validation seeds
   - kind: ppo
 conditions:
   - name: cv_x1

@@ -4,13 +4,14 @@ prices the cost alone), and C_max settable relative to Full Reasoning's spend.""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from conftest import SCENARIOS
 
 from rarrl_des.rl.env import make_env
-from rarrl_des.rl.spec import spec_for
+from rarrl_des.rl.spec import rarrl_partner, spec_for
 from rarrl_des.rl.train import (
     FULL_COST_EPISODES,
     full_reasoning_cost,
@@ -52,8 +53,22 @@ def test_lagrange_lr_reaches_the_trainer_and_is_its_own_cache_key():
     d["policies"][0]["lagrange_lr"] = 0.5
     fast = scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
     s_base, s_fast = spec_for(base.policies[0], base), spec_for(fast.policies[0], fast)
-    assert s_base.lagrange_lr is None and s_fast.lagrange_lr == 0.5
+    # the default dual step (D66) is in the key, so no checkpoint of the old 0.01 (keyed
+    # without it) is reused
+    assert PPOConfig.lagrange_lr == 0.1
+    assert s_base.lagrange_lr == 0.1 and s_fast.lagrange_lr == 0.5
     assert s_base.key("w") != s_fast.key("w")
+    assert s_base.key("w") != replace(s_base, lagrange_lr=None).key("w")
+    # a ppo entry has no dual step: its key is that of every training before lagrange_lr
+    d_ppo = base.model_dump(mode="json")
+    d_ppo["policies"][0]["kind"] = "ppo"
+    ppo = scenario_from_dict(d_ppo, source=SCENARIOS / "runtime_delivery.yaml")
+    s_ppo = spec_for(ppo.policies[0], ppo)
+    assert s_ppo.lagrange_lr is None
+    # the RARRL training whose cost is the C_max of a constrained entry without one is that
+    # entry's ppo twin, dual step and all (not a training of its own)
+    free = _scenario(None)
+    assert rarrl_partner(spec_for(free.policies[0], free)).key("w") == s_ppo.key("w")
     assert ppo_config(s_fast, cost_limit=1.0).lagrange_lr == 0.5
     assert ppo_config(s_base, cost_limit=1.0).lagrange_lr == PPOConfig.lagrange_lr
     d["policies"][0]["kind"] = "ppo"

@@ -79,7 +79,10 @@ def test_constrained_run_cuts_cost_below_the_unconstrained_optimum():
         return diags, np.nanmean([d["cost_mean"] for d in diags[-10:]])
 
     _, free_cost = last_costs(total_steps=4 * 32 * 30)
-    diags, cons_cost = last_costs(total_steps=4 * 32 * 50, constrained=True, cost_limit=1.0)
+    # a slow dual step (PPOConfig's default before D66), so lambda is still positive at the end
+    # (with 0.1 it overshoots to cost 0 and has fallen back to 0 by then)
+    diags, cons_cost = last_costs(total_steps=4 * 32 * 50, constrained=True, cost_limit=1.0,
+                                  lagrange_lr=0.01)
     assert free_cost > 4.0  # the unconstrained optimum thinks at (almost) every step: cost 5
     assert diags[-1]["lagrange_lambda"] > 0.0
     assert cons_cost < 2.0  # down to about the limit (1.0); the dual dynamics overshoot a bit

@@ -88,3 +88,38 @@ def test_a_randomized_training_runs_and_is_cached_apart(tmp_path, monkeypatch):
     (rand,) = ensure_trained(training_jobs(_scenario({"llm.latency.inflation": [1.0, 3.0]})))
     assert plain != rand and rand.is_file()
     assert plain.read_bytes() != rand.read_bytes()
+
+
+def _two_entries(entry_randomize):
+    """The scenario's ``training.randomize`` with a plain ppo entry and one that sets its own."""
+    d = _scenario(RANDOMIZE).model_dump(mode="json")
+    d["policies"] = [{"kind": "ppo", "train_steps": 2048},
+                     {"kind": "ppo", "name": "own", "train_steps": 2048,
+                      "randomize": entry_randomize}]
+    return scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+
+
+def test_an_entrys_randomize_replaces_the_scenarios():
+    nominal = _two_entries({})  # {}: this entry trains on the nominal world only
+    inherit, own = (spec_for(p, nominal) for p in nominal.policies)
+    assert inherit.randomize == (("llm.latency.cv_scale", 1.0, 3.0), ("llm.latency.inflation", 1.0, 3.0))
+    assert own.randomize == ()
+    plain = _scenario()
+    assert own.key("w") == spec_for(plain.policies[0], plain).key("w")  # the nominal training
+    (p_own,) = [p for p in nominal.policies if p.label == "own"]
+    assert training_worlds(nominal, own) == [nominal]
+    assert p_own.randomize == {}
+    narrow = _two_entries({"llm.latency.inflation": [1.0, 2.0]})
+    spec = spec_for(narrow.policies[1], narrow)
+    assert spec.randomize == (("llm.latency.inflation", 1.0, 2.0),)
+    assert len(training_worlds(narrow, spec)) == RANDOMIZE_POINTS
+
+
+def test_a_bad_entry_randomize_names_the_entry(tmp_path, monkeypatch):
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path))
+    monkeypatch.setattr("rarrl_des.rl.cache._train",
+                        lambda *a, **k: pytest.fail("trained before the check"))
+    with pytest.raises(ScenarioError, match=r"policies\[own\]\.randomize"):
+        ensure_trained(training_jobs(_two_entries({"llm.latency.inflaton": [1.0, 3.0]})))
+    with pytest.raises(ScenarioError, match="randomize"):
+        _two_entries({"llm.latency.inflation": [3.0, 1.0]})

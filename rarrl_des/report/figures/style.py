@@ -35,13 +35,14 @@ KNOWN_POLICY_COLORS: dict[str, str] = {
     "constrained_ppo": "#9467bd",
     "ppo_sampled": "#7fb8e6",
     "constrained_ppo_sampled": "#c3a8de",
+    "ppo_nominal": "#0b3d66",  # the latency study's RARRL trained at 1x only: a darker blue
 }
 #: The paper's names (``report.labels.PAPER_NAMES``) and other spellings of the same policies.
 _ALIASES: dict[str, str] = {
     "no reasoning": "never", "full reasoning": "always", "rarrl": "ppo",
     "rarrl (greedy)": "ppo", "rarrl (sampled)": "ppo_sampled",
     "constrained ppo": "constrained_ppo", "constrained ppo (sampled)": "constrained_ppo_sampled",
-    "stage rule": "stage_rule",
+    "stage rule": "stage_rule", "rarrl (trained at 1x)": "ppo_nominal",
 }
 #: Colours of the other labels: each label always takes the same one (a hash of the label),
 #: unless a policy of the same figure has it already.
