@@ -268,6 +268,18 @@ def test_latency_conditions(tmp_path):
     assert conds["cv_x2.5"].llm.latency.cv_scale == 2.5 and conds["cv_x2.5"].robot.cv_scale == 2.5
     assert all(s.policies[-1].kind == "ppo" for s in scns)
     assert scns[-1].name == "latency_inflation"
+    # the shipped latency scenarios train RARRL under randomised latency, and add RARRL
+    # trained at the nominal latency beside it; the old tight world randomises nothing
+    from rarrl_des.rl.spec import spec_for
+
+    def trained(scn):
+        return {p.label: spec_for(p, scn).randomize for p in scn.policies if p.is_learned}
+
+    grid = (("llm.latency.cv_scale", 1.0, 3.0), ("llm.latency.inflation", 1.0, 3.0))
+    for scn in (scns[0], scns[-1]):
+        assert trained(scn) == {"ppo": grid, "ppo_sampled": grid, "ppo_nominal": ()}
+    assert scns[1].name == "latency_variance_tight"
+    assert trained(scns[1]) == {"ppo": (), "ppo_sampled": ()}
 
 
 def test_ceiling_cells(tmp_path):
