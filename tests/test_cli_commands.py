@@ -236,10 +236,11 @@ def test_reproduce_plan_estimates_the_studies_from_their_measured_times(tmp_path
     monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
     assert set(STUDY_WALL_S) == set(STUDIES)
     total = sum(STUDY_WALL_S.values())
-    # two at a time: half the sum (the ceiling's 960 s is shorter than that)
+    # two at a time: half the sum (the ceiling's time is shorter than that)
+    assert STUDY_WALL_S["ceiling"] < total / 2
     assert _reproduce_plan(tmp_path, False, 2, None)[-1].startswith(
         f"studies: ~{total / 2 / 60:.0f} min on 2 workers")
     # one study: its own time, whatever the workers
     assert _reproduce_plan(tmp_path, False, 8, ["ceiling"])[-1].startswith(
-        f"studies: ~{960 / 60:.0f} min on 8 workers")
+        f"studies: ~{STUDY_WALL_S['ceiling'] / 60:.0f} min on 8 workers")
     assert "not estimated" in _reproduce_plan(tmp_path, True, 2, ["ceiling"])[0]

@@ -69,11 +69,11 @@ TITLES = {
     "calibration_transfer": "Calibration and transfer",
 }
 #: Wall seconds of each study in full mode with a warm cache, two at a time on 2 workers (the
-#: 5-seed run of 2026-12-18 on an Intel Xeon @ 2.00GHz, docs/benchmarks.md 9): the plan's
-#: estimate of the studies.
-STUDY_WALL_S = {"main_results": 253, "runtime_table": 149, "budget_shock": 303,
-                "latency_robustness": 665, "ceiling": 960, "ablation": 587,
-                "calibration_transfer": 99}
+#: 5-seed run of D66, 2026-12-18, on an idle Intel Xeon @ 2.00GHz, docs/benchmarks.md 9): the
+#: plan's estimate of the studies.
+STUDY_WALL_S = {"main_results": 215, "runtime_table": 80, "budget_shock": 192,
+                "latency_robustness": 487, "ceiling": 754, "ablation": 433,
+                "calibration_transfer": 63}
 #: Longest first, so that parallel studies finish together (measured in full mode).
 _SCHEDULE = ("ceiling", "ablation", "main_results", "latency_robustness", "calibration_transfer",
              "budget_shock", "runtime_table")
