@@ -405,9 +405,9 @@ def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
             assert len(pd.read_csv(csv)) > 0, csv
     assert "Main results" in readme.read_text()
     # every learned row (2 training seeds in quick mode) against the rule and the best baseline
+    # (the transfer study's rows load one checkpoint per training seed)
     vs = pd.read_csv(out / "learned_vs_rules.csv")
-    trained_here = vs["study"] != "calibration_transfer"  # (which loads one seed's checkpoints)
-    assert (vs.loc[trained_here, "n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    assert (vs["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
     assert "Learned policies against the stage rule" in readme.read_text()
 
 

@@ -107,8 +107,9 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
     learned = sorted((p for p in scn.policies if p.is_learned), key=lambda p: p.kind != "ppo")
     for p in learned:
         if p.checkpoint:
-            out.append(Training(p.label, p.kind, p.variant, p.train_steps, p.train_seed,
-                                scn.resolve_path(p.checkpoint), "given", robots))
+            for seed, file in zip(train_seeds_of(p), p.checkpoint_files, strict=True):
+                out.append(Training(p.label, p.kind, p.variant, p.train_steps, seed,
+                                    scn.resolve_path(file), "given", robots))
             continue
         for seed in train_seeds_of(p):
             spec = replace(spec_for(p, scn), seed=seed)

@@ -25,7 +25,13 @@ from ..policies.stage_rule import (
     table_from_params,
     table_params,
 )
-from ..rl.cache import ProgressFactory, ensure_trained, learned_policy, training_jobs
+from ..rl.cache import (
+    ProgressFactory,
+    ensure_trained,
+    learned_policy,
+    train_seeds_of,
+    training_jobs,
+)
 from ..scenario import Scenario
 from ..sim.actions import ACTION_NAMES
 from ..sim.tasks import TASKS
@@ -91,8 +97,9 @@ def prepare_learned(plan: RunPlan, progress: ProgressFactory | None = None, *,
     for i, pp in enumerate(plan.policies):
         if pp.cfg.is_learned and pp.cfg.checkpoint:
             try:
-                learned_policy(pp.cfg, scn, path=plan.checkpoints[(pp.label, pp.cfg.train_seed)],
-                               feature_names=plan.feature_names(pp))
+                for seed in train_seeds_of(pp.cfg):
+                    learned_policy(pp.cfg, scn, path=plan.checkpoints[(pp.label, seed)],
+                                   feature_names=plan.feature_names(pp))
             except CheckpointError as e:
                 raise CheckpointError(f"{scn.source or '<scenario>'}: policies[{i}].checkpoint "
                                       f"({pp.label}): {e}") from None

@@ -82,15 +82,16 @@ class TrainJob:
     def checkpoint(self) -> Path:
         """The checkpoint this job uses: the entry's own file, or the cached one of its spec
         (its ``policy_best.pt`` for ``select: best_validation``: the same training)."""
-        if self.policy.checkpoint:
-            return self.scenario.resolve_path(self.policy.checkpoint)
+        files = self.policy.checkpoint_files
+        if files:
+            return self.scenario.resolve_path(files[self.train_seed - self.policy.train_seed])
         return selected_weights(cached_checkpoint(self.scenario, self.spec, nominal=self.nominal),
                                 self.policy.select)
 
 
 def train_seeds_of(pcfg: Any) -> list[int]:
-    """The training seeds of a learned-policy entry (one when it names its own checkpoint)."""
-    n = 1 if pcfg.checkpoint else pcfg.train_seeds
+    """The training seeds of a learned-policy entry (one per file when it names checkpoints)."""
+    n = len(pcfg.checkpoint_files) or pcfg.train_seeds
     return [pcfg.train_seed + i for i in range(n)]
 
 

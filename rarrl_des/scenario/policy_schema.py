@@ -96,7 +96,9 @@ class LearnedCfg(_PolicyBase):
 
     kind: Literal[LEARNED_KINDS]  # type: ignore[valid-type]
     variant: Variant = "full"
-    checkpoint: str | None = None
+    #: a trained policy to load, or one per training seed (``train_seed``, ``train_seed + 1``,
+    #: ...: the entry then has as many training seeds as files, whatever ``train_seeds`` says)
+    checkpoint: str | list[str] | None = None
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
     train_seeds: PosInt = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
@@ -131,6 +133,19 @@ class LearnedCfg(_PolicyBase):
     @property
     def is_learned(self) -> bool:
         return True
+
+    @property
+    def checkpoint_files(self) -> list[str]:
+        """The files ``checkpoint`` names, one per training seed ([] when it trains)."""
+        c = self.checkpoint
+        return [] if c is None else [c] if isinstance(c, str) else list(c)
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _files(cls, v: str | list[str] | None) -> str | list[str] | None:
+        if isinstance(v, list) and not v:
+            raise ValueError("checkpoint: name at least one file (or leave it out to train)")
+        return v
 
     @model_validator(mode="after")
     def _selectable(self) -> LearnedCfg:

@@ -298,6 +298,8 @@ class Scenario(Strict):
         if bg and bg.get("trace"):
             bg["trace"] = str(self.resolve_path(bg["trace"]).resolve())
         for p in d["policies"]:
-            if p.get("checkpoint"):
-                p["checkpoint"] = str(self.resolve_path(p["checkpoint"]).resolve())
+            c = p.get("checkpoint")
+            if c:
+                absolute = [str(self.resolve_path(f).resolve()) for f in ([c] if isinstance(c, str) else c)]
+                p["checkpoint"] = absolute[0] if isinstance(c, str) else absolute
         return yaml.safe_dump(d, sort_keys=False)

@@ -40,7 +40,7 @@ from ..metrics import per_seed
 from ..report import format_num, format_pm, write_table
 from ..report.figures.style import label_bars, new_grid, save
 from ..report.labels import SAMPLED, base_label, paper_name
-from ..rl.cache import checkpoint_for, ensure_trained
+from ..rl.cache import checkpoint_for, ensure_trained, train_seeds_of
 from ..scenario import Scenario, load_scenario
 from ..sim.tokens import DEFAULT_UNIT_RANGES
 from . import study as S
@@ -107,22 +107,26 @@ def plan(opts: S.StudyOpts) -> list[Scenario]:
     return [_trainer(w[k], lab, opts) for k, lab in zip("ACR", RARRL, strict=True)]
 
 
-def _checkpoints(opts: S.StudyOpts) -> dict[str, str]:
-    """Train (or find) the three RARRL policies; their checkpoints by label."""
+def _checkpoints(opts: S.StudyOpts) -> dict[str, list[str]]:
+    """Train (or find) the three RARRL policies; by label, their checkpoints, one per training
+    seed."""
     trainers = plan(opts)
     S.pretrain(trainers, workers=opts.workers, log=opts.say)
     ckpt = {}
     for tr in trainers:
         ensure_trained(tr)
-        ckpt[tr.policies[0].label] = str(checkpoint_for(tr.policies[0], tr).resolve())
+        p = tr.policies[0]
+        ckpt[p.label] = [str(checkpoint_for(p, tr, train_seed=s).resolve())
+                         for s in train_seeds_of(p)]
     return ckpt
 
 
-def evaluate_worlds(w: dict[str, Scenario], ckpt: dict[str, str], opts: S.StudyOpts
+def evaluate_worlds(w: dict[str, Scenario], ckpt: dict[str, list[str]], opts: S.StudyOpts
                     ) -> tuple[list[Scenario], dict[str, S.Results]]:
     """Every policy in A, C and R on the same test episodes (baselines tuned in A only)."""
     base_policies = [p.model_dump(mode="json") for p in w["A"].policies if not p.is_learned]
-    learned = [{"kind": "ppo", "name": lab + suffix, "checkpoint": ckpt[lab], "deterministic": not suffix}
+    learned = [{"kind": "ppo", "name": lab + suffix, "checkpoint": ckpt[lab],
+                "train_seed": opts.train_seed, "deterministic": not suffix}
                for suffix in ("", SAMPLED) for lab in RARRL]
     runs, res = [], {}
     tuned: dict[str, dict] = {}
@@ -188,8 +192,8 @@ def write_transfer(df: pd.DataFrame, ev: Any, out: Path) -> str:
         legend=(f"TSR ± std over {ev.seeds} test seeds x {ev.episodes} episodes. Gap: TSR in the "
                 "model world minus TSR at runtime (how far the model's prediction is off). Token "
                 "error: |tokens in the model world − tokens at runtime| / tokens at runtime. Baseline "
-                "parameters tuned in A and deployed unchanged. rarrl_X: RARRL trained in world X "
-                "(no fine-tuning anywhere)."))
+                "parameters tuned in A and deployed unchanged. rarrl_X: RARRL trained in world X, "
+                "its training seeds pooled (no fine-tuning anywhere)."))
 
 
 def summary_numbers(df: pd.DataFrame, A: Scenario, info: dict[str, Any]) -> dict[str, Any]:
@@ -298,4 +302,5 @@ def run(opts: S.StudyOpts) -> Path:
                f"(= {m['tokens_per_call']:g} tokens per 512-token call / "
                f"{info['mean_units_level2']:g} units per level-2 call), budget {info['budget_tokens']} "
                "tokens (the runtime world's), lognormal latency from the measured mean and std.",
-               "RARRL checkpoints: " + "; ".join(f"{k}: `{v}`" for k, v in ckpt.items())])
+               "RARRL checkpoints (one per training seed): " + "; ".join(
+                   f"{k}: " + ", ".join(f"`{f}`" for f in v) for k, v in ckpt.items())])

@@ -29,7 +29,8 @@ def seeds_text(scn: Scenario, sampling_seed: int) -> str:
         parts.append("training on split `train`: " + "; ".join(
             (f"train_seed {s}" if k == 1 else f"train_seeds {s}..{s + k - 1}") + f", {n:,} steps"
             for s, k, n in trained))
-    loaded = [p.label for p in learned if p.checkpoint]
+    loaded = [p.label + (f" ({len(p.checkpoint_files)} training seeds)" if len(p.checkpoint_files) > 1
+                         else "") for p in learned if p.checkpoint]
     if loaded:
         parts.append(f"{', '.join(loaded)} loaded from checkpoint(s), not retrained")
     sampled = [p.label for p in learned if not p.deterministic]

@@ -58,8 +58,10 @@ def _identity(scn: Scenario) -> dict[str, Any]:
     if lat.get("path"):
         lat["path"] = _file_digest(scn.resolve_path(lat["path"]))
     for p in d["policies"]:
-        if p.get("checkpoint"):
-            p["checkpoint"] = _file_digest(scn.resolve_path(p["checkpoint"]))
+        c = p.get("checkpoint")
+        if c:
+            digests = [_file_digest(scn.resolve_path(f)) for f in ([c] if isinstance(c, str) else c)]
+            p["checkpoint"] = digests[0] if isinstance(c, str) else digests
     return d
 
 

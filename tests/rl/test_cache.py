@@ -286,3 +286,27 @@ def test_a_study_pretrains_on_ray_with_the_serial_checkpoints(tmp_path, monkeypa
         assert [p.name for p in ckpts] == ["policy.pt", "policy_best.pt"] * 2, ckpts
         hashes[backend] = [(p.parent.name, _state_hash(p)) for p in ckpts]
     assert hashes["serial"] == hashes["ray"]
+
+
+@pytest.mark.slow
+def test_a_list_of_checkpoints_plays_as_the_training_seeds_that_wrote_them(tmp_path, monkeypatch):
+    """``checkpoint: [f0, f1]`` is the entry with 2 training seeds, loaded instead of trained:
+    the same episodes, labelled with the same training seeds."""
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    scn = _scenario(train_seeds=2)
+    files = [str(p) for p in ensure_trained(training_jobs(scn))]
+    trained = run_scenario(scn).episodes
+    d = scn.model_dump(mode="json")
+    d["policies"][1] = {"kind": "ppo", "checkpoint": files}
+    loaded_scn = scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+    assert [j.checkpoint() for j in training_jobs(loaded_scn)] == [Path(f) for f in files]
+    loaded = run_scenario(loaded_scn).episodes
+    cols = ["policy", "train_seed", "seed", "episode", "success", "tokens", "time_s"]
+    pd.testing.assert_frame_equal(trained[cols].reset_index(drop=True),
+                                  loaded[cols].reset_index(drop=True))
+    assert sorted(loaded[loaded["policy"] == "ppo"]["train_seed"].unique()) == [0, 1]
+    d["policies"][1]["checkpoint"] = []
+    from rarrl_des.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="at least one file"):
+        scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
