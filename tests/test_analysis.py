@@ -289,7 +289,8 @@ def test_ceiling_cells(tmp_path):
     assert scn.task.difficulty.low == pytest.approx(2 * base.task.difficulty.low)
     assert scn.task.difficulty.high == pytest.approx(2 * base.task.difficulty.high)
     assert scn.reasoning.eta_planner == scn.reasoning.eta_verifier == 0.5
-    assert sorted(p.label for p in scn.policies) == ["always", "heuristic", "never", "ppo", "ppo_sampled"]
+    assert sorted(p.label for p in scn.policies) == ["always", "heuristic", "never", "ppo", "ppo_sampled",
+                                                    "stage_rule"]
     assert dict(condition_scenarios(scn))[ceiling.UNLIMITED].budget.tokens >= 1e9
 
 

@@ -1,8 +1,8 @@
 """Performance ceiling (paper Figure "Performance ceiling analysis").
 
 A grid of execution strength x reasoning strength on one scenario (default: the abstract
-task decomposition), each cell a scenario of its own: baselines are tuned and RARRL is trained
-in every cell, on that cell's world.
+task decomposition), each cell a scenario of its own: baselines (the heuristic and the stage
+rule among them) are tuned and RARRL is trained in every cell, on that cell's world.
 
 - **Execution strength.** Every failure probability the latent difficulty scales (model.md 6:
   wrong choices and execution failures; in delivery navigation, perception and grasp
@@ -48,10 +48,12 @@ EXEC_QUICK = [1.5, 0.5]
 ETA_QUICK = [0.3, 0.9]
 UNLIMITED = "unlimited_budget"
 POLICIES = [{"kind": "never"}, {"kind": "always"},
-            {"kind": "heuristic", "threshold": [0.2, 0.4, 0.6, 0.8]}, {"kind": "ppo"}]
+            {"kind": "heuristic", "threshold": [0.2, 0.4, 0.6, 0.8]}, {"kind": "stage_rule"},
+            {"kind": "ppo"}]
 #: (policy, condition, column key) of the TSR columns of a cell's row.
 CELL_TSR = (("never", "budgeted", "never"), ("always", "budgeted", "always"),
-            ("heuristic", "budgeted", "heuristic"), ("ppo", "budgeted", "rarrl"),
+            ("heuristic", "budgeted", "heuristic"), ("stage_rule", "budgeted", "stage_rule"),
+            ("ppo", "budgeted", "rarrl"),
             ("ppo_sampled", "budgeted", "rarrl_sampled"), ("always", UNLIMITED, "ceiling"))
 
 
@@ -74,7 +76,7 @@ def cell(base: Scenario, f: float, eta: float, opts: S.StudyOpts) -> Scenario:
         d["name"] = f"ceiling_exec{f:g}_eta{eta:g}"
         d["description"] = (f"{base.name} with every scaled failure probability x{f:g} "
                             f"(difficulty range x{f:g}) and eta_planner = eta_verifier = {eta:g}.")
-        keep = [p for p in d["policies"] if p["kind"] in ("never", "always", "heuristic", "ppo")]
+        keep = [p for p in d["policies"] if p["kind"] in {q["kind"] for q in POLICIES}]
         kinds = {p["kind"] for p in keep}
         d["policies"] = keep + [p for p in POLICIES if p["kind"] not in kinds]
         d["conditions"] = [{"name": "budgeted"}, {"name": UNLIMITED, "set": {"budget.tokens": 1.0e9}}]
@@ -95,16 +97,18 @@ def plan(opts: S.StudyOpts) -> list[Scenario]:
 
 
 def cell_row(f: float, eta: float, scn: Scenario, res: S.Results) -> dict:
-    """One cell: the TSR of each method, RARRL against the heuristic, the gaps to the ceiling."""
+    """One cell: the TSR of each method, RARRL against the heuristic and the stage rule, the
+    gaps to the ceiling."""
     st = per_seed(res.episodes).set_index(["policy", "condition"])
     ep = res.episodes
     row = dict(exec_scale=f, exec_strength=1.0 / f, eta=eta, scenario=scn.name)
     for pol, key in (("ppo", "rarrl"), ("ppo_sampled", "rarrl_sampled")):
-        d_rh = paired_diff(ep, "success", {"policy": "heuristic", "condition": "budgeted"},
-                           {"policy": pol, "condition": "budgeted"})
-        row[f"{key}_minus_heuristic"] = d_rh["diff"]
-        row[f"{key}_minus_heuristic_se"] = d_rh["diff_se"]
-        row[f"{key}_minus_heuristic_p"] = d_rh["p"]
+        for base in ("heuristic", "stage_rule"):
+            d = paired_diff(ep, "success", {"policy": base, "condition": "budgeted"},
+                            {"policy": pol, "condition": "budgeted"})
+            row[f"{key}_minus_{base}"] = d["diff"]
+            row[f"{key}_minus_{base}_se"] = d["diff_se"]
+            row[f"{key}_minus_{base}_p"] = d["p"]
     for pol, cond, key in CELL_TSR:
         r = st.loc[(pol, cond)]
         row[f"tsr_{key}"], row[f"tsr_{key}_std"] = r["tsr"], r["tsr_std"]
@@ -114,6 +118,7 @@ def cell_row(f: float, eta: float, scn: Scenario, res: S.Results) -> dict:
     row["gap_rarrl_sampled"] = row["tsr_ceiling"] - row["tsr_rarrl_sampled"]
     row["gap_heuristic"] = row["tsr_ceiling"] - row["tsr_heuristic"]
     row["heuristic_params"] = res.tuned.get("heuristic", {})
+    row["stage_rule_params"] = res.summary.set_index("policy")["params"].get("stage_rule", "")
     return row
 
 
@@ -121,17 +126,19 @@ def _shown(df: pd.DataFrame) -> pd.DataFrame:
     def tsr(r: pd.Series, key: str) -> str:
         return format_pm(r[f"tsr_{key}"], r[f"tsr_{key}_std"], scale=100)
 
-    def minus_h(r: pd.Series, key: str) -> str:
-        return format_pm(r[f"{key}_minus_heuristic"], r[f"{key}_minus_heuristic_se"], scale=100,
-                         mark=significance_mark(r[f"{key}_minus_heuristic_p"]))
+    def minus(r: pd.Series, key: str, base: str = "heuristic") -> str:
+        return format_pm(r[f"{key}_minus_{base}"], r[f"{key}_minus_{base}_se"], scale=100,
+                         mark=significance_mark(r[f"{key}_minus_{base}_p"]))
 
     return pd.DataFrame([{
         "execution": exec_label(r["exec_scale"]), "eta": f"{r['eta']:g}",
         "No Reasoning": tsr(r, "never"), "Heuristic": tsr(r, "heuristic"),
+        "Stage rule": tsr(r, "stage_rule"),
         "RARRL": tsr(r, "rarrl"), "RARRL (sampled)": tsr(r, "rarrl_sampled"),
         "Full Reasoning": tsr(r, "always"), "ceiling": tsr(r, "ceiling"),
-        "RARRL − Heuristic (pp)": minus_h(r, "rarrl"),
-        "RARRL (sampled) − Heuristic (pp)": minus_h(r, "rarrl_sampled"),
+        "RARRL − Heuristic (pp)": minus(r, "rarrl"),
+        "RARRL (sampled) − Heuristic (pp)": minus(r, "rarrl_sampled"),
+        "RARRL − Stage rule (pp)": minus(r, "rarrl", "stage_rule"),
         "RARRL tokens": format_num(r["tokens_rarrl"], decimals=0),
         "RARRL (sampled) tokens": format_num(r["tokens_rarrl_sampled"], decimals=0),
         "Heuristic tokens": format_num(r["tokens_heuristic"], decimals=0),
@@ -140,13 +147,14 @@ def _shown(df: pd.DataFrame) -> pd.DataFrame:
 
 def _tsr_figure(df: pd.DataFrame, ex: list[float], etas: list[float], path: Path) -> None:
     """One panel per execution strength, TSR against eta."""
-    colors = policy_colors(["never", "always", "heuristic", "ppo", "ppo_sampled"])
+    colors = policy_colors(["never", "always", "heuristic", "stage_rule", "ppo", "ppo_sampled"])
     fig, axes = new_grid(4.2 * len(ex), 4.4, ncols=len(ex))
     lines = [("ceiling", "ceiling (Full Reasoning, unlimited budget)", "black", "--", "s"),
              ("always", "Full Reasoning (budget)", colors["always"], ":", "v"),
              ("rarrl", "RARRL (greedy)", colors["ppo"], "-", "o"),
              ("rarrl_sampled", "RARRL (sampled)", colors["ppo_sampled"], "-", "D"),
              ("heuristic", "Heuristic", colors["heuristic"], "-", "^"),
+             ("stage_rule", "Stage rule", colors["stage_rule"], "-", "P"),
              ("never", "No Reasoning", colors["never"], "-.", "x")]
     for k, f in enumerate(sorted(ex, reverse=True)):
         ax = axes[0][k]
@@ -193,8 +201,9 @@ def run(opts: S.StudyOpts) -> Path:
         df, out, "ceiling", shown=_shown(df),
         title=f"Performance ceiling on {Path(S.scenario_paths(opts, DEFAULTS)[0]).stem}: TSR (%) per cell",
         legend=(f"Mean ± std over {n_seeds} test seeds. Ceiling: Full Reasoning with an unlimited "
-                "budget in the same cell. RARRL − Heuristic: paired difference on the same episodes "
-                "(± SE; `*` p < 0.05, `**` p < 0.01). Heuristic tuned and RARRL trained per cell."))]
+                "budget in the same cell. RARRL − Heuristic, − Stage rule: paired differences on the "
+                "same episodes (± SE; `*` p < 0.05, `**` p < 0.01). Heuristic and stage rule tuned "
+                "and RARRL trained per cell."))]
     figs = _figures(df, opts, out)
     cmd = S.command_line("ceiling.py", opts, opts.scenarios, {"--exec-scale": "exec_scale", "--eta": "eta"})
     return S.write_study_report(
