@@ -162,6 +162,4 @@ def check_randomize(scn: Scenario) -> None:
                 d = json.loads(json.dumps(base))
                 set_path(d, path, float(v), where=f"{src}: {key}")
                 d["training"] = {}
-                for p in d["policies"]:
-                    p.pop("randomize", None)
                 scenario_from_dict(d, source=scn.source)

@@ -297,9 +297,8 @@ class Scenario(Strict):
         bg = d["llm"].get("background")
         if bg and bg.get("trace"):
             bg["trace"] = str(self.resolve_path(bg["trace"]).resolve())
-        for p in d["policies"]:
-            c = p.get("checkpoint")
-            if c:
-                absolute = [str(self.resolve_path(f).resolve()) for f in ([c] if isinstance(c, str) else c)]
-                p["checkpoint"] = absolute[0] if isinstance(c, str) else absolute
+        for p, cfg in zip(d["policies"], self.policies, strict=True):
+            if cfg.is_learned and cfg.checkpoint:
+                absolute = [str(self.resolve_path(f).resolve()) for f in cfg.checkpoint_files]
+                p["checkpoint"] = absolute if isinstance(cfg.checkpoint, list) else absolute[0]
         return yaml.safe_dump(d, sort_keys=False)

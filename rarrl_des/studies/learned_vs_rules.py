@@ -20,6 +20,7 @@ import pandas as pd
 
 from ..metrics.training_seeds import holm, improvement_over, seed_statistics
 from ..report.labels import SAMPLED
+from ..report.tables import MISSING, format_num
 
 RULE = "stage_rule"
 
@@ -82,14 +83,12 @@ def reproduction_runs(out_dir: Path) -> list[tuple[str, Path]]:
             if (d / "episodes.parquet").is_file()]
 
 
-def _pp(x: object, signed: bool = True) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "—"
-    return f"{100 * float(x):+.1f}" if signed else f"{100 * float(x):.1f}"
+def _pp(x: float | None, signed: bool = True) -> str:
+    return format_num(x, scale=100, signed=signed)
 
 
-def _p(x: object) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{float(x):.2g}"
+def _p(x: float | None) -> str:
+    return MISSING if x is None or math.isnan(x) else f"{float(x):.2g}"
 
 
 def markdown(df: pd.DataFrame) -> str:

@@ -57,11 +57,10 @@ def _identity(scn: Scenario) -> dict[str, Any]:
     lat = d["llm"]["latency"]
     if lat.get("path"):
         lat["path"] = _file_digest(scn.resolve_path(lat["path"]))
-    for p in d["policies"]:
-        c = p.get("checkpoint")
-        if c:
-            digests = [_file_digest(scn.resolve_path(f)) for f in ([c] if isinstance(c, str) else c)]
-            p["checkpoint"] = digests[0] if isinstance(c, str) else digests
+    for p, cfg in zip(d["policies"], scn.policies, strict=True):
+        if cfg.is_learned and cfg.checkpoint:
+            digests = [_file_digest(scn.resolve_path(f)) for f in cfg.checkpoint_files]
+            p["checkpoint"] = digests if isinstance(cfg.checkpoint, list) else digests[0]
     return d
 
 

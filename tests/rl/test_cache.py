@@ -300,6 +300,10 @@ def test_a_list_of_checkpoints_plays_as_the_training_seeds_that_wrote_them(tmp_p
     d["policies"][1] = {"kind": "ppo", "checkpoint": files}
     loaded_scn = scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
     assert [j.checkpoint() for j in training_jobs(loaded_scn)] == [Path(f) for f in files]
+    import yaml  # the resolved scenario names every file, absolute, still as a list
+
+    resolved = yaml.safe_load(loaded_scn.to_yaml())["policies"][1]["checkpoint"]
+    assert resolved == [str(Path(f).resolve()) for f in files]
     loaded = run_scenario(loaded_scn).episodes
     cols = ["policy", "train_seed", "seed", "episode", "success", "tokens", "time_s"]
     pd.testing.assert_frame_equal(trained[cols].reset_index(drop=True),
