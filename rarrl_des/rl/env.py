@@ -222,6 +222,12 @@ class OrchestrationEnv(gym.Env):
         return self.driver.world if self.driver is not None else None
 
     @property
+    def context(self) -> Any:
+        """The pending decision's ``sim.agent.DecisionContext`` (its stage, its features),
+        None once the episode ended: what a rule playing through the adapter reads."""
+        return self._waiting.ctx if self._waiting is not None else None
+
+    @property
     def feasible(self) -> list[bool]:
         """The pending decision's feasibility as a list of 7 bools."""
         return self._feasible

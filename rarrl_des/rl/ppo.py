@@ -96,6 +96,9 @@ class PPOConfig:
     """Clip the value update around the rollout's values (as in CleanRL / the PPO baselines)."""
     ent_coef: float = 0.01
     """Weight of the entropy bonus (entropy of the masked 7-action joint)."""
+    ent_coef_final: float | None = None
+    """Where the entropy weight ends, linearly over the updates from ``ent_coef`` (None:
+    constant)."""
     think_prior: float = 6.0 / 7.0
     """A fresh policy's P(think) (``networks.set_think_prior``): 6/7 (``THINK_PRIORS["uniform"]``,
     the default, D65), a joint uniform over the 7 actions, or 0.5, the factored head's even start."""

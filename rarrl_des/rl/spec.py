@@ -16,12 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
+from ..sim.actions import ACTION_NAMES
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
 __all__ = ["BEST_WEIGHTS_NAME", "COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION",
            "TRAIN_STEPS_PER_CPU_S", "TrainSpec", "cache_root", "cached_checkpoint",
-           "check_randomize", "rarrl_partner", "rollout_steps", "selected_weights", "spec_for",
-           "with_train_seeds"]
+           "check_randomize", "rarrl_partner", "rollout_steps", "rule_source",
+           "selected_weights", "spec_for", "with_train_seeds"]
 
 #: PPO settings used for orchestration training (the paper's: clip 0.2, lr 3e-4, GAE 0.95,
 #: gamma 0.99, 3 x 256 ReLU MLPs); rollouts of 8 envs x 256 steps, 4 epochs, minibatch 512.
@@ -84,15 +85,24 @@ class TrainSpec:
     early_stop_patience: int | None = None  # validations without a new best before it stops
     think_prior: str = "uniform"  # a fresh policy's P(think): networks.THINK_PRIORS (D65)
     lagrange_lr: float | None = None  # constrained: the dual step (None: not constrained)
+    early_stop_margin: float = 0.0  # by how much a validation return must beat the best
+    init: str = "fresh"  # "fresh" or "stage_rule" (rl.warm_start)
+    #: init stage_rule: what decides the rule (the scenario's stage_rule entry and validation
+    #: episodes, as JSON: ``rule_source``); "" otherwise
+    init_rule: str = ""
+    ent_coef: float | None = None  # None: PPOConfig's
+    ent_coef_final: float | None = None  # None: constant
+
+    #: Fields left out of the key at these values: the keys of trainings made before them.
+    _KEY_DEFAULTS = (("early_stop_patience", None), ("think_prior", "even"),
+                     ("lagrange_lr", None), ("early_stop_margin", 0.0), ("init", "fresh"),
+                     ("init_rule", ""), ("ent_coef", None), ("ent_coef_final", None))
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
-        if d["early_stop_patience"] is None:  # (absent: the keys of trainings before it)
-            del d["early_stop_patience"]
-        if d["think_prior"] == "even":  # (likewise)
-            del d["think_prior"]
-        if d["lagrange_lr"] is None:  # (likewise)
-            del d["lagrange_lr"]
+        for name, default in self._KEY_DEFAULTS:
+            if d[name] == default:
+                del d[name]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -118,8 +128,27 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      early_stop_patience=pcfg.early_stop_patience,
                      think_prior=pcfg.think_prior,
                      lagrange_lr=lagrange_lr,
+                     early_stop_margin=pcfg.early_stop_margin,
+                     init=pcfg.init,
+                     init_rule=rule_source(scn) if pcfg.init == "stage_rule" else "",
+                     ent_coef=pcfg.ent_coef, ent_coef_final=pcfg.ent_coef_final,
                      randomize=tuple((k, float(lo), float(hi))
                                      for k, (lo, hi) in sorted(randomize.items())))
+
+
+def rule_source(scn: Scenario) -> str:
+    """What decides the rule an ``init: stage_rule`` training clones, as JSON (part of its
+    key): the scenario's first ``stage_rule`` entry (its table, or its search's actions and
+    sweeps; none: every action, 3 sweeps) and the validation episodes it is tuned on."""
+    rules = [p for p in scn.policies if p.kind == "stage_rule"]
+    ev = scn.evaluation
+    d: dict[str, Any] = {"validation": [ev.base_seed, ev.validation_seeds, ev.validation_episodes],
+                         "table": None, "actions": list(ACTION_NAMES), "max_sweeps": 3}
+    if rules:
+        r = rules[0]
+        d.update(table=None if r.table is None else dict(r.table), actions=list(r.actions),
+                 max_sweeps=r.max_sweeps)
+    return json.dumps(d, sort_keys=True)
 
 
 def rarrl_partner(spec: TrainSpec) -> TrainSpec:

@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
+import torch
 
 from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
@@ -40,6 +41,7 @@ from .env import make_env
 from .fleet import FleetPPOTrainer
 from .networks import THINK_PRIORS, OrchestrationPolicy
 from .ppo import PPOConfig
+from .rollout import env_history_spec
 
 # ``cached_checkpoint`` and ``spec_for`` live in ``rl.spec``; they are named here too for the
 # callers that import them from this module (tests/test_golden.py).
@@ -52,6 +54,7 @@ from .spec import (
     spec_for,
 )
 from .trainer import PPOTrainer
+from .warm_start import clone_rule, rule_samples, rule_table
 
 __all__ = ["BestSoFar", "Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config",
            "spec_for", "train_policy"]
@@ -72,14 +75,16 @@ class BestSoFar:
         self.state: dict[str, Any] | None = None
         self.row: dict[str, float] | None = None
 
-    def offer(self, policy: Any, diag: dict[str, float]) -> bool:
-        """Keep ``policy``'s weights if ``diag``'s validation return beats the best so far."""
+    def offer(self, policy: Any, diag: dict[str, float], margin: float = 0.0) -> bool:
+        """Keep ``policy``'s weights if ``diag``'s validation return beats the best so far;
+        True if it beat it by more than ``margin`` (an improvement for early stopping)."""
         v = diag["val_return"]
         if not math.isfinite(v) or (self.row is not None and v <= self.row["val_return"]):
             return False
+        improved = self.row is None or v > self.row["val_return"] + margin
         self.state = {k: t.detach().clone() for k, t in policy.state_dict().items()}
         self.row = dict(diag)
-        return True
+        return improved
 
     def policy(self, like: Any) -> Any:
         """A policy of ``like``'s network holding the kept weights (None: nothing kept)."""
@@ -106,6 +111,8 @@ def ppo_config(spec: TrainSpec, cost_limit: float = 0.0, **overrides: Any) -> PP
               think_prior=THINK_PRIORS[spec.think_prior])
     if spec.lagrange_lr is not None:
         kw.update(lagrange_lr=spec.lagrange_lr)
+    if spec.ent_coef is not None:
+        kw.update(ent_coef=spec.ent_coef, ent_coef_final=spec.ent_coef_final)
     kw.update(overrides)
     return PPOConfig(**kw)
 
@@ -206,13 +213,14 @@ def train_policy(
         if diag["update"] % VALIDATION_EVERY == 0 or last:
             diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
                 trainer.policy, val_cfg, nominal.evaluation.base_seed)
-            stale[0] = 0 if best.offer(trainer.policy, diag) else stale[0] + 1
+            stale[0] = 0 if best.offer(trainer.policy, diag, spec.early_stop_margin) \
+                else stale[0] + 1
         rows.append(diag)
         if progress is not None:
             progress(diag)
         return spec.early_stop_patience is None or stale[0] < spec.early_stop_patience
 
-    trainer = _trainer(world, spec, cfg, callback)
+    trainer = _trainer(world, spec, cfg, callback, nominal)
     try:
         policy = trainer.train()
         feature_names = (trainer.feature_names if nominal.fleet.robots > 1
@@ -246,9 +254,10 @@ def _with_selection(rows: list[dict[str, float]], best: BestSoFar, policy: Any,
 
 
 def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
-             callback: Callable[[dict[str, float]], bool]) -> Any:
+             callback: Callable[[dict[str, float]], bool], nominal: Scenario) -> Any:
     """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any);
-    ``callback`` after every update, False to stop."""
+    ``callback`` after every update, False to stop. With ``init: stage_rule`` its network
+    starts as ``nominal``'s stage rule (one robot)."""
     worlds = training_worlds(world, spec)
     cfgs = [world_config(w, variant=spec.variant) for w in worlds] if len(worlds) > 1 else []
     if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
@@ -260,7 +269,36 @@ def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
         return make_env(world, variant=spec.variant, split="train", seed=spec.seed * 1000 + i,
                         worlds=cfgs)
 
-    return PPOTrainer(make, cfg, callback=callback)
+    rule = rule_table(nominal, spec.init_rule) if spec.init == "stage_rule" else None
+    return PPOTrainer(make, cfg, callback=callback,
+                      policy=None if rule is None else _clone(world, spec, cfg, rule))
+
+
+#: ``make_env``'s seed of the episodes a warm start's rule plays: apart from every training's
+#: own (``seed * 1000 + i``).
+CLONE_ENV_SEED = 2**31
+
+
+def _clone(world: Scenario, spec: TrainSpec, cfg: PPOConfig, rule: dict[str, str]
+           ) -> OrchestrationPolicy:
+    """A fresh network of the training's seed with ``rule`` cloned into it (``rl.warm_start``),
+    from the rule's decisions on train-split episodes of ``world``."""
+    def make(i: int):
+        return make_env(world, variant=spec.variant, split="train",
+                        seed=CLONE_ENV_SEED + spec.seed * 1000 + i)
+
+    env = make(0)
+    try:
+        obs_dim, history = env.observation_space.shape[0], env_history_spec(env)
+    finally:
+        env.close()
+    torch.manual_seed(cfg.seed)  # the network's initial weights, as the trainer's own
+    policy = OrchestrationPolicy(obs_dim, history=history, encoder=cfg.history_encoder,
+                                 actor_hidden=cfg.actor_hidden, critic_hidden=cfg.critic_hidden,
+                                 gru_hidden=cfg.gru_hidden)
+    samples = rule_samples(make, rule, cfg.gamma, cfg.per_second_discount)
+    clone_rule(policy, samples, cfg.seed)
+    return policy
 
 
 def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -102,9 +103,15 @@ class PPOLoop:
         return rewards, gammas
 
     def update(self) -> dict[str, float]:
-        """``ppo_update`` over the rollout's transitions; loss statistics."""
+        """``ppo_update`` over the rollout's transitions; loss statistics. With
+        ``ent_coef_final`` the entropy weight moves linearly from ``ent_coef`` (first update)
+        to it (last update)."""
         tensors, n, _, _ = self.rollout_batch()
-        return ppo_update(self.policy, self.optimizer, tensors, n, self.config, self.torch_gen)
+        cfg = self.config
+        if cfg.ent_coef_final is not None:
+            done = (self.update_idx - 1) / max(1, cfg.num_updates - 1)
+            cfg = replace(cfg, ent_coef=cfg.ent_coef + (cfg.ent_coef_final - cfg.ent_coef) * done)
+        return ppo_update(self.policy, self.optimizer, tensors, n, cfg, self.torch_gen)
 
     def train_one_update(self) -> dict[str, float]:
         """Rollout, (dual update), advantages, PPO update; the diagnostics dict.

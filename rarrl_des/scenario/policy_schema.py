@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, field_validator, model_validator
 
@@ -91,6 +91,15 @@ class RelativeCostLimit(Strict):
     relative_to_full: Pos
 
 
+#: ``train_steps: auto``: train up to this many steps, ending ``AUTO_PATIENCE`` validations
+#: (every 5 updates) after the last validation return that beat the best by ``AUTO_MARGIN``
+#: (an entry's own ``early_stop_patience`` / ``early_stop_margin`` win). Chosen on
+#: validation seeds (docs/decisions.md, D67).
+AUTO_MAX_STEPS = 160_000
+AUTO_PATIENCE = 3
+AUTO_MARGIN = 0.005
+
+
 class LearnedCfg(_PolicyBase):
     """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
 
@@ -99,6 +108,8 @@ class LearnedCfg(_PolicyBase):
     #: a trained policy to load, or one per training seed (``train_seed``, ``train_seed + 1``,
     #: ...: the entry then has as many training seeds as files, whatever ``train_seeds`` says)
     checkpoint: str | list[str] | None = None
+    #: environment steps of the training, or ``auto`` (early stopping on the validation
+    #: return, at most ``AUTO_MAX_STEPS``: resolved when the file is read)
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
     train_seeds: PosInt = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
@@ -113,6 +124,18 @@ class LearnedCfg(_PolicyBase):
     #: end training after this many validations in a row without a new best ``val_return``
     #: (None: run every step); part of the training, so of its cache key
     early_stop_patience: PosInt | None = None
+    #: a validation return counts as a new best for ``early_stop_patience`` only if it beats
+    #: the best so far by more than this (0: any improvement); part of the training
+    early_stop_margin: NonNeg = 0.0
+    #: where training starts: a fresh network (``fresh``), or the scenario's stage rule cloned
+    #: into the network (``stage_rule``: the rule tuned on validation seeds as a run tunes
+    #: it, behaviour-cloned with its critic fitted to the rule's returns, then PPO); part of
+    #: the training
+    init: Literal["fresh", "stage_rule"] = "fresh"
+    #: the entropy bonus's weight (None: PPOConfig's 0.01), and where it ends by a linear
+    #: schedule over the training (None: constant); part of the training
+    ent_coef: NonNeg | None = None
+    ent_coef_final: NonNeg | None = None
     #: a fresh policy's P(think): "uniform" 6/7, a joint uniform over the 7 actions as a flat
     #: categorical starts (the default), or "even" 1/2 (the factored head's zero-bias start, the
     #: default before D65); part of the training
@@ -129,6 +152,19 @@ class LearnedCfg(_PolicyBase):
     @classmethod
     def _ranges(cls, v: Ranges | None) -> Ranges | None:
         return None if v is None else check_ranges(v)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _auto_steps(cls, data: Any) -> Any:
+        """``train_steps: auto`` -> ``AUTO_MAX_STEPS`` with early stopping (the entry's own
+        patience and margin, else ``AUTO_PATIENCE`` / ``AUTO_MARGIN``)."""
+        if not isinstance(data, dict) or data.get("train_steps") != "auto":
+            return data
+        out = dict(data, train_steps=AUTO_MAX_STEPS)
+        if out.get("early_stop_patience") is None:
+            out["early_stop_patience"] = AUTO_PATIENCE
+        out.setdefault("early_stop_margin", AUTO_MARGIN)
+        return out
 
     @property
     def is_learned(self) -> bool:
@@ -152,6 +188,9 @@ class LearnedCfg(_PolicyBase):
         if self.lagrange_lr is not None and self.kind != "constrained_ppo":
             raise ValueError("lagrange_lr is the dual step of constrained_ppo; "
                              f"a {self.kind} policy has no Lagrange multiplier")
+        if self.ent_coef_final is not None and self.ent_coef is None:
+            raise ValueError("ent_coef_final ends a schedule that starts at ent_coef: "
+                             "give ent_coef too")
         if self.select == "best_validation" and self.checkpoint:
             raise ValueError("select: best_validation picks among a training's own weights; "
                              "with checkpoint, name the file to play (e.g. its policy_best.pt)")

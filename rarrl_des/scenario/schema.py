@@ -244,6 +244,10 @@ class Scenario(Strict):
         dupc = sorted({n for n in conds if conds.count(n) > 1})
         if dupc:
             raise ValueError(f"duplicate condition names {dupc}")
+        if self.fleet.robots > 1 and any(getattr(p, "init", "fresh") != "fresh"
+                                         for p in self.policies):
+            raise ValueError("init: stage_rule clones one robot's rule; a fleet "
+                             f"({self.fleet.robots} robots) trains from a fresh network")
         if self.evaluation.reference is not None and self.evaluation.reference not in labels:
             raise ValueError(f"evaluation.reference {self.evaluation.reference!r} is not one of the policies {labels}")
         if info.context:
