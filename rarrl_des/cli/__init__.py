@@ -1,9 +1,9 @@
-"""The ``rarrl-des`` command line: run, validate, trace, calibrate, train, sweep, reproduce,
-report.
+"""The ``rarrl-des`` command line: run, validate, trace, calibrate, train, sweep, sensitivity,
+reproduce, report.
 
 Mistakes in the input end with one line naming the file and field, and exit code 2
 (``--debug`` shows the traceback). Ctrl-C stops promptly and says what was kept. The commands
-live in small modules (``run``, ``train``, ``trace``, ``tools``); this one holds the app and
+live in small modules (``run``, ``train``, ``trace``, ``tools``, ``sensitivity``); this one holds the app and
 ``main``.
 """
 
@@ -20,6 +20,7 @@ from rich.text import Text
 from ..errors import EpisodeError, UserError
 from .common import STATE, console
 from .run import report, run, validate
+from .sensitivity import sensitivity
 from .tools import calibrate, reproduce, sweep
 from .trace import trace
 from .train import train
@@ -33,7 +34,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # click's plain help: `--seeds INTEGER RANGE`, no `<bool>` noise
 )
-for _command in (run, validate, trace, calibrate, train, sweep, reproduce, report):
+for _command in (run, validate, trace, calibrate, train, sweep, sensitivity, reproduce, report):
     app.command()(_command)
 
 

@@ -26,14 +26,18 @@ from .markdown import write_sweep_md
 from .plots import write_plots
 from .store import SweepStore
 
-__all__ = ["ProgressFactory", "run_sweep", "sweep_workers"]
+__all__ = ["CellEvaluator", "ProgressFactory", "run_sweep", "sweep_workers"]
+
+#: ``evaluate(cell scenario) -> summary frame`` (rows: policy, condition, metrics).
+CellEvaluator = Callable[[Scenario], pd.DataFrame]
 
 
 def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "serial",
               workers: int | None = None, address: str | None = None,
               episodes: int | None = None, seeds: int | None = None,
               progress: ProgressFactory | None = None, overwrite: bool = False, *,
-              log: Callable[[str], None] | None = None, plots: bool = True) -> pd.DataFrame:
+              log: Callable[[str], None] | None = None, plots: bool = True,
+              evaluate: CellEvaluator | None = None) -> pd.DataFrame:
     """Run every cell not yet stored in ``out_dir``; return one row per cell x policy x
     condition (cells in sweep order; failed cells absent).
 
@@ -42,7 +46,9 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "se
     ``address``). ``progress(description, total)`` returns ``advance(n)``, called per cell.
     Failed cells are written to ``failures.csv`` and listed in ``frame.attrs["failures"]``;
     ``log(message)`` hears about each failure as it happens. ``plots=False`` skips the
-    figures (``plots/``).
+    figures (``plots/``). ``evaluate(scenario) -> summary`` replaces a cell's run (a
+    module-level function, so that a worker can import it: a known-answer stand-in for the
+    simulator, ``sensitivity.known``); the default runs the cell's scenario.
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
@@ -55,7 +61,8 @@ def run_sweep(sweep: Sweep | str | Path, out_dir: str | Path, backend: str = "se
         if log:
             log(f"cell {c.index} ({c.label}): its stored result could not be read (a damaged "
                 "file); running it again")
-    failures = _run_missing(sweep, cells, store, backend, workers, address, progress, log)
+    failures = _run_missing(sweep, cells, store, backend, workers, address, progress, log,
+                            evaluate)
 
     frame = store.collect(cells, sweep.keys)
     fail_rows = _failure_rows(cells, failures)
@@ -83,7 +90,8 @@ def sweep_workers(backend: str, workers: int | None, address: str | None) -> int
 
 def _run_missing(sweep: Sweep, cells: list[Cell], store: SweepStore, backend: str, workers: int,
                  address: str | None, progress: ProgressFactory | None,
-                 log: Callable[[str], None] | None) -> dict[str, dict[str, Any]]:
+                 log: Callable[[str], None] | None, evaluate: CellEvaluator | None = None,
+                 ) -> dict[str, dict[str, Any]]:
     """Run the cells not stored yet and store each as it finishes; the failures by cell id.
 
     Two cells with the same scenario (the same id) are one run.
@@ -101,7 +109,7 @@ def _run_missing(sweep: Sweep, cells: list[Cell], store: SweepStore, backend: st
     failures: dict[str, dict[str, Any]] = {}
     if not todo:  # (a finished sweep starts no pool, nor a ray instance)
         return failures
-    results = imap_unordered(_run_cell, [(c.scenario,) for c in todo], workers,
+    results = imap_unordered(_run_cell, [(c.scenario, evaluate) for c in todo], workers,
                              backend=backend, address=address, capture_errors=True)
     for i, r in results:
         cell = todo[i]
@@ -118,9 +126,11 @@ def _run_missing(sweep: Sweep, cells: list[Cell], store: SweepStore, backend: st
     return failures
 
 
-def _run_cell(scn: Scenario) -> dict[str, Any]:
+def _run_cell(scn: Scenario, evaluate: CellEvaluator | None = None) -> dict[str, Any]:
     """Run one cell (in any process): its summary, or the error it raised."""
     try:
+        if evaluate is not None:
+            return {"ok": True, "summary": evaluate(scn)}
         res = run_scenario(scn, workers=1)
         return {"ok": True, "summary": res.summary}
     except Exception as e:  # noqa: BLE001 - reported with the cell; KeyboardInterrupt propagates
