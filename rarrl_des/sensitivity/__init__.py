@@ -12,7 +12,7 @@ and the method (Morris screening or Sobol indices) with its sample size::
     outputs:
       - {policy: always, metric: time_s}
     decisions:
-      - {policy: stage_rule, stage: pick, yes: ["THINK(verifier,2)"]}
+      - {policy: stage_rule, stage: pick, actions: ["THINK(verifier,2)"]}
     method: morris
     morris: {trajectories: 10, levels: 4}
 

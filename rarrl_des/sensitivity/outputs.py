@@ -2,7 +2,7 @@
 parameters, each output, and each decision (its value, and the number its indices read).
 
 A stage decision is the tuned stage rule's action at the stage (``<policy>.<stage>.action``)
-and 1 or 0 as that action is one of the decision's ``yes`` actions (``<policy>.<stage>``); a
+and 1 or 0 as that action is one of the decision's ``actions`` (``<policy>.<stage>``); a
 k decision is the fixed rule's tuned k (``<policy>.k``).
 """
 
@@ -15,7 +15,7 @@ import pandas as pd
 
 from ..errors import UserError
 from .spec import DecisionSpec, OutputSpec
-from .study import Study, output_specs, yes_actions
+from .study import Study, counted_actions, output_specs
 
 __all__ = ["index_columns", "parse_params", "samples_frame"]
 
@@ -61,7 +61,7 @@ def samples_frame(study: Study, frame: pd.DataFrame) -> pd.DataFrame:
             else:
                 action = parse_params(r["params"]).get(o.stage, "ACT")
                 row[f"{o.name}.action"] = action
-                row[o.name] = int(action in yes_actions(o))
+                row[o.name] = int(action in counted_actions(o))
     return pd.DataFrame(rows)
 
 

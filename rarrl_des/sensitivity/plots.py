@@ -2,7 +2,7 @@
 
 Morris: the mu*-sigma plane, each parameter a point with mu*'s 95 % interval (right: it
 matters; up: through interactions or non-linearity). Sobol: S1 and ST bars with their 95 %
-intervals. A decision's map: the share of cells taking the ``yes`` decision (or the mean tuned
+intervals. A decision's map: the share of cells whose tuned action is one of ``actions`` (or the mean tuned
 k) over the two parameters that move it most, the others averaged over.
 ``report.figures`` (and so matplotlib) is imported only when a figure is drawn.
 """
@@ -112,7 +112,7 @@ def _bins(values: pd.Series) -> tuple[pd.Series, list[str]]:
 
 def decision_figure(study: Study, samples: pd.DataFrame, indices: pd.DataFrame,
                     path: Path) -> Path:
-    """Per decision: the share of cells deciding ``yes`` (a k decision: the mean tuned k) over
+    """Per decision: the share of cells whose action is one of ``actions`` (a k decision: the mean tuned k) over
     the two most influential parameters, with the cell count in each bin."""
     decisions: list[DecisionSpec] = list(study.spec.decisions)
     fig, axes = _grid(len(decisions), width=4.6, height=3.8)
@@ -138,7 +138,7 @@ def decision_figure(study: Study, samples: pd.DataFrame, indices: pd.DataFrame,
         ax.set_yticklabels(ly, fontsize=7)
         ax.set_xlabel(px, fontsize=8)
         ax.set_ylabel(py, fontsize=8)
-        what = "mean tuned k" if is_k else f"share of cells: {d.stage} -> {'/'.join(d.yes or ['THINK'])}"
+        what = "mean tuned k" if is_k else f"share of cells: {d.stage} -> {'/'.join(d.actions or ['THINK'])}"
         ax.set_title(f"{d.name}: {what}", fontsize=8)
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
     return _save(fig, path)

@@ -77,12 +77,12 @@ class OutputSpec(_Strict):
 
 
 class DecisionSpec(_Strict):
-    """A tuned decision: a stage rule's action at ``stage`` (1 when it is one of ``yes``,
+    """A tuned decision: a stage rule's action at ``stage`` (1 when it is one of ``actions``,
     default any THINK), or, without ``stage``, a fixed rule's tuned k."""
 
     policy: str
     stage: str | None = None
-    yes: list[str] | None = None
+    actions: list[str] | None = None
     condition: str | None = None
 
     @property

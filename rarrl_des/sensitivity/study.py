@@ -149,8 +149,8 @@ def _check_decision(where: str, o: DecisionSpec, pc: Any, base: Scenario) -> Non
         if pc.kind != "fixed" or not isinstance(pc.k, list) or len(pc.k) < 2:
             raise SweepError(f"{where}: without a stage, a decision is a fixed rule's tuned k: "
                              f"{o.policy!r} is not a fixed rule with a list of k to tune")
-        if o.yes is not None:
-            raise SweepError(f"{where}.yes: only for a stage rule's stage")
+        if o.actions is not None:
+            raise SweepError(f"{where}.actions: only for a stage rule's stage")
         return
     if pc.kind != "stage_rule" or pc.table is not None:
         raise SweepError(f"{where}.stage: {o.policy!r} is not a tuned stage rule (kind "
@@ -158,14 +158,14 @@ def _check_decision(where: str, o: DecisionSpec, pc: Any, base: Scenario) -> Non
     if o.stage not in stages:
         raise SweepError(f"{where}.stage: {o.stage!r} is not a stage of {base.task.kind} "
                          f"({', '.join(stages)})")
-    bad = [a for a in o.yes or [] if a not in ACTION_NAMES]
+    bad = [a for a in o.actions or [] if a not in ACTION_NAMES]
     if bad:
-        raise SweepError(f"{where}.yes: {bad[0]!r} is not an action ({', '.join(ACTION_NAMES)})")
+        raise SweepError(f"{where}.actions: {bad[0]!r} is not an action ({', '.join(ACTION_NAMES)})")
 
 
-def yes_actions(o: DecisionSpec) -> list[str]:
+def counted_actions(o: DecisionSpec) -> list[str]:
     """The actions a stage decision counts as 1 (default: every THINK)."""
-    return list(o.yes) if o.yes is not None else [a for a in ACTION_NAMES if a != ACTION_NAMES[ACT]]
+    return list(o.actions) if o.actions is not None else [a for a in ACTION_NAMES if a != ACTION_NAMES[ACT]]
 
 
 def output_specs(study: Study) -> list[OutputSpec | DecisionSpec]:
