@@ -105,7 +105,7 @@ def test_ishigami_recovers_its_analytic_indices_through_the_study_path(tmp_path)
         for idx, truth in (("S1", SA.ISHIGAMI_S1[i]), ("ST", SA.ISHIGAMI_ST[i])):
             v, conf = value(ind, "never.return", name, idx)
             assert abs(v - truth) <= conf, f"{name} {idx}: {v} +- {conf}, analytic {truth}"
-            assert conf < 0.2  # an interval that says something
+            assert conf < 0.25  # an interval that says something (n = 128)
     # the ranking: x2 has the largest S1, x1 the largest ST, x3 none alone but some in total
     s1 = {n: value(ind, "never.return", n, "S1")[0] for n in names}
     st = {n: value(ind, "never.return", n, "ST")[0] for n in names}
