@@ -329,3 +329,33 @@ def test_the_shipped_study_runs_at_quick_size(tmp_path):
     assert len(ind) == 7 * 8 * 3
     for name in ("morris.png", "decisions.png", "sensitivity.md"):
         assert (out / name).stat().st_size > 0
+
+
+@pytest.mark.slow  # trains one small policy
+def test_learned_policies_are_trained_once_and_deployed_unchanged(tmp_path, monkeypatch):
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    write(tmp_path, "base.yaml", BASE.replace(
+        "policies: [{kind: never}, {kind: always}]",
+        "policies: [{kind: never}, {kind: ppo, train_steps: 2048}]"))
+    path = write(tmp_path, "study.yaml", """\
+        base: base.yaml
+        parameters:
+          - {path: llm.latency.inflation, range: [1.0, 3.0]}
+          - {path: llm.latency.cv_scale, range: [0.5, 2.0]}
+        outputs:
+          - {policy: ppo, metric: tsr}
+        morris: {trajectories: 2}
+        """)
+    study = SA.load_study(path)
+    plan = SA.study_plan(study)
+    assert any("deployed unchanged in every cell" in line for line in plan), plan
+    assert any("1 learned policies: 0 cached, 1 to train" in line for line in plan), plan
+    res = SA.run_study(study, tmp_path / "out")
+    trained = list((tmp_path / "cache" / "checkpoints").iterdir())
+    assert len(trained) == 1  # once, for the base scenario, not once per cell
+    cells = json.loads((tmp_path / "out" / "sweep" / "sweep.json").read_text())["cells"]
+    assert len(cells) == 6 and res["samples"]["ppo.tsr"].notna().all()
+    pinned = SA.run.deploy_learned(study)
+    for c in pinned.cells():
+        ppo = [p for p in c.scenario.policies if p.is_learned][0]
+        assert ppo.checkpoint_files == [str(trained[0] / "policy.pt")]
