@@ -103,10 +103,10 @@ def _bins(values: pd.Series) -> tuple[pd.Series, list[str]]:
     """Up to 6 bins of a parameter's values (its distinct values when there are few)."""
     uniq = np.sort(values.unique())
     if len(uniq) <= 6:
-        return values.map({v: i for i, v in enumerate(uniq)}), [f"{v:.3g}" for v in uniq]
+        return values.map({v: i for i, v in enumerate(uniq)}), [f"{v:.4g}" for v in uniq]
     edges = np.linspace(values.min(), values.max(), 7)
     codes = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 5)
-    return pd.Series(codes, index=values.index), [f"{(a + b) / 2:.3g}" for a, b in
+    return pd.Series(codes, index=values.index), [f"{(a + b) / 2:.4g}" for a, b in
                                                   zip(edges[:-1], edges[1:], strict=True)]
 
 
@@ -127,11 +127,13 @@ def decision_figure(study: Study, samples: pd.DataFrame, indices: pd.DataFrame,
         is_k = d.stage is None
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis" if is_k else "RdBu_r",
                        vmin=None if is_k else 0.0, vmax=None if is_k else 1.0)
+        lo, hi = (0.0, 1.0) if not is_k else (np.nanmin(grid), max(np.nanmax(grid), 1e-9))
         for (i, j), n in np.ndenumerate(count):
             if n:
-                ax.text(j, i, f"{grid[i, j]:.2f}\n({int(n)})" if not is_k else
-                        f"{grid[i, j]:.1f}\n({int(n)})", ha="center", va="center", fontsize=6,
-                        color="black")
+                shade = (grid[i, j] - lo) / (hi - lo) if hi > lo else 0.5
+                dark = shade < 0.35 if is_k else abs(shade - 0.5) > 0.3
+                ax.text(j, i, f"{grid[i, j]:.{1 if is_k else 2}f}\n({int(n)})", ha="center",
+                        va="center", fontsize=6, color="white" if dark else "black")
         ax.set_xticks(range(len(lx)))
         ax.set_xticklabels(lx, fontsize=7)
         ax.set_yticks(range(len(ly)))
