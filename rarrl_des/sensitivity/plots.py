@@ -57,10 +57,13 @@ def morris_figure(indices: pd.DataFrame, outputs: list[str], path: Path) -> Path
         ax.errorbar(sub["mu_star"], sub["sigma"], xerr=conf.reindex(sub.index), fmt="o",
                     ms=5, capsize=3, color="#1f77b4", ecolor="#9ecae1")
         top = sub["mu_star"].max()
+        at: dict[tuple[float, float], list[str]] = {}  # parameters at the same point: one label
         for name, r in sub.iterrows():
             if top > 0 and r["mu_star"] >= 0.05 * top:
-                ax.annotate(short(str(name)), (r["mu_star"], r["sigma"]), fontsize=7,
-                            xytext=(4, 3), textcoords="offset points")
+                at.setdefault((r["mu_star"], r["sigma"]), []).append(short(str(name)))
+        for (mx, sy), names in at.items():
+            ax.annotate("\n".join(names), (mx, sy), fontsize=7, xytext=(4, 3),
+                        textcoords="offset points")
         lim = max(float(sub["mu_star"].max() + conf.max()), float(sub["sigma"].max()), 1e-9)
         ax.plot([0, lim], [0, lim], ls=":", color="#999999", lw=0.8)
         ax.set_xlim(left=0)
