@@ -359,3 +359,18 @@ def test_learned_policies_are_trained_once_and_deployed_unchanged(tmp_path, monk
     for c in pinned.cells():
         ppo = [p for p in c.scenario.policies if p.is_learned][0]
         assert ppo.checkpoint_files == [str(trained[0] / "policy.pt")]
+
+
+@pytest.mark.slow  # two CLI processes
+def test_validate_takes_a_study_file(tmp_path):
+    write(tmp_path, "base.yaml", BASE)
+    good = write(tmp_path, "s.yaml", SIM_STUDY)
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "validate", str(good)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "ok (a sensitivity study of delivery: 3 parameters, 16 cells)" in r.stdout
+    assert "plan: study s: Morris, 4 trajectories on 4 levels" in r.stderr
+    bad = write(tmp_path, "b.yaml", SIM_STUDY.replace("range: [1.0, 3.0]", "range: [3.0, 3.0]"))
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "validate", str(bad)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2 and "parameters[1]: range: empty" in r.stderr

@@ -24,6 +24,7 @@ from .common import (
     progress_bars,
     say_plan,
 )
+from .sensitivity import is_study_file, validate_study
 
 
 def run(
@@ -153,7 +154,7 @@ def _validate_sweep(path: Path, overrides: bool) -> None:
 
 
 def validate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (or a sweep file).")],
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (or a sweep or study file).")],
     set_: SetOpt = None,
     eval_set: EvalSetOpt = None,
 ) -> None:
@@ -165,6 +166,8 @@ def validate(
     from ..scenario import load_scenario
 
     if _is_sweep_file(scenario):
+        if is_study_file(scenario):
+            return validate_study(scenario, bool(set_ or eval_set))
         return _validate_sweep(scenario, bool(set_ or eval_set))
     scn = load_scenario(scenario, set_ or ())
     plan = make_plan(scn, eval_overrides=eval_set or ())  # builds every world

@@ -33,3 +33,31 @@ def sensitivity(
         sensitivity_command(study_file, out, method=method, quick=quick, backend=backend,
                             workers=workers, address=address, overwrite=overwrite,
                             progress=bars, echo=echo, on_plan=say_plan)
+
+
+def is_study_file(path: Path) -> bool:
+    """A YAML mapping with ``base`` and ``parameters``: a study file (not a sweep file)."""
+    # imported when the command runs (see the module docstring)
+    from ..scenario.strict_yaml import load_yaml
+
+    try:
+        data = load_yaml(path.read_text()).data
+    except Exception:  # noqa: BLE001 - not readable here: the loader that runs says why
+        return False
+    return isinstance(data, dict) and "base" in data and "parameters" in data
+
+
+def validate_study(path: Path, overrides: bool) -> None:
+    """``rarrl-des validate STUDY.yaml``: the study file and every cell, and the plan."""
+    # imported when the command runs (see the module docstring)
+    from ..errors import UserError
+    from ..sensitivity import load_study, study_plan
+    from .common import out_console
+
+    if overrides:
+        raise UserError(f"{path}: a study file: --set and --eval-set apply to scenario files")
+    study = load_study(path)
+    out_console.print(f"{path}: ok (a sensitivity study of {study.base.task.kind}: "
+                      f"{len(study.parameters)} parameters, {len(study.cells)} cells)",
+                      markup=False, highlight=False)
+    say_plan(study_plan(study) + [f"run it with `rarrl-des sensitivity {path}`"])
