@@ -374,3 +374,27 @@ def test_validate_takes_a_study_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "validate", str(bad)],
                        capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2 and "parameters[1]: range: empty" in r.stderr
+
+
+def _fails_when_slow(scn):
+    if scn.llm.latency.inflation > 2.0:
+        raise RuntimeError("boom")
+    return SA.ishigami_cell(scn)
+
+
+@pytest.mark.slow  # a study load and 8 stored cells: over 2 s on a loaded machine
+def test_a_failing_cell_keeps_the_others_and_writes_no_indices(tmp_path):
+    write(tmp_path, "base.yaml", BASE)
+    p = write(tmp_path, "s.yaml", ISHIGAMI.replace("method: sobol", "method: morris")
+              .replace("sobol: {n: 128}", "morris: {trajectories: 2}"))
+    study = SA.load_study(p)
+    with pytest.raises(UserError) as e:
+        SA.run_study(study, tmp_path / "out", evaluate=_fails_when_slow)
+    assert e.value.exit_code == 1
+    one_line(e, "cells failed", "RuntimeError: boom", "failures.csv")
+    samples = pd.read_parquet(tmp_path / "out" / "samples.parquet")
+    failed = samples["llm.latency.inflation"] > 2.0
+    assert 0 < failed.sum() < len(samples)
+    assert samples.loc[failed, "never.return"].isna().all()
+    assert samples.loc[~failed, "never.return"].notna().all()
+    assert not (tmp_path / "out" / "indices.csv").exists()
