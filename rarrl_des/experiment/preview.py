@@ -30,6 +30,7 @@ from ..rl.spec import (
     spec_for,
 )
 from ..scenario import Scenario, condition_scenarios
+from ..scenario.policy_schema import LearnedCfg
 from .plan import RunPlan, count_jobs, search_tables
 
 __all__ = ["EPISODE_CPU_S", "Preview", "Training", "check_fits", "format_bytes",
@@ -121,8 +122,20 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
                              spec.steps, spec.seed, path, _status(path), robots))
             path = selected_weights(cached_checkpoint(scn, spec, nominal=nominal), p.select)
             add(Training(p.label, p.kind, p.variant, spec.steps, spec.seed, path,
-                         _status(path), robots))
+                         _status(path), robots, _note(p)))
     return out
+
+
+def _note(p: LearnedCfg) -> str:
+    """What the plan adds to a training's line: early stopping (the steps are a cap), a warm
+    start (the stage rule is tuned first, once per world and cached)."""
+    notes = []
+    if p.early_stop_patience is not None:
+        notes.append(f"at most: stops after {p.early_stop_patience} validations without a "
+                     "better validation return")
+    if p.init == "stage_rule":
+        notes.append("starts as the stage rule (cloned)")
+    return "; ".join(notes)
 
 
 def training_lines(scns: list[Scenario], workers: int = 1) -> list[str]:

@@ -94,7 +94,7 @@ class RelativeCostLimit(Strict):
 #: ``train_steps: auto``: train up to this many steps, ending ``AUTO_PATIENCE`` validations
 #: (every 5 updates) after the last validation return that beat the best by ``AUTO_MARGIN``
 #: (an entry's own ``early_stop_patience`` / ``early_stop_margin`` win). Chosen on
-#: validation seeds (docs/decisions.md, D67).
+#: validation seeds (docs/results-learning.md, "Early stopping").
 AUTO_MAX_STEPS = 160_000
 AUTO_PATIENCE = 3
 AUTO_MARGIN = 0.005
