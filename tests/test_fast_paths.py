@@ -16,7 +16,8 @@ import torch
 from scipy.stats import chisquare
 
 from rarrl_des.policies.learned import LearnedDecider, run_batched
-from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler, factored_choice, masked_log_joint
+from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler, masked_log_joint
+from rarrl_des.rl.greedy import factored_choice
 from rarrl_des.rl.networks import HistorySpec, OrchestrationPolicy
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim import rng as R

@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from rarrl_des._io import atomic_write_bytes
 from rarrl_des.errors import CheckpointError
 from rarrl_des.rl.networks import HistorySpec, NetworkConfig, OrchestrationPolicy
-from rarrl_des.sim.actions import ACTION_NAMES, N_ACTIONS
+from rarrl_des.sim.actions import ACTION_NAMES, N_ACTIONS, TABLE
 
 #: Version of the checkpoint layout; bump when the sidecar or state_dict layout changes.
 FORMAT_VERSION = 1
@@ -167,6 +167,10 @@ def save_checkpoint(
     path: str | os.PathLike, policy: OrchestrationPolicy, meta: CheckpointMeta
 ) -> tuple[Path, Path]:
     """Write ``policy.pt`` and ``policy.json`` atomically; return their paths."""
+    if policy.table != TABLE:  # the sidecar has no table: it would load as the world's
+        raise ValueError(f"a checkpoint holds a policy of the world's action table ({TABLE.n_roles}"
+                         f" x {TABLE.n_levels}), not {policy.table.n_roles} x "
+                         f"{policy.table.n_levels}")
     if meta.network_config() != policy.config:
         raise ValueError(
             f"checkpoint meta describes {meta.network_config()}, the policy is {policy.config}"

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from rarrl_des.rl.fast import NumpyActor
-from rarrl_des.sim.actions import N_ACTIONS, N_LEVELS, N_ROLES, N_THINK
+from rarrl_des.rl.greedy import NumpyActor
+from rarrl_des.sim.actions import N_THINK, TABLE, ActionTable
 
 EncoderKind = Literal["pool", "gru", "flat"]
 ENCODERS: tuple[str, ...] = ("pool", "gru", "flat")
@@ -168,7 +168,11 @@ def set_think_prior(policy: OrchestrationPolicy, p_think: float) -> None:
 
 
 class OrchestrationPolicy(nn.Module):
-    """Separate actor and critic MLPs; factored masked 7-action head; scalar value."""
+    """Separate actor and critic MLPs; factored masked 7-action head; scalar value.
+
+    ``table``: the action layout the head is built for (``sim.actions.TABLE``, the world's;
+    another shape only in tests of the fast paths' generality: checkpoints refuse it).
+    """
 
     def __init__(
         self,
@@ -178,8 +182,10 @@ class OrchestrationPolicy(nn.Module):
         actor_hidden: Sequence[int] = (256, 256, 256),
         critic_hidden: Sequence[int] = (256, 256, 256),
         gru_hidden: int = 64,
+        table: ActionTable = TABLE,
     ):
         super().__init__()
+        self.table = table
         #: Bumped whenever the parameters may have changed (``weights_changed``): the numpy
         #: copy of ``fast_actor`` is rebuilt when it no longer matches.
         self.weights_revision = 0
@@ -199,7 +205,7 @@ class OrchestrationPolicy(nn.Module):
         a_out = c.actor_hidden[-1] if c.actor_hidden else self.actor_encoder.out_dim
         v_out = c.critic_hidden[-1] if c.critic_hidden else self.critic_encoder.out_dim
         # One linear layer holds the three heads: [think(2) | roles(3) | level(2)].
-        self.policy_head = layer_init(nn.Linear(a_out, N_THINK + N_ROLES + N_LEVELS), 0.01)
+        self.policy_head = layer_init(nn.Linear(a_out, table.head_size), 0.01)
         self.value_head = layer_init(nn.Linear(v_out, 1), 1.0)
 
     @classmethod
@@ -218,7 +224,8 @@ class OrchestrationPolicy(nn.Module):
     def factored_logits(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Unnormalised (think-vs-act [B,2], roles [B,3], level [B,2]) logits."""
         out = self.policy_head(self.actor(self.actor_encoder(obs)))
-        return out[:, :N_THINK], out[:, N_THINK : N_THINK + N_ROLES], out[:, N_THINK + N_ROLES :]
+        roles_end = N_THINK + self.table.n_roles
+        return out[:, :N_THINK], out[:, N_THINK:roles_end], out[:, roles_end:]
 
     def joint_logits(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Normalised masked log-probabilities over the 7 actions, shape [B, 7]."""
@@ -227,7 +234,7 @@ class OrchestrationPolicy(nn.Module):
         lr = torch.log_softmax(roles, dim=-1)
         ll = torch.log_softmax(level, dim=-1)
         think_joint = lt[:, 1:2, None] + lr[:, :, None] + ll[:, None, :]  # [B, roles, levels]
-        joint = torch.cat((lt[:, :1], think_joint.reshape(-1, N_ROLES * N_LEVELS)), dim=1)
+        joint = torch.cat((lt[:, :1], think_joint.reshape(-1, self.table.n_actions - 1)), dim=1)
         if mask is not None:  # renormalise over the feasible actions (ACT always is one)
             joint = torch.log_softmax(joint.masked_fill(~mask, -math.inf), dim=-1)
         return joint
@@ -258,14 +265,14 @@ class OrchestrationPolicy(nn.Module):
         """Sample (or take the mode of) the masked joint: ``(action [B], logp [B], value [B])``."""
         joint = self.joint_logits(obs, mask)
         if deterministic:
-            action = self.factored_mode(joint)
+            action = self.factored_mode(joint, self.table)
         else:
             action = self.sample(joint, generator)
         logp = joint.gather(1, action[:, None]).squeeze(-1)
         return action, logp, self.value(obs)
 
     @staticmethod
-    def factored_mode(joint: torch.Tensor) -> torch.Tensor:
+    def factored_mode(joint: torch.Tensor, table: ActionTable = TABLE) -> torch.Tensor:
         """The deterministic decision [B] from the masked joint [B, 7], in the factored order:
         think iff the feasible THINKs' probability exceeds ACT's (a tie acts), then the role
         of largest feasible probability (levels summed), then its feasible level of larger
@@ -273,12 +280,13 @@ class OrchestrationPolicy(nn.Module):
         mass on thinking spread over several THINKs and still have ACT as the single most
         likely action."""
         n = joint.shape[0]
-        thinks = joint[:, 1:].reshape(n, N_ROLES, N_LEVELS)
+        thinks = joint[:, 1:].reshape(n, table.n_roles, table.n_levels)
         by_role = torch.logsumexp(thinks, dim=2)
         think = torch.logsumexp(by_role, dim=1) > joint[:, 0]
         role = by_role.argmax(dim=1)
         level = thinks[torch.arange(n), role].argmax(dim=1)
-        return torch.where(think, 1 + N_LEVELS * role + level, torch.zeros_like(role))
+        index = torch.tensor(table.index)[role, level]
+        return torch.where(think, index, torch.zeros_like(role))
 
     @staticmethod
     def sample(joint: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -308,7 +316,7 @@ class OrchestrationPolicy(nn.Module):
         m = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(1, -1)
         joint = self.joint_logits(o, m)
         if deterministic:
-            return int(self.factored_mode(joint).item())
+            return int(self.factored_mode(joint, self.table).item())
         return int(self.sample(joint).item())
 
     def fast_actor(self) -> NumpyActor | None:
@@ -349,7 +357,7 @@ class OrchestrationPolicy(nn.Module):
         m = (
             None
             if mask is None
-            else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(-1, N_ACTIONS)
+            else torch.as_tensor(np.asarray(mask, dtype=bool)).reshape(-1, self.table.n_actions)
         )
         p = self.joint_logits(o, m).exp().numpy()
         return p[0] if np.ndim(obs) == 1 else p

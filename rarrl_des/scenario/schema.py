@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
-from ..sim.actions import ACT, N_ACTIONS, PAPER_PRESET, action_index
+from ..sim.actions import ACT, LEVELS, N_ACTIONS, PAPER_PRESET, PLANNER, ROLE_SETS, TABLE, VERIFIER
 from ..sim.config import ObservationSpec, RewardParams, ShockSpec, WorldConfig
 from ..sim.reasoning import ReasoningParams
 from ..sim.robot import ACTION_KINDS, DEFAULT_DURATIONS, ActionDurations
@@ -271,13 +271,15 @@ class Scenario(Strict):
         return self.evaluation.reference or self.policies[0].label
 
     def allowed_actions(self, variant: str = "full") -> tuple[int, ...]:
+        """The actions a variant may take (``sim.actions.TABLE``): planner_only / verifier_only
+        the THINKs of that role alone at every level, fixed_level every role set at level 2."""
         allowed = set(PAPER_PRESET if self.reasoning.actions == "paper" else range(N_ACTIONS))
         if variant == "planner_only":
-            allowed &= {ACT, action_index(0, 1), action_index(0, 2)}
+            allowed &= {ACT, *TABLE.index[ROLE_SETS.index((PLANNER,))]}
         elif variant == "verifier_only":
-            allowed &= {ACT, action_index(1, 1), action_index(1, 2)}
+            allowed &= {ACT, *TABLE.index[ROLE_SETS.index((VERIFIER,))]}
         elif variant == "fixed_level":
-            allowed &= {ACT} | {action_index(r, 2) for r in range(3)}
+            allowed &= {ACT} | {row[LEVELS.index(2)] for row in TABLE.index}
         return tuple(sorted(allowed))
 
     def world_hash(self) -> str:

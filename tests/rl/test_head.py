@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rarrl_des.rl.fast import factored_choice
+from rarrl_des.rl.greedy import factored_choice
 from rarrl_des.rl.networks import HistoryEncoder, HistorySpec, OrchestrationPolicy
 from rarrl_des.sim.actions import action_index
 
