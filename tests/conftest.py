@@ -7,6 +7,7 @@ count per call, so that every time and token in an episode can be computed by ha
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
 import signal
 from pathlib import Path
@@ -17,6 +18,10 @@ import pytest
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.actions import ACT
 from rarrl_des.sim.endpoint import LLMEndpoint
+
+# The built-in kernels (rl.kernels) without measuring them: every choice gives the same
+# results (tests/test_kernels.py forces each), and the suite's workers need not calibrate.
+os.environ.setdefault("RARRL_DES_KERNELS", "defaults")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"

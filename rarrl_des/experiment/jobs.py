@@ -2,7 +2,7 @@
 
 A job (``plan.Job``) is a batch of episodes of one policy in one condition and split. Its
 episodes run one at a time, except those of a deterministic learned policy, which run
-``EVAL_BATCH`` side by side (``policies.learned.run_batched``: one policy forward per round for
+``eval_batch()`` side by side (``policies.learned.run_batched``: one policy forward per round for
 all of them). Neither choice changes a record; both keep each LLM call's record when the job
 asks for them (``requests.parquet``).
 """
@@ -15,6 +15,7 @@ from ..errors import EpisodeError, UserError
 from ..policies.factory import describe_params, make_decider
 from ..policies.learned import run_batched
 from ..rl.cache import learned_policy
+from ..rl.networks import kernel_choices
 from ..sim.config import WorldConfig
 from ..sim.records import EpisodeRecord
 from ..sim.rng import episode_seed_key
@@ -24,8 +25,15 @@ from .trace import EpisodeTrace, recorded_steps
 
 __all__ = ["EVAL_BATCH", "JobResult", "process_plan", "run_job"]
 
-#: Episodes a deterministic learned policy runs side by side. Results do not depend on it.
+#: Episodes a deterministic learned policy runs side by side: the default of the ``eval_batch``
+#: kernel (``rl.kernels``: measured per machine). Results do not depend on it.
 EVAL_BATCH = 64
+
+
+def eval_batch() -> int:
+    """Episodes side by side in batched evaluation on this machine (the ``eval_batch`` kernel)."""
+    return int(kernel_choices()["eval_batch"])
+
 
 #: The plan of the run this process works for (a worker receives it with every job).
 _PROCESS: dict[str, RunPlan] = {}
@@ -125,7 +133,7 @@ class _JobRun:
         return [{**keys, **r} for r in calls]
 
     def batched(self, episodes: range) -> JobResult:
-        """Episodes ``EVAL_BATCH`` side by side (a deterministic policy with a numpy actor)."""
+        """Episodes ``eval_batch()`` side by side (a deterministic policy with a numpy actor)."""
         job = self.job
         calls: list[list[dict[str, Any]]] | None = [] if job.requests else None
 
@@ -136,7 +144,7 @@ class _JobRun:
 
         seeds = [episode_seed_key(job.split, job.seed, e) for e in episodes]
         rows: list[dict[str, Any]] = []
-        for e, recs in zip(episodes, run_batched(self.cfg, seeds, self.trained(), batch=EVAL_BATCH,
+        for e, recs in zip(episodes, run_batched(self.cfg, seeds, self.trained(), batch=eval_batch(),
                                                  on_error=on_error, requests=calls), strict=True):
             rows += self.rows(e, recs)
         if calls is None:

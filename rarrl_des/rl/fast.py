@@ -179,6 +179,6 @@ class RolloutSampler:
     def act(self, obs: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(actions [B] int64, log-probabilities [B] float64, values [B] float32)``."""
         head, values = self.heads(obs)
-        joint = masked_log_joint(head, masks)
+        joint = masked_log_joint(head, masks, self.policy.table)
         actions = (joint + self.noise(joint.shape)).argmax(axis=1)
         return actions, joint[np.arange(len(joint)), actions], values

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rarrl_des.rl import kernels
 from rarrl_des.rl.greedy import NumpyActor
 from rarrl_des.sim.actions import N_THINK, TABLE, ActionTable
 
@@ -330,7 +331,7 @@ class OrchestrationPolicy(nn.Module):
             return None
         cached = self.__dict__.get("_fast_actor")
         if cached is None or self.training or cached.revision != self.weights_revision:
-            cached = self.__dict__["_fast_actor"] = NumpyActor(self)
+            cached = self.__dict__["_fast_actor"] = NumpyActor(self, kernels=kernel_choices())
         return cached
 
     def weights_changed(self) -> None:
@@ -361,3 +362,9 @@ class OrchestrationPolicy(nn.Module):
         )
         p = self.joint_logits(o, m).exp().numpy()
         return p[0] if np.ndim(obs) == 1 else p
+
+
+def kernel_choices() -> dict[str, str]:
+    """The kernels of this machine (``rl.kernels.chosen``; calibrated on a policy of the default
+    shape at the first call of a machine, cached)."""
+    return kernels.chosen(OrchestrationPolicy)
