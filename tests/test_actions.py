@@ -51,3 +51,42 @@ def test_decode_round_trip_names_and_presets():
 def test_invalid_arguments_raise(bad):
     with pytest.raises(ValueError):
         bad()
+
+
+def test_every_fast_path_indexes_the_action_table_4_roles_x_3_levels():
+    """The fast paths are not written for 3 x 2: on a 4 x 3 table they give the torch answers."""
+    import torch
+
+    from rarrl_des.rl.checkpoint import CheckpointMeta, save_checkpoint
+    from rarrl_des.rl.fast import RolloutSampler
+    from rarrl_des.rl.greedy import factored_choice
+    from rarrl_des.rl.networks import OrchestrationPolicy
+
+    table = A.ActionTable(4, 3)
+    assert table.n_actions == 13 and table.index[3] == (10, 11, 12)
+    assert table.role_of[11] == 3 and table.level_of[11] == 1
+    torch.manual_seed(0)
+    policy = OrchestrationPolicy(20, table=table).eval()
+    with torch.no_grad():
+        policy.policy_head.weight.normal_(0.0, 0.5)
+    rng = np.random.default_rng(0)
+    obs = rng.random((120, 20)).astype(np.float32)
+    masks = rng.random((120, 13)) < 0.5
+    masks[:, 0] = True
+    with torch.no_grad():
+        joint = policy.joint_logits(torch.from_numpy(obs), torch.from_numpy(masks))
+        ref = policy.factored_mode(joint, table).tolist()
+    assert len(set(ref)) > 6  # many roles and levels chosen
+    assert factored_choice(joint.numpy(), table)[0].tolist() == ref
+    for kernels in ({"greedy": "numpy", "greedy_batch": "torch"},
+                    {"greedy": "torch", "greedy_batch": "numpy"}):
+        a = policy.fast_actor()
+        a.torch_single, a.torch_batch = kernels["greedy"] == "torch", kernels["greedy_batch"] == "torch"
+        assert [a.decide(o, m.tolist()) for o, m in zip(obs, masks, strict=True)] == ref
+        assert a.decide_batch(obs, masks) == ref
+    sampler = RolloutSampler(policy, np.random.default_rng(1))
+    actions, logp, _ = sampler.act(obs, masks)
+    assert masks[np.arange(120), actions].all()
+    np.testing.assert_allclose(logp, joint.numpy()[np.arange(120), actions], atol=1e-5)
+    with pytest.raises(ValueError, match="action table"):  # a checkpoint holds the world's
+        save_checkpoint("unused/policy.pt", policy, CheckpointMeta.model_construct())

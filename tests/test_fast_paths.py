@@ -289,3 +289,47 @@ def test_rollout_sampler_samples_the_joint_and_draws_like_one_by_one():
     masks8 = np.ones((8, 7), dtype=bool)
     singles = [one.act(obs8[i : i + 1], masks8[i : i + 1])[0][0] for i in range(8)]
     assert batch.act(obs8, masks8)[0].tolist() == singles
+
+
+def _tie_policy(biases: list[float]) -> OrchestrationPolicy:
+    """A policy whose head outputs are its biases, exactly (zero head weights)."""
+    torch.manual_seed(0)
+    policy = OrchestrationPolicy(44, history=(19, 5, 5))
+    with torch.no_grad():
+        policy.policy_head.weight.zero_()
+        policy.policy_head.bias.copy_(torch.tensor(biases))
+    return policy.eval()
+
+
+@pytest.mark.parametrize("gap", [5e-4, 1e-4])
+def test_near_ties_are_decided_exactly_in_numpy_and_exact_ties_by_torch(gap):
+    obs = np.random.default_rng(0).random((8, 44)).astype(np.float32)
+    feasible = [True] * 7
+    # roles 0 and 2 and the two levels within ``gap`` (below the float32 path's 1e-3): the
+    # exact path decides, as torch does
+    policy = _tie_policy([0.0, 0.4, 0.3, -1.0, 0.3 + gap, 0.2, 0.2 + gap])
+    a = policy.fast_actor()
+    ref = [policy.predict(o, np.ones(7, bool)) for o in obs]
+    assert [a.decide(o, feasible) for o in obs] == ref == [6] * 8
+    assert a.decide_batch(obs, np.ones((8, 7), bool)) == ref
+    assert a.fallbacks == 16 and a.torch_fallbacks == 0
+    # an exact tie (roles 0 and 2 equal) is torch's to break
+    policy = _tie_policy([0.0, 0.4, 0.3, -1.0, 0.3, 0.2, 0.2 + gap])
+    a = policy.fast_actor()
+    assert a.decide(obs[0], feasible) == policy.predict(obs[0], np.ones(7, bool))
+    assert a.torch_fallbacks == 1
+
+
+@pytest.mark.slow
+def test_an_untrained_policy_leaves_almost_no_decision_to_torch():
+    d = {"task": {"kind": "delivery"}, "policies": [{"kind": "never"}]}
+    cfg = world_config(scenario_from_dict(d))
+    torch.manual_seed(0)
+    policy = OrchestrationPolicy(len(cfg.feature_names()), history=cfg.history_slice()).eval()
+    seeds = [episode_seed_sequence("test", 0, e) for e in range(16)]
+    ref = [[r.as_dict() for r in World(cfg, s, [_TorchDecider(policy)]).run()] for s in seeds]
+    batched = [[r.as_dict() for r in recs] for recs in run_batched(cfg, seeds, policy)]
+    a = policy.fast_actor()
+    assert batched == ref
+    assert a.fallbacks > a.decisions / 2  # most decisions are near-ties (margins ~1e-4) ...
+    assert a.torch_fallbacks <= a.fallbacks / 10  # ... that numpy now settles itself
