@@ -19,6 +19,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+# One thread for every math library, set before numpy or torch load (OpenBLAS reads it then):
+# a benchmark importing this module before numpy times single-threaded BLAS.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 DELIVERY = SCENARIOS / "runtime_delivery.yaml"

@@ -31,9 +31,7 @@ import json
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
-try:
+try:  # first: it sets the math libraries' threads before numpy loads
     from _common import (
         DELIVERY,
         cpu_time,
@@ -57,6 +55,8 @@ except ImportError:  # imported as benchmarks.bench_eval
         table,
         verdict,
     )
+
+import numpy as np  # noqa: E402
 
 limit_threads()
 

@@ -18,6 +18,11 @@ bfloat16 via ``torch.autocast``; the rollout and everything else as in float32).
 The final policies of the last round are evaluated deterministically on the same
 ``--eval-episodes`` test episodes (``episode_seed_sequence("test", 0, e)``): mean return and
 task success. Target (issue 15): ours >= 2x SB3's steps per second at equal or better return.
+
+Before the timed rounds each trainer trains once for ``--warmup`` steps, untimed (0: none): a
+process's first training pays first-use costs (torch's lazy imports and kernels, autograd's
+set-up) that the first trainer of a round would otherwise pay alone. The report starts with the
+CPU model, its vector extensions and the kernels ``rl.kernels`` chose on it, and why.
 """
 
 from __future__ import annotations
@@ -25,9 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
-try:
+try:  # first: it sets the math libraries' threads before numpy loads
     from _common import DELIVERY, cpu_time, limit_threads, machine, med, ratio, table, verdict
 except ImportError:  # imported as benchmarks.bench_training
     from benchmarks._common import (
@@ -41,11 +44,15 @@ except ImportError:  # imported as benchmarks.bench_training
         verdict,
     )
 
+import numpy as np  # noqa: E402
+
 limit_threads()
 
 import torch  # noqa: E402
 
+from rarrl_des.rl import kernels  # noqa: E402
 from rarrl_des.rl.env import make_env  # noqa: E402
+from rarrl_des.rl.networks import kernel_choices  # noqa: E402
 from rarrl_des.rl.ppo import PPOConfig  # noqa: E402
 from rarrl_des.rl.spec import DEFAULT_PPO  # noqa: E402
 from rarrl_des.rl.trainer import PPOTrainer  # noqa: E402
@@ -108,9 +115,38 @@ def evaluate(scn, act, episodes: int) -> tuple[float, float, float]:
     return float(np.mean(rets)), float(np.std(rets) / np.sqrt(len(rets))), float(np.mean(succ))
 
 
+def kernel_report() -> tuple[str, dict]:
+    """The kernels chosen on this machine and why (measured, or forced by the setting), and
+    the ways of training measured but never chosen; as a table and as data."""
+    choices, record = kernel_choices(), kernels.load() or {}
+    forced = kernels.overrides()
+    why = record.get("why", {})
+    rows = []
+    for name, (_, default, what) in kernels.CHOICES.items():
+        how = ("forced: $RARRL_DES_KERNELS" if forced is None or name in forced
+               else "measured")
+        rows.append([name, choices[name], how, why.get(name, f"not measured (default {default})"),
+                     what])
+    for name, (_, reason) in kernels.RECORDED.items():
+        rows.append([name, "never chosen", reason, why.get(name, "not measured"), ""])
+    md = table(["kernel", "chosen", "how", "measured (fastest first)", "what"], rows)
+    return md, {"choices": choices, "why": why, "cache": str(kernels.cache_file()),
+                "calibration_s": record.get("calibration_s")}
+
+
+def warm_up(scn, steps: int) -> None:
+    """One untimed training of each trainer (first-use costs out of the timed rounds)."""
+    if steps > 0:
+        train_ours(scn, steps)
+        train_ours(scn, steps, update_dtype="bfloat16")
+        train_sb3(scn, steps)
+
+
 def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
-        anneal: bool = False) -> dict:
+        anneal: bool = False, warmup: int = 2048) -> dict:
     scn = load_scenario(DELIVERY)
+    kernels_md, kernels_data = kernel_report()
+    warm_up(scn, warmup)
     ours, bf16, sb3 = [], [], []
     for _ in range(repeats):
         s, policy = train_ours(scn, steps, anneal=anneal)
@@ -137,7 +173,11 @@ def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
     rows = [row("ours (PPOTrainer, float32)", ours, r_ours, f"{speed:.2f}x"),
             row("ours, bfloat16 update (`update_dtype`)", bf16, r_bf16, f"{speed_bf16:.2f}x"),
             row("Stable-Baselines3 PPO", sb3, r_sb3, "1.00x")]
-    md = (f"{steps:,} environment steps per run, {repeats} rounds (median), lr "
+    host = machine()
+    md = (f"CPU: {host['cpu']} ({host['vector extensions']}); kernels chosen here "
+          f"(`rl.kernels`, cached in {kernels_data['cache']}):\n\n{kernels_md}\n\n"
+          f"{steps:,} environment steps per run, {repeats} rounds (median, after a "
+          f"{warmup:,}-step untimed warm-up of each), lr "
           f"{'annealed (ours)' if anneal else 'constant (all)'}; final policies "
           f"evaluated deterministically on the same {eval_episodes} test episodes (mean "
           "return ± standard error, task success).\n\n"
@@ -150,7 +190,8 @@ def run(steps: int = 16384, repeats: int = 2, eval_episodes: int = 300,
     data = {"steps": steps, "repeats": repeats, "ours_sps": ours, "ours_bf16_sps": bf16,
             "sb3_sps": sb3, "speedup": speed, "speedup_bf16": speed_bf16, "ours_eval": r_ours,
             "ours_bf16_eval": r_bf16, "sb3_eval": r_sb3,
-            "torch_threads": torch.get_num_threads(), "anneal": anneal}
+            "torch_threads": torch.get_num_threads(), "anneal": anneal, "warmup": warmup,
+            "machine": host, "kernels": kernels_data}
     return {"title": "3. Training: ours vs Stable-Baselines3", "markdown": md, "data": data}
 
 
@@ -160,9 +201,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--eval-episodes", type=int, default=300)
     ap.add_argument("--anneal", action="store_true", help="anneal our lr (the project default)")
+    ap.add_argument("--warmup", type=int, default=2048,
+                    help="steps of one untimed training of each trainer first (0: none)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    res = run(args.steps, args.repeats, args.eval_episodes, args.anneal)
+    res = run(args.steps, args.repeats, args.eval_episodes, args.anneal, args.warmup)
     print(machine())
     print(res["markdown"])
     if args.json:

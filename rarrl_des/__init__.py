@@ -6,7 +6,14 @@ the ``Scenario`` and ``Results`` types), named here too.
 
 from __future__ import annotations
 
+import os
 from typing import TYPE_CHECKING, Any
+
+# One OpenBLAS thread unless the user says otherwise, read when numpy loads (so before it
+# does): the numpy fast paths multiply matrices of 1 to 64 rows, which OpenBLAS splits over
+# threads that on a busy machine wait for a core, 15-70x slower, for the same bits
+# (docs/benchmarks.md section 10). Worker processes inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from ._version import __version__
 

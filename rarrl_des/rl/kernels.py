@@ -3,7 +3,7 @@
 Where two ways compute the same answers (``CHOICES``), a short calibration at first use times
 each on this CPU and picks the faster; the choice and the measured figures are cached in
 ``<cache_root()>/kernels/<key>.json`` per CPU model, vector extensions and library versions
-(``machine_key``), so a machine calibrates once. ``$RARRL_DES_KERNELS`` forces a choice:
+and OpenBLAS threads (``machine_key``), so a machine calibrates once. ``$RARRL_DES_KERNELS`` forces a choice:
 ``greedy=torch,eval_batch=64`` (any of ``CHOICES``), or ``defaults`` for the built-in ones
 without measuring. Every choice gives bit-identical episodes and checkpoints
 (tests/test_kernels.py).
@@ -84,7 +84,9 @@ def machine_key() -> dict[str, str]:
         pass
     model = model or platform.processor() or "unknown"
     return {"cpu": model, "extensions": flags, "python": sys.version.split()[0],
-            "numpy": np.__version__, "torch": torch.__version__, "version": str(KERNELS_VERSION)}
+            "numpy": np.__version__, "torch": torch.__version__, "version": str(KERNELS_VERSION),
+            # numpy's BLAS threads, as numpy read them when it loaded (rarrl_des sets 1)
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "")}
 
 
 def cache_file() -> Any:
