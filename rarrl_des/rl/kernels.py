@@ -2,8 +2,8 @@
 
 Where two ways compute the same answers (``CHOICES``), a short calibration at first use times
 each on this CPU and picks the faster; the choice and the measured figures are cached in
-``<cache_root()>/kernels/<key>.json`` per CPU model, vector extensions and library versions
-and OpenBLAS threads (``machine_key``), so a machine calibrates once. ``$RARRL_DES_KERNELS`` forces a choice:
+``<cache_root()>/kernels/<key>.json`` per CPU model, vector extensions, library versions and
+OpenBLAS threads (``machine_key``), so a machine calibrates once. ``$RARRL_DES_KERNELS`` forces a choice:
 ``greedy=torch,eval_batch=64`` (any of ``CHOICES``), or ``defaults`` for the built-in ones
 without measuring. Every choice gives bit-identical episodes and checkpoints
 (tests/test_kernels.py).
@@ -31,9 +31,9 @@ import torch
 from rarrl_des._io import atomic_write_text
 from rarrl_des.errors import UserError
 from rarrl_des.policies.learned import run_batched
+from rarrl_des.rl.cache_dir import cache_root
 from rarrl_des.rl.fast import NUMPY_MAX_ROWS, RolloutSampler
 from rarrl_des.rl.greedy import NumpyActor
-from rarrl_des.rl.spec import cache_root
 from rarrl_des.scenario import scenario_from_dict, world_config
 from rarrl_des.sim.rng import episode_seed_key
 

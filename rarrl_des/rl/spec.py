@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
+from .cache_dir import cache_root
 
 __all__ = ["BEST_WEIGHTS_NAME", "COST_UNIT_TOKENS", "DEFAULT_PPO", "TRAINER_VERSION",
            "TRAIN_STEPS_PER_CPU_S", "TrainSpec", "cache_root", "cached_checkpoint",
@@ -59,12 +59,6 @@ def rollout_steps(steps: int) -> int:
 #: --steps 16384 --repeats 2``, N = 8), 1,488 (``bench_training.py --steps 16384``); an idle
 #: Zen 4 gave 4,410 (docs/benchmarks.md 3). The figure of a loaded 2-core machine, rounded.
 TRAIN_STEPS_PER_CPU_S = 1400
-
-
-def cache_root() -> Path:
-    """Where trained policies are cached (``$RARRL_DES_CACHE`` or ~/.cache/rarrl-des)."""
-    env = os.environ.get("RARRL_DES_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "rarrl-des"
 
 
 @dataclass(frozen=True)
