@@ -170,3 +170,48 @@ def test_every_kernel_choice_trains_a_bit_identical_checkpoint(monkeypatch, tmp_
     assert {"policy.pt", "policy_best.pt", "train_log.csv"} <= set(digests[0])
     assert digests[0] == digests[1]
     kernels.forget()
+
+
+_HEADS = """
+import hashlib, numpy as np, torch
+from rarrl_des.rl.fast import RolloutSampler
+from rarrl_des.rl.networks import OrchestrationPolicy
+torch.manual_seed(0)
+p = OrchestrationPolicy(44, history=(19, 5, 5))
+with torch.no_grad():
+    for q in p.parameters():
+        q.add_(torch.randn_like(q) * 0.05)
+s = RolloutSampler(p, np.random.default_rng(0))
+x = np.random.default_rng(1).random((8, 44)).astype(np.float32)
+h = hashlib.sha256()
+for rows in (1, 3, 8):
+    a, c = s.heads(x[:rows])
+    h.update(a.tobytes() + c.tobytes())
+import os
+print(os.environ["OPENBLAS_NUM_THREADS"], h.hexdigest())
+"""
+
+
+def _run(code: str, **env: str) -> str:
+    import os
+    import subprocess
+    import sys
+
+    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"} | env
+    return subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True,
+                          text=True, check=True).stdout.split()
+
+
+@pytest.mark.slow
+def test_one_openblas_thread_by_default_and_the_same_bits_with_more():
+    one, default = _run(_HEADS), _run(_HEADS, OPENBLAS_NUM_THREADS="2")
+    assert one[0] == "1" and default[0] == "2"  # rarrl_des sets 1; a user's value is kept
+    assert one[1] == default[1]  # the rollout's numpy products: the same bits
+
+
+def test_the_benchmarks_set_the_math_threads_before_numpy_loads():
+    for name in ("bench_training.py", "bench_eval.py"):
+        text = (SCENARIOS.parent / "benchmarks" / name).read_text()
+        assert text.index("from _common import") < text.index("import numpy"), name
+    common = (SCENARIOS.parent / "benchmarks" / "_common.py").read_text()
+    assert common.index('os.environ.setdefault(_var, "1")') < common.index("def ")
