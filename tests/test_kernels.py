@@ -99,6 +99,8 @@ def test_a_setting_forces_either_way_and_a_wrong_one_is_refused(fresh, monkeypat
     _force(monkeypatch, "defaults")
     monkeypatch.setattr(kernels, "measure", lambda make: pytest.fail("defaults measure nothing"))
     assert kernel_choices() == {n: c[1] for n, c in kernels.CHOICES.items()}
+    _force(monkeypatch, COMBINATIONS[-1])  # every one forced: nothing measured either
+    assert kernel_choices() == COMBINATIONS[-1]
     for bad in ("greedy=gpu", "threads=2", "greedy"):
         _force(monkeypatch, bad)
         with pytest.raises(UserError, match="RARRL_DES_KERNELS"):

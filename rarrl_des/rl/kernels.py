@@ -117,6 +117,8 @@ def chosen(make_policy: MakePolicy) -> dict[str, str]:
     defaults = {n: c[1] for n, c in CHOICES.items()}
     if forced is None:
         return defaults
+    if set(forced) == set(CHOICES):  # every one forced: nothing to measure
+        return forced
     if "record" not in _CHOSEN:
         # the defaults while it measures (the calibration's own episodes ask too)
         _CHOSEN["record"] = {"choices": defaults}
