@@ -25,10 +25,10 @@ OrchestrationPolicy = Any
 
 #: float32's unit roundoff.
 U32 = 2.0**-24
-#: The exact path's margin must exceed twice this many times the row's float32 error: its
-#: float32 head against its float64 one (torch's rounding of the same row is of that size:
-#: 0.3-1.5x in log-probability on 6,000 random rows of three policies) and the rounding of
-#: float32 log-probabilities of the row's size.
+#: The exact path's margin must exceed twice this many times the row's estimated float32
+#: error in log-probability: 4 x its float32 head's error (against its float64 one) plus the
+#: rounding of float32 log-probabilities of the row's size. Torch's largest error on 2,000
+#: random rows of each of three policies was 0.1-0.25 of the largest estimate.
 EXACT_SAFETY = 16.0
 
 
