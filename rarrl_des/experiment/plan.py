@@ -25,25 +25,31 @@ from pathlib import Path
 from typing import Any
 
 from .._pool import cap_workers
+from ..errors import UserError
 from ..policies.factory import tunable_grid
-from ..policies.stage_rule import search_budget
+from ..policies.stage_rule import MAX_EXHAUSTIVE_TABLES, exhaustive_size, search_budget
 from ..rl.cache import train_seeds_of, training_jobs
 from ..scenario import (
     PolicyCfg,
     Scenario,
     condition_scenarios,
+    randomize_grid,
     with_overrides,
     world_config,
 )
+from ..scenario.policy_schema import RANDOMIZE_POINTS
 from ..sim.config import WorldConfig
 from ..sim.tasks import TASKS
 
-__all__ = ["MAX_JOB_EPISODES", "TUNING", "Job", "PolicyPlan", "RunPlan", "count_jobs",
+__all__ = ["MAX_JOB_EPISODES", "RULE_KINDS", "TUNING", "Job", "PolicyPlan", "RunPlan", "count_jobs",
            "evaluation_jobs", "make_plan", "search_tables", "split_episodes", "tuning_jobs"]
 
 #: The name of the tuning world in a plan with evaluation overrides (the scenario's nominal
 #: world before ``--eval-set``); never a condition of the results.
 TUNING = "(tuning world)"
+
+#: The kinds of the rules of stage tables (tuned by ``experiment.tune_rules``).
+RULE_KINDS = ("stage_rule", "switched_rule")
 
 #: Most episodes in one job. A job's records are held in memory until they are written (or
 #: returned by a worker), so this bounds a run's memory whatever its size. Results do not
@@ -106,6 +112,9 @@ class RunPlan:
     tuning: Scenario | None = None
     eval_overrides: tuple[str, ...] = ()
     workers_note: str | None = None
+    #: the worlds of the tuning world's ``training.randomize`` grid, by name ("(mix 1)", ...),
+    #: when a rule is tuned on them (``tune_on: mix``); never conditions of the results
+    mix: dict[str, Scenario] = field(default_factory=dict)
     key: str = field(default_factory=lambda: uuid.uuid4().hex)
     _worlds: dict[tuple[str, str], WorldConfig] = field(default_factory=dict, repr=False)
 
@@ -124,7 +133,17 @@ class RunPlan:
         """The scenario of a condition (or of the tuning world)."""
         if condition == TUNING and self.tuning is not None:
             return self.tuning
+        if condition in self.mix:
+            return self.mix[condition]
         return self.conditions[condition]
+
+    def rule_worlds(self, pp: PolicyPlan) -> list[str]:
+        """The worlds a rule is tuned on (its ``tune_on``): the tuning world, the mix or every
+        condition."""
+        on = getattr(pp.cfg, "tune_on", "nominal")
+        if on == "mix":
+            return list(self.mix)
+        return list(self.conditions) if on == "conditions" else [self.tuning_condition]
 
     def policy(self, label: str) -> PolicyPlan:
         return next(p for p in self.policies if p.label == label)
@@ -168,8 +187,17 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
         tuning=nominal if eval_overrides else None, eval_overrides=tuple(eval_overrides),
         workers_note=note,
     )
+    for i, p in enumerate(scn.policies):
+        if getattr(p, "tune_on", None) == "mix":
+            if not scn.training.randomize:
+                raise UserError(f"{scn.source or '<scenario>'}: policies[{i}].tune_on: mix "
+                                "needs a training.randomize grid (the scenario has none)")
+            grid = randomize_grid(plan.scenario_of(plan.tuning_condition),
+                                  scn.training.randomize, RANDOMIZE_POINTS)
+            plan.mix = {f"(mix {k + 1})": w for k, w in enumerate(grid)}
+    check_searches(plan)
     variants = {getattr(p, "variant", "full") for p in scn.policies}
-    for name in [*conditions, *([TUNING] if eval_overrides else [])]:
+    for name in [*conditions, *([TUNING] if eval_overrides else []), *plan.mix]:
         for v in sorted(variants):
             plan.world(name, v)
     return plan
@@ -231,8 +259,39 @@ def count_jobs(plan: RunPlan) -> tuple[int, int]:
 
 
 def search_tables(plan: RunPlan) -> dict[str, int]:
-    """The most tables each stage rule without a written table scores when it is tuned
-    (``policies.stage_rule.search_budget``), by label; each on every validation episode."""
-    stages = TASKS[plan.world(plan.tuning_condition).task_kind].STAGES
-    return {pp.label: search_budget(len(stages), len(pp.cfg.actions), pp.cfg.max_sweeps)
-            for pp in plan.policies if pp.cfg.kind == "stage_rule" and pp.cfg.table is None}
+    """The most tables each rule of stage tables scores when it is tuned, by label (each on
+    every validation episode of its tuning worlds, split among them): a stage rule's search
+    (``policies.stage_rule.search_budget`` or every table); a switched rule's search of one
+    table, then per threshold one climb over both tables from that table."""
+    stages = len(TASKS[plan.world(plan.tuning_condition).task_kind].STAGES)
+    out = {}
+    for pp in plan.policies:
+        c = pp.cfg
+        if c.kind not in RULE_KINDS:
+            continue
+        n = len(c.actions)
+        single = (exhaustive_size(stages, n) if c.search == "exhaustive"
+                  else search_budget(stages, n, c.max_sweeps))
+        if c.kind == "stage_rule":
+            if c.table is None:
+                out[pp.label] = single
+            continue
+        thresholds = len(c.threshold) if isinstance(c.threshold, list) else 1
+        climb = 1 + c.max_sweeps * 2 * stages * (n - 1)
+        out[pp.label] = thresholds if c.table is not None else single + thresholds * climb
+    return out
+
+
+def check_searches(plan: RunPlan) -> None:
+    """Refuse, before anything runs, an exhaustive search of more than
+    ``MAX_EXHAUSTIVE_TABLES`` tables (one line naming the file, the entry and the size)."""
+    stages = len(TASKS[plan.world(plan.tuning_condition).task_kind].STAGES)
+    for i, p in enumerate(plan.scenario.policies):
+        if p.kind not in RULE_KINDS or p.search != "exhaustive" or p.table is not None:
+            continue
+        n = exhaustive_size(stages, len(p.actions))
+        if n > MAX_EXHAUSTIVE_TABLES:
+            raise UserError(
+                f"{plan.scenario.source or '<scenario>'}: policies[{i}].search: exhaustive over "
+                f"{len(p.actions)}^{stages} = {n:,} tables, more than {MAX_EXHAUSTIVE_TABLES:,}; "
+                "give fewer actions or use search: coordinate")

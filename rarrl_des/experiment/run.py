@@ -17,14 +17,8 @@ from typing import Any
 import pandas as pd
 
 from .._pool import imap_unordered
-from ..errors import CheckpointError, UserError
+from ..errors import CheckpointError
 from ..policies.factory import describe_params
-from ..policies.stage_rule import (
-    Table,
-    coordinate_search,
-    table_from_params,
-    table_params,
-)
 from ..rl.cache import (
     ProgressFactory,
     ensure_trained,
@@ -33,23 +27,18 @@ from ..rl.cache import (
     training_jobs,
 )
 from ..scenario import Scenario
-from ..sim.actions import ACTION_NAMES
-from ..sim.tasks import TASKS
 from .jobs import EVAL_BATCH, JobResult, process_plan, run_job
 from .plan import (
-    MAX_JOB_EPISODES,
     Job,
-    PolicyPlan,
     RunPlan,
     count_jobs,
     evaluation_jobs,
     make_plan,
-    search_tables,
-    split_episodes,
     tuning_jobs,
 )
 from .store import EpisodeSink, Results, request_schema, summary_frame
 from .trace import EpisodeTrace
+from .tune_rules import tune_rules
 
 __all__ = ["EVAL_BATCH", "JobResult", "evaluate", "prepare_learned", "process_plan", "run_job",
            "run_jobs", "run_plan", "run_scenario", "tune", "tune_stage_rules"]
@@ -136,51 +125,10 @@ def tune(plan: RunPlan, progress: ProgressFactory | None = None) -> dict[str, di
 
 
 def tune_stage_rules(plan: RunPlan, progress: ProgressFactory | None = None
-                     ) -> dict[str, dict[str, str]]:
-    """The table of every stage rule without a written one: ``coordinate_search`` over its
-    ``actions`` by mean validation return in the tuning world (the same validation
-    episodes as the other baselines, so common random numbers make the search deterministic)."""
-    ev = plan.scenario.evaluation
-    stages = TASKS[plan.world(plan.tuning_condition).task_kind].STAGES
-    chunks = split_episodes(ev.validation_episodes, max(1, plan.workers), MAX_JOB_EPISODES)
-    chosen: dict[str, dict[str, str]] = {}
-    budgets = search_tables(plan)
-    for i, pp in enumerate(plan.policies):
-        if pp.cfg.kind != "stage_rule":
-            continue
-        where = f"{plan.scenario.source or '<scenario>'}: policies[{i}].table"
-        try:
-            start = table_from_params(stages, pp.grid[0])
-        except ValueError as e:
-            raise UserError(f"{where}: {e}") from None
-        if pp.cfg.table is not None:
-            chosen[pp.label] = table_params(stages, start)
-            continue
-        candidates = [ACTION_NAMES.index(a) for a in pp.cfg.actions]
-        most = budgets[pp.label]
-        cb = (progress(f"tuning {pp.label} on validation seeds (at most {most} tables)",
-                       most * ev.validation_seeds * ev.validation_episodes) if progress else None)
-
-        def score(tables: list[Table], pp: PolicyPlan = pp, cb=cb) -> list[float]:
-            params = [tuple(table_params(stages, t).items()) for t in tables]
-            jobs = [Job(plan.tuning_condition, pp.label, p, "validation", ev.base_seed + s, n, first)
-                    for p in params for s in range(ev.validation_seeds) for first, n in chunks]
-            sums = [0.0] * len(tables)
-            counts = [0] * len(tables)
-            per_table = len(jobs) // len(tables)
-
-            def add(j: int, rows: list[dict]) -> None:
-                sums[j // per_table] += sum(r["return_"] for r in rows)
-                counts[j // per_table] += len(rows)
-
-            run_jobs(plan, jobs, cb, add)
-            return [total / n for total, n in zip(sums, counts, strict=True)]
-
-        found = coordinate_search(len(stages), candidates, score, max_sweeps=pp.cfg.max_sweeps)
-        if cb is not None:  # the search stopped before its budget: the bar ends full
-            cb((most - found.evaluations) * ev.validation_seeds * ev.validation_episodes)
-        chosen[pp.label] = table_params(stages, found.table)
-    return chosen
+                     ) -> dict[str, dict[str, Any]]:
+    """The parameters of every stage rule and switched rule: written tables as written, the
+    rest tuned on validation seeds of their tuning worlds (``experiment.tune_rules``)."""
+    return tune_rules(plan, progress, run_jobs)
 
 
 def evaluate(plan: RunPlan, chosen: dict[str, dict[str, Any]], sink: Sink,

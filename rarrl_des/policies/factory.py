@@ -14,6 +14,7 @@ from .base import Decider
 from .baselines import AlwaysDecider, FixedDecider, HeuristicDecider, NeverDecider
 from .learned import LearnedDecider
 from .stage_rule import StageRuleDecider
+from .switched_rule import HIGH, SwitchedRuleDecider
 
 __all__ = ["describe_params", "make_decider", "tunable_grid"]
 
@@ -30,6 +31,12 @@ def tunable_grid(pcfg: Any) -> list[dict[str, Any]]:
         # The table as written; without one, ACT everywhere until the coordinate search
         # (experiment.run.tune) replaces it with the tuned table.
         return [dict(pcfg.table or {})]
+    if pcfg.kind == "switched_rule":
+        # One candidate: the written tables at the first threshold, or ACT everywhere until
+        # experiment.tune_rules replaces it with the tuned threshold and tables.
+        th = pcfg.threshold if isinstance(pcfg.threshold, list) else [pcfg.threshold]
+        return [{"threshold": float(th[0]), **(pcfg.table or {}),
+                 **{HIGH + s: a for s, a in (pcfg.high or {}).items()}}]
     return [{}]
 
 
@@ -50,6 +57,8 @@ def make_decider(pcfg: Any, params: dict[str, Any], policy: Any = None) -> Decid
     action = ACTION_NAMES.index(pcfg.action) if hasattr(pcfg, "action") else None
     if kind == "stage_rule":
         return StageRuleDecider.from_params(params, name=pcfg.label)
+    if kind == "switched_rule":
+        return SwitchedRuleDecider.from_params(params, name=pcfg.label)
     if kind == "always":
         return AlwaysDecider(name=pcfg.label, action=action)
     if kind == "fixed":

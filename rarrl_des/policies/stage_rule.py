@@ -9,6 +9,7 @@ Its table is either written in the scenario or tuned on validation seeds by
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -17,8 +18,15 @@ from ..sim.agent import DecisionContext
 
 Table = tuple[int, ...]
 
-__all__ = ["SearchResult", "StageRuleDecider", "Table", "coordinate_search", "search_budget",
+__all__ = ["EXHAUSTIVE_BATCH", "MAX_EXHAUSTIVE_TABLES", "SearchResult", "StageRuleDecider",
+           "Table", "coordinate_search", "exhaustive_search", "exhaustive_size", "search_budget",
            "table_from_params", "table_params"]
+
+#: Most tables an exhaustive search scores (``search: exhaustive``): 7^4 = 2,401 for delivery's
+#: four stages fit, 7^5 = 16,807 too; more is refused before anything runs.
+MAX_EXHAUSTIVE_TABLES = 20_000
+#: Tables an exhaustive search hands ``score`` at a time (side by side in the pool).
+EXHAUSTIVE_BATCH = 343
 
 
 @dataclass
@@ -145,3 +153,33 @@ def coordinate_search(
         sweeps += n
     table, value = max(results, key=lambda r: r[1])  # the first among equals
     return SearchResult(table, value, len(scores.memo), sweeps)
+
+
+def exhaustive_search(n_stages: int, candidates: Sequence[int],
+                      score: Callable[[list[Table]], list[float]], *,
+                      batch: int = EXHAUSTIVE_BATCH) -> SearchResult:
+    """The table of highest ``score`` among all ``len(candidates) ** n_stages`` tables.
+
+    Tables go to ``score`` ``batch`` at a time in lexicographic order of ``candidates``
+    (ACT everywhere first, when ACT is the first candidate); among equal scores the first
+    wins. Exact for the scores given: no table is pruned. Refuses (``ValueError`` naming the
+    size) more than ``MAX_EXHAUSTIVE_TABLES``.
+    """
+    n = len(candidates) ** n_stages
+    if n > MAX_EXHAUSTIVE_TABLES:
+        raise ValueError(f"exhaustive over {len(candidates)}^{n_stages} = {n:,} tables, more "
+                         f"than {MAX_EXHAUSTIVE_TABLES:,}; give fewer actions or use "
+                         "search: coordinate")
+    best: tuple[Table, float] | None = None
+    tables = itertools.product(candidates, repeat=n_stages)
+    while chunk := list(itertools.islice(tables, batch)):
+        for t, v in zip(chunk, score(chunk), strict=True):
+            if best is None or v > best[1]:
+                best = (t, v)
+    assert best is not None  # (at least one candidate: the schema's check)
+    return SearchResult(best[0], best[1], n, 0)
+
+
+def exhaustive_size(n_stages: int, n_candidates: int) -> int:
+    """Tables an exhaustive search scores."""
+    return n_candidates ** n_stages

@@ -84,9 +84,11 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None) -> 
             history_k=obs.history_k,
             include_budget=obs.include_budget and variant != "no_budget",
             include_history=obs.include_history and variant != "no_history",
-            include_latency=obs.include_latency if include_latency is None else include_latency,
+            include_latency=(obs.include_latency if include_latency is None else include_latency)
+            and variant != "blind",
             latency_ref_s=obs.latency_ref_s,
-            include_load=obs.include_load,
+            include_load=obs.include_load and variant != "blind",
+            latency_inflation=scn.llm.latency.inflation if variant == "privileged" else None,
         ),
         robots=scn.fleet.robots,
         priority_by_robot=scn.fleet.priority_by_robot,

@@ -8,10 +8,12 @@ again, so an override can never produce a scenario the schema would refuse.
 from __future__ import annotations
 
 import copy
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import ValidationError
 
@@ -21,8 +23,8 @@ from .overrides import parse_override, set_path
 from .schema import Scenario
 from .strict_yaml import YamlDocument, load_yaml
 
-__all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "scenario_from_dict",
-           "validate_scenario", "with_overrides"]
+__all__ = ["MAX_VALUES", "condition_scenarios", "load_scenario", "randomize_grid",
+           "scenario_from_dict", "validate_scenario", "with_overrides"]
 
 #: Most values a scenario may hold once YAML aliases are expanded (a guard against alias
 #: bombs: a few lines of anchors can stand for billions of values).
@@ -123,3 +125,21 @@ def _check_size(data: Any, p: Path) -> None:
             stack.extend(x.values())
         elif isinstance(x, list):
             stack.extend(x)
+
+
+def randomize_grid(world: Scenario, ranges: dict[str, tuple[float, float]], points: int
+                   ) -> list[Scenario]:
+    """The worlds of a ``training.randomize`` mapping: ``points`` evenly spaced values of each
+    range (one where low == high), every combination, paths in sorted order (the grid
+    ``rl.train.training_worlds`` trains on; the mix a rule with ``tune_on: mix`` is tuned on)."""
+    axes = [(path, np.linspace(lo, hi, points) if hi > lo else np.array([lo]))
+            for path, (lo, hi) in sorted(ranges.items())]
+    base = world.model_dump(mode="json")
+    where = f"{world.source or '<scenario>'}: training.randomize"
+    out = []
+    for values in itertools.product(*(a for _, a in axes)):
+        d = copy.deepcopy(base)
+        for (path, _), v in zip(axes, values, strict=True):
+            set_path(d, path, float(v), where=where)
+        out.append(scenario_from_dict(d, source=world.source))
+    return out

@@ -52,14 +52,18 @@ class HeuristicCfg(_PolicyBase):
     action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
 
 
-class StageRuleCfg(_PolicyBase):
-    """One action per task stage: ``table`` as written, or (no ``table``) tuned on validation
-    seeds by greedy coordinate search over ``actions`` (docs/model.md, "The stage rule")."""
+class _TableRuleBase(_PolicyBase):
+    """What a rule of stage tables is tuned over, and how: ``actions`` per stage, by greedy
+    coordinate ``search`` (at most ``max_sweeps`` sweeps) or ``exhaustive`` (every table),
+    on the validation episodes of ``tune_on`` (docs/model.md, "The stage rule")."""
 
-    kind: Literal["stage_rule"]
+    kind: str  # (each kind's own literal; declared first, so a dump lists it first)
     table: dict[str, AnyAction] | None = None  # type: ignore[valid-type]
     actions: list[AnyAction] = list(ACTION_NAMES)  # type: ignore[valid-type]
     max_sweeps: Annotated[Int, Field(ge=1, le=20)] = 3
+    search: Literal["coordinate", "exhaustive"] = "coordinate"
+    #: the tuning worlds: the nominal world, the ``training.randomize`` grid, or every condition
+    tune_on: Literal["nominal", "mix", "conditions"] = "nominal"
 
     @field_validator("actions")
     @classmethod
@@ -69,7 +73,36 @@ class StageRuleCfg(_PolicyBase):
         return v
 
 
-Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
+class StageRuleCfg(_TableRuleBase):
+    """One action per task stage: ``table`` as written, or (no ``table``) tuned."""
+
+    kind: Literal["stage_rule"]
+
+
+class SwitchedRuleCfg(_TableRuleBase):
+    """Two stage tables switched on the observed latency: ``high`` once the robot's recent
+    mean call latency over ``observation.latency_ref_s`` is at least ``threshold``, else
+    ``table`` (also before the first call). Both tables as written, or neither (tuned with
+    the threshold, a list of candidates; docs/model.md, "The switched rule")."""
+
+    kind: Literal["switched_rule"]
+    high: dict[str, AnyAction] | None = None  # type: ignore[valid-type]
+    threshold: NonNeg | list[NonNeg] = [1.25, 1.5, 2.0, 2.5]
+    tune_on: Literal["nominal", "mix", "conditions"] = "mix"
+
+    @model_validator(mode="after")
+    def _both(self) -> SwitchedRuleCfg:
+        if (self.table is None) != (self.high is None):
+            raise ValueError("table, high: write both tables or neither (tuned)")
+        if isinstance(self.threshold, list) and not self.threshold:
+            raise ValueError("threshold: give at least one candidate")
+        return self
+
+
+#: ``privileged``: the observation also holds the world's true latency inflation
+#: (``latency_inflation``, from step 0); ``blind``: without the latency and load features
+Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level",
+                  "privileged", "blind"]
 #: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
 LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
 
@@ -182,5 +215,6 @@ class TrainingCfg(Strict):
 RANDOMIZE_POINTS = 5
 
 
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, LearnedCfg)
+POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, SwitchedRuleCfg,
+                 LearnedCfg)
 PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]

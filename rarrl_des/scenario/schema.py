@@ -58,6 +58,7 @@ from .policy_schema import (
     PolicyCfg,
     RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
     StageRuleCfg,
+    SwitchedRuleCfg,
     TrainingCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
 )
@@ -77,7 +78,7 @@ __all__ = [
     "DeliveryCfg", "DifficultyCfg", "DurationCfg", "EvaluationCfg", "FaultsCfg", "FixedCfg",
     "FleetCfg", "HeavyTailCfg", "HeuristicCfg", "InspectionCfg", "LLMCfg", "LatencyCfg",
     "LearnedCfg", "NavigationCfg", "NeverCfg", "ObservationCfg", "PolicyCfg", "ReasoningCfg",
-    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StageRuleCfg", "StructuredNavigationCfg", "TaskBase",
+    "RewardCfg", "RobotCfg", "Scenario", "ShockCfg", "StageRuleCfg", "SwitchedRuleCfg", "StructuredNavigationCfg", "TaskBase",
     "TaskCfg", "TokenLinearCfg", "TokensCfg",
 ]
 

@@ -77,6 +77,16 @@ class DecisionContext:
         array in one call (``np.array(rows, dtype=np.float32)``, the same values)."""
         return self._agent().observation_values()
 
+    def observed_latency(self) -> float:
+        """The robot's recent mean call latency (its last ``history_k`` calls) over
+        ``observation.latency_ref_s``, 0 before its first call: the ``recent_llm_latency``
+        feature x 10 without its cap, whether or not the observation holds it."""
+        agent = self._agent()
+        recent = agent.recent_latency
+        if not recent:
+            return 0.0
+        return sum(x[0] for x in recent) / len(recent) / agent.cfg.observation.latency_ref_s
+
     def action_mask(self) -> np.ndarray:
         return np.array(self.feasible, dtype=bool)
 
@@ -190,6 +200,8 @@ class RobotAgent:
             # before the deadline (without one, the steps left before the horizon).
             f += [min(self.endpoint.queue_length, QUEUE_REF) / QUEUE_REF,
                   1.0 - self._time_used()]
+        if ospec.latency_inflation is not None:  # (x10 saturates at 1, as the latencies)
+            f.append(min(ospec.latency_inflation, 10.0) / 10.0)
         return f
 
     def _fill_context(self) -> DecisionContext:

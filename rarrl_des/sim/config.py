@@ -58,7 +58,10 @@ class ObservationSpec:
     include_history: bool = True
     include_latency: bool = False
     latency_ref_s: float = PAPER_MEAN_S  # the observed latencies' reference (s)
-    include_load: bool = False  # the endpoint's queue and the time left (appended last)
+    include_load: bool = False  # the endpoint's queue and the time left
+    #: the world's true latency inflation, observed from step 0 (``latency_inflation``,
+    #: appended last; the ``privileged`` variant); None: not observed
+    latency_inflation: float | None = None
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,8 @@ class WorldConfig:
             names += ["recent_llm_latency", "recent_llm_wait"]
         if self.observation.include_load:
             names += ["llm_queue", "time_left"]
+        if self.observation.latency_inflation is not None:
+            names += ["latency_inflation"]
         return names
 
     def history_slice(self) -> tuple[int, int, int] | None:
