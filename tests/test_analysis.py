@@ -331,7 +331,7 @@ SCRIPTS = sorted(p.name for p in (REPO / "analysis").glob("[a-z]*.py"))
 def test_every_study_has_a_script():
     modules = {p.stem for p in (REPO / "rarrl_des" / "studies").glob("[a-z]*.py")}
     helpers = {"study", "study_seeds", "reproduce", "fleet_latency_tables", "validate_queueing",
-               "validate_faults"}
+               "validate_faults", "adaptation_report", "adaptation_verdict", "intervention"}
     assert {s[:-3] for s in SCRIPTS} == (modules - helpers) | {"reproduce_all"}
 
 
