@@ -11,6 +11,7 @@ PAPER_NAMES: dict[str, str] = {
     "never": "No Reasoning", "always": "Full Reasoning", "fixed": "Fixed", "heuristic": "Heuristic",
     "ppo": "RARRL", "constrained_ppo": "Constrained PPO",
     "stage_rule": "Stage rule",  # ours (issue 12), not a row of the paper: named alike
+    "switched_rule": "Switched rule",  # ours (issue 25): two stage tables, switched on latency
     # the latency study's RARRL trained without the scenario's training.randomize
     "ppo_nominal": "RARRL (trained at 1x)",
 }

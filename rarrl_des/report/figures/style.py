@@ -31,6 +31,7 @@ KNOWN_POLICY_COLORS: dict[str, str] = {
     "fixed": "#ff7f0e",
     "heuristic": "#2ca02c",
     "stage_rule": "#8c564b",
+    "switched_rule": "#c49c94",  # the stage rule's brown, lighter
     "ppo": "#1f77b4",
     "constrained_ppo": "#9467bd",
     "ppo_sampled": "#7fb8e6",
@@ -42,7 +43,8 @@ _ALIASES: dict[str, str] = {
     "no reasoning": "never", "full reasoning": "always", "rarrl": "ppo",
     "rarrl (greedy)": "ppo", "rarrl (sampled)": "ppo_sampled",
     "constrained ppo": "constrained_ppo", "constrained ppo (sampled)": "constrained_ppo_sampled",
-    "stage rule": "stage_rule", "rarrl (trained at 1x)": "ppo_nominal",
+    "stage rule": "stage_rule", "switched rule": "switched_rule",
+    "rarrl (trained at 1x)": "ppo_nominal",
 }
 #: Colours of the other labels: each label always takes the same one (a hash of the label),
 #: unless a policy of the same figure has it already.
