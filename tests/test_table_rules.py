@@ -218,3 +218,20 @@ def test_privileged_and_blind_observations():
     World(world_config(slow, variant="privileged"), episode_seed_key("test", 0, 0),
           [Probe()]).run()
     assert got and all(v == pytest.approx(0.3) for v in got)  # from step 0
+
+
+def test_written_switched_tables_tune_the_threshold_only_and_tune_on_conditions():
+    # low: ACT everywhere; high: the known best table. Threshold 0 plays high from the first
+    # decision (0 >= 0), 100 never: the tuning must pick 0.
+    entry = {"kind": "switched_rule", "table": {"routine": "ACT"},
+             "high": {"ambiguous": "THINK(planner,2)"}, "threshold": [100.0, 0.0],
+             "tune_on": "conditions"}
+    scn = known_world([entry], conditions=[{"name": "a"}, {"name": "b", "set": {
+        "llm.latency.inflation": 3.0}}])
+    plan = make_plan(scn)
+    assert plan.rule_worlds(plan.policies[0]) == ["a", "b"] and not plan.mix
+    assert search_tables(plan) == {"switched_rule": 2}
+    res = run_scenario(scn)
+    assert res.tuned["switched_rule"] == {"threshold": 0.0, "routine": "ACT", "ambiguous": "ACT",
+                                          "high:routine": "ACT",
+                                          "high:ambiguous": "THINK(planner,2)"}
