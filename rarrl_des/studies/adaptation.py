@@ -250,13 +250,21 @@ def run_one(path: Path, specs_scns: list[Scenario], opts: S.StudyOpts) -> dict[s
 
 def run(opts: S.StudyOpts) -> Path:
     t0 = time.perf_counter()
-    sections, figs, scns = [], [], []
+    sections, figs, scns, notes = [], [], [], []
     for path, specs_scns in prepared(opts):
         out = run_one(path, specs_scns, opts)
         sec, fig = sections_of(out, opts.out)
         sections += sec
         figs += fig
-        scns += [*specs_scns, out["scenario"]]
+        scns.append(out["scenario"])
+        ev = out["scenario"].evaluation
+        notes.append(f"rule_at_<c> ({out['scenario'].name}): each tuned on condition c alone, "
+                     f"validation seeds {ev.base_seed}..{ev.base_seed + ev.validation_seeds - 1}"
+                     f" x {ev.validation_episodes} episodes, then written into the run")
+        notes += [f"{s.policies[0].label} ({out['scenario'].name}): trained on {s.name} "
+                  f"({INFLATION} {s.llm.latency.inflation:g}), training seeds "
+                  f"{', '.join(str(t) for t in train_seeds_of(s.policies[0]))}, loaded by "
+                  "checkpoint" for s in specs_scns]
     cmd = S.command_line("adaptation.py", opts, opts.scenarios, {"--factors": "factors"})
     return S.write_study_report(
         opts.out, "Does the learned policy adapt when to think?",
@@ -266,4 +274,5 @@ def run(opts: S.StudyOpts) -> Path:
         "latency features, and the pre-registered verdict (docs/results-adaptation.md).",
         cmd, sections, figs, scns, t0=t0,
         notes=[f"Mix: {INFLATION} {MIX[INFLATION][0]:g}-{MIX[INFLATION][1]:g} "
-               "(training.randomize, 5 worlds); rules search every table of their actions."])
+               "(training.randomize, 5 worlds); rules search every table of their actions.",
+               *notes])

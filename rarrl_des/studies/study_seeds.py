@@ -17,7 +17,9 @@ def seeds_text(scn: Scenario, sampling_seed: int) -> str:
     tunable = [p.label for p in scn.policies
                if (p.kind == "fixed" and isinstance(p.k, list) and len(p.k) > 1)
                or (p.kind == "heuristic" and isinstance(p.threshold, list) and len(p.threshold) > 1)
-               or (p.kind == "stage_rule" and p.table is None)]
+               or (p.kind == "stage_rule" and p.table is None)
+               or (p.kind == "switched_rule" and (p.table is None or (
+                   isinstance(p.threshold, list) and len(p.threshold) > 1)))]
     if tunable:
         parts.append(f"tuning of {', '.join(tunable)} on validation seeds {ev.base_seed}.."
                      f"{ev.base_seed + ev.validation_seeds - 1} x {ev.validation_episodes} episodes "
