@@ -120,3 +120,4 @@ def test_quick_smoke_run_writes_the_tables_and_the_verdict(tmp_path):
     assert set(iv["policy"]) == {"generalist", "privileged"} and set(iv["stage"]) >= {"pick"}
     report = (out / "report.md").read_text()
     assert "pre-registered verdict" in report and "python analysis/adaptation.py" in report
+    assert "Code: commit " in report

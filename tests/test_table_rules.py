@@ -20,7 +20,12 @@ from rarrl_des.policies.stage_rule import (
     table_params,
 )
 from rarrl_des.policies.switched_rule import SwitchedRuleDecider, switched_params
-from rarrl_des.scenario import load_scenario, scenario_from_dict, world_config
+from rarrl_des.scenario import (
+    condition_scenarios,
+    load_scenario,
+    scenario_from_dict,
+    world_config,
+)
 from rarrl_des.sim.actions import ACT, ACTION_NAMES, action_index
 from rarrl_des.sim.rng import episode_seed_key
 from rarrl_des.sim.world import World
@@ -235,3 +240,20 @@ def test_written_switched_tables_tune_the_threshold_only_and_tune_on_conditions(
     assert res.tuned["switched_rule"] == {"threshold": 0.0, "routine": "ACT", "ambiguous": "ACT",
                                           "high:routine": "ACT",
                                           "high:ambiguous": "THINK(planner,2)"}
+
+
+@pytest.mark.slow  # (torch's import and 25 worlds: about 5 s)
+def test_the_mix_is_the_grid_training_draws_from():
+    from rarrl_des.rl.spec import spec_for  # (rl: only this test needs it)
+    from rarrl_des.rl.train import training_worlds  # (torch: likewise)
+
+    d = load_scenario("scenarios/latency_inflation.yaml").model_dump(mode="json")
+    d["policies"] = [{"kind": "stage_rule", "tune_on": "mix"}, {"kind": "ppo"}]
+    d["evaluation"]["reference"] = "stage_rule"
+    scn = scenario_from_dict(d)  # randomises inflation and CV: 5 x 5 worlds
+    plan = make_plan(scn)
+    nominal = condition_scenarios(scn)[0][1]  # (what rl.cache hands the training)
+    trained = training_worlds(nominal, spec_for(scn.policies[1], scn))
+    assert len(plan.mix) == len(trained) == 25
+    assert [w.world_hash() for w in plan.mix.values()] == [w.world_hash() for w in trained]
+    assert len({w.world_hash() for w in trained}) == 25

@@ -275,4 +275,12 @@ def run(opts: S.StudyOpts) -> Path:
         cmd, sections, figs, scns, t0=t0,
         notes=[f"Mix: {INFLATION} {MIX[INFLATION][0]:g}-{MIX[INFLATION][1]:g} "
                "(training.randomize, 5 worlds); rules search every table of their actions.",
-               *notes])
+               *notes, _commit_note()])
+
+
+def _commit_note() -> str:
+    v = S.code_version()
+    if "commit" not in v:
+        return f"Code: {v['path']} (not a git checkout)"
+    return (f"Code: commit {v['commit']}, {v['modified_tracked_files']} modified tracked "
+            "file(s)")

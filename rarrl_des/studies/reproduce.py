@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -50,7 +49,7 @@ from . import (
     main_results,
     runtime_table,
 )
-from .study import REPO, SCENARIOS, ProgressFactory, StudyOpts, pretrain, write_json
+from .study import REPO, SCENARIOS, ProgressFactory, StudyOpts, code_version, pretrain, write_json
 
 #: The studies, in the order of the paper.
 MODULES: dict[str, ModuleType] = {
@@ -171,7 +170,7 @@ def reproduce(
     t_start = time.perf_counter()
     times: dict[str, Any] = {"quick": quick, "workers": workers, "train_backend": backend,
                              "cpus": os.cpu_count(),
-                             "load_at_start": _load(), "code": _code_version()}
+                             "load_at_start": _load(), "code": code_version()}
     with _cache_env(out) as cache:
         say(f"reproduce ({'quick' if quick else 'full'}) -> {out}; trained policies in {cache}")
         t0 = time.perf_counter()  # 1. training, every world at once
@@ -191,21 +190,6 @@ def reproduce(
     readme = _write_index(out, chosen, quick, times, cache)
     say(f"all done in {times['total_s']:.0f} s: {readme}")
     return readme
-
-
-def _code_version() -> dict[str, Any]:
-    """The code the numbers come from: the package's folder, and its git commit and the number
-    of changed tracked files when it is a git checkout (read-only git commands)."""
-    info: dict[str, Any] = {"path": str(REPO)}
-    try:
-        info["commit"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
-                                        text=True, timeout=10, check=True).stdout.strip()
-        st = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
-                            capture_output=True, text=True, timeout=10, check=True).stdout
-        info["modified_tracked_files"] = len([ln for ln in st.splitlines() if ln.strip()])
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return info
 
 
 def _load() -> list[float] | None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -340,6 +341,21 @@ def run_rel(scn: Scenario) -> str:
 
 # --------------------------------------------------------------------------------------------
 # The study's report
+
+
+def code_version() -> dict[str, Any]:
+    """The code the numbers come from: the package's folder, and its git commit and the number
+    of changed tracked files when it is a git checkout (read-only git commands)."""
+    info: dict[str, Any] = {"path": str(REPO)}
+    try:
+        info["commit"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
+                                        text=True, timeout=10, check=True).stdout.strip()
+        st = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+                            capture_output=True, text=True, timeout=10, check=True).stdout
+        info["modified_tracked_files"] = len([ln for ln in st.splitlines() if ln.strip()])
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
 
 
 def write_json(path: Path, obj: Any) -> None:
