@@ -188,7 +188,7 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
         workers_note=note,
     )
     for i, p in enumerate(scn.policies):
-        if getattr(p, "tune_on", None) == "mix":
+        if getattr(p, "tune_on", None) == "mix" and not plan.mix:
             if not scn.training.randomize:
                 raise UserError(f"{scn.source or '<scenario>'}: policies[{i}].tune_on: mix "
                                 "needs a training.randomize grid (the scenario has none)")
