@@ -257,3 +257,20 @@ def test_the_mix_is_the_grid_training_draws_from():
     assert len(plan.mix) == len(trained) == 25
     assert [w.world_hash() for w in plan.mix.values()] == [w.world_hash() for w in trained]
     assert len({w.world_hash() for w in trained}) == 25
+
+
+def test_a_tuned_rule_replays_with_its_tuned_tables():
+    """``rarrl-des trace RUN_DIR`` replays a tuned stage or switched rule (its tuned tables
+    name every stage, which its one candidate did not) to the run's episode."""
+    from rarrl_des.experiment.replay import replay_episode  # (only this test replays)
+
+    scn = known_world([{"kind": "stage_rule", "actions": ACTIONS3},
+                       {"kind": "switched_rule", "actions": ACTIONS3, "threshold": 0.5}], **MIX)
+    res = run_scenario(scn)
+    for label in ("stage_rule", "switched_rule"):
+        trace, chosen = replay_episode(scn, label, params=res.tuned[label], seed=0, episode=1)
+        row = res.episodes[(res.episodes["policy"] == label) & (res.episodes["seed"] == 0)
+                           & (res.episodes["episode"] == 1)].iloc[0]
+        assert chosen == res.tuned[label] and trace.records[0].return_ == row["return_"]
+    with pytest.raises(UserError, match="not a table of 'stage_rule'.*unknown stages"):
+        replay_episode(scn, "stage_rule", params={"nowhere": "ACT"})

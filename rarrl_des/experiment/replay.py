@@ -21,9 +21,12 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
+from ..policies.stage_rule import table_from_params
+from ..policies.switched_rule import tables_of
 from ..rl.cache import train_seeds_of
 from ..scenario import Scenario
-from .plan import Job, PolicyPlan, RunPlan, make_plan
+from ..sim.tasks import TASKS
+from .plan import RULE_KINDS, Job, PolicyPlan, RunPlan, make_plan
 from .run import run_job
 from .trace import EpisodeTrace
 
@@ -55,7 +58,13 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
                         f"({list(plan.conditions)})")
     pp = plan.policy(policy)
     chosen = dict(pp.grid[0] if params is None else params)
-    unknown = sorted(set(chosen) - set(pp.grid[0]))
+    if pp.cfg.kind in RULE_KINDS:  # a tuned table names every stage: checked as a table
+        stages = TASKS[plan.world(cond).task_kind].STAGES
+        try:
+            (table_from_params if pp.cfg.kind == "stage_rule" else tables_of)(stages, chosen)
+        except (ValueError, KeyError) as e:
+            raise UserError(f"--params: not a table of {policy!r}: {e}") from None
+    unknown = [] if pp.cfg.kind in RULE_KINDS else sorted(set(chosen) - set(pp.grid[0]))
     if unknown:
         raise UserError(f"--params {', '.join(unknown)}: not a parameter of {policy!r} "
                         f"({sorted(pp.grid[0]) or 'it has none'})")
