@@ -269,7 +269,8 @@ def make_env(
     """The adapter for ``scenario`` (a ``Scenario``, a path to a YAML file, or a ``WorldConfig``).
 
     ``variant`` selects an ablation ("full", "no_budget", "no_history", "planner_only",
-    "verifier_only", "fixed_level"); ``include_latency`` overrides the scenario's
+    "verifier_only", "fixed_level") or an observation option ("privileged": the true latency
+    inflation too; "blind": no latency and load features); ``include_latency`` overrides the scenario's
     ``observation.include_latency``; other keywords go to ``OrchestrationEnv``.
     """
     if isinstance(scenario, WorldConfig):
