@@ -9,6 +9,7 @@ checks that every table and figure exists and is not empty.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -419,10 +420,11 @@ def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_ba
     for seed in (0, 1):
         for e in range(10):
             base = dict(condition="nominal", seed=seed, episode=e, robot=0, tokens=0.0)
-            rows.append(dict(base, policy="never", train_seed=-1, success=e < 3))
-            rows.append(dict(base, policy="stage_rule", train_seed=-1, success=e < 6))
-            rows.append(dict(base, policy="ppo", train_seed=0, success=e < 8))
-            rows.append(dict(base, policy="ppo", train_seed=1, success=e < 4))
+            rows.append(dict(base, policy="never", train_seed=-1, success=e < 3, return_=-1.0))
+            rows.append(dict(base, policy="stage_rule", train_seed=-1, success=e < 6,
+                             return_=0.1 * e))
+            rows.append(dict(base, policy="ppo", train_seed=0, success=e < 8, return_=0.2 * e))
+            rows.append(dict(base, policy="ppo", train_seed=1, success=e < 4, return_=0.0))
     run = tmp_path / "study" / "runs" / "r"
     run.mkdir(parents=True)
     pd.DataFrame(rows).to_parquet(run / "episodes.parquet")
@@ -434,7 +436,31 @@ def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_ba
     assert r["diff_rule"] == pytest.approx(np.mean([0.8 - 0.6, 0.4 - 0.6]))
     assert r["diff_rule_train_std"] == pytest.approx(np.std([0.2, -0.2], ddof=1))
     assert r["poi_rule"] == pytest.approx(0.5)  # seed 0 above in both test seeds, seed 1 below
-    assert "| study | r | nominal | ppo | 2 | 60.0 [" in markdown(df)
+    assert r["diff_rule_return"] == pytest.approx(np.mean([0.1 * 4.5, -0.1 * 4.5]))
+    assert r["selection"] == "pool" and r["train_seeds"] == "0 1"
+    assert "| study | r | nominal | ppo | pool | 0 1 | 60.0 [" in markdown(df)
+    # the one seed a user would deploy: the best validation return (here seed 1's 0.5, read
+    # from its policy_best.json; seed 0's policy.pt: the last validation of its train_log)
+    ck = []
+    for ts, (name, meta, log) in enumerate((("policy.pt", {}, [0.9, 0.3]),
+                                            ("policy_best.pt", {"selection": {"val_return": 0.5}},
+                                             None))):
+        d = tmp_path / f"ck{ts}"
+        d.mkdir()
+        (d / name).with_suffix(".json").write_text(json.dumps(meta))
+        if log:
+            pd.DataFrame({"val_return": [log[0], float("nan"), log[1]]}).to_csv(
+                d / "train_log.csv", index=False)
+        ck.append({"policy": "ppo", "train_seed": ts, "checkpoint": str(d / name)})
+    (run / "run.json").write_text(json.dumps({"learned": ck}))
+    df = compare([("study", run)])
+    assert list(df["selection"]) == ["pool", "best_validation"]
+    one = df.iloc[1]
+    assert one["train_seeds"] == "1" and one["n_train_seeds"] == 1
+    assert one["tsr"] == pytest.approx(0.4) and one["diff_rule"] == pytest.approx(-0.2)
+    # Holm families per selection: one comparison each, so adjusted = raw
+    assert one["p_rule_holm"] == pytest.approx(one["p_rule"])
+    assert df.iloc[0]["p_rule_holm"] == pytest.approx(df.iloc[0]["p_rule"])
 
 
 def test_a_study_report_names_every_training_seed_and_the_tuned_stage_rule():

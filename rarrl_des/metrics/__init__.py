@@ -2,10 +2,12 @@
 
 ``summary``: a run's summary rows; ``studies``: spreads over seeds and paired differences
 that the studies report; ``training_seeds``: uncertainty over the training seeds of learned
-policies (interquartile mean, stratified bootstrap, probability of improvement, McNemar,
-Holm).
+policies (interquartile mean, crossed intervals, probability of improvement, McNemar,
+Holm); ``crossed``: intervals over training seeds and shared test episodes, and the power
+calculation.
 """
 
+from .crossed import crossed_interval, episodes_for_paired_difference
 from .studies import SEED_METRICS, EpisodeMetric, paired_diff, per_seed
 from .summary import (
     PAIRED,
@@ -22,12 +24,12 @@ from .training_seeds import (
     mcnemar_exact,
     probability_of_improvement,
     seed_statistics,
-    stratified_bootstrap_ci,
 )
 
 __all__ = [
-    "PAIRED", "SEED_METRICS", "EpisodeMetric", "episode_re", "holm", "improvement_over", "iqm",
+    "PAIRED", "SEED_METRICS", "EpisodeMetric", "crossed_interval", "episode_re",
+    "episodes_for_paired_difference", "holm", "improvement_over", "iqm",
     "mcnemar_exact", "paired_diff", "paired_difference", "paired_pvalue", "per_seed",
-    "probability_of_improvement", "seed_statistics", "stratified_bootstrap_ci", "summarize",
+    "probability_of_improvement", "seed_statistics", "summarize",
     "summarize_group",
 ]

@@ -1,19 +1,18 @@
 """Uncertainty over training seeds: a learned policy is a distribution over training runs.
 
 A learned row of a run is trained with several seeds and every seed's policy plays the same
-test episodes (common random numbers), so its episodes form blocks ``(train_seed, seed)``.
+test episodes (common random numbers), so its episodes form blocks ``(train_seed, seed)`` and
+its outcomes a training seed x episode matrix with shared episodes (``metrics.crossed``).
 What is reported (docs/metrics.md, "Training seeds"):
 
 - ``tsr_iqm``: the interquartile mean (Agarwal et al., 2021) of the blocks' TSRs;
-- ``tsr_ci_low`` / ``tsr_ci_high``: a 95% bootstrap interval of the TSR, stratified by
-  training seed (each replicate resamples the training seeds, then the episodes within each
-  resampled seed);
-- ``tsr_train_std``: the spread over training seeds of their pooled TSR;
+- ``tsr_ci_low`` / ``tsr_ci_high``, ``return_ci_low`` / ``return_ci_high``: the crossed 95%
+  intervals of the TSR and the return (training seeds and shared episodes together);
+- the training seeds' agreement: ``tsr_train_std`` and the min, max and spread (max - min)
+  over training seeds of each seed's TSR and return;
 - ``probability_of_improvement``: P(X > Y) + P(X = Y) / 2 over paired blocks;
-- exact McNemar p-values for paired successes at small n, and Holm's correction over a
-  family of claims.
-
-Everything is deterministic: the bootstrap draws from a fixed seed.
+- paired differences from a baseline with crossed intervals and p-values, exact McNemar
+  p-values for paired successes at small n, and Holm's correction over a family of claims.
 """
 
 from __future__ import annotations
@@ -25,44 +24,16 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-#: Bootstrap replicates of ``stratified_bootstrap_ci`` (the 95% bounds move by < 0.5 pp
-#: between seeds of the bootstrap at 2,000 replicates for TSRs of a few hundred episodes).
-N_BOOTSTRAP = 2000
-#: Seed of the bootstrap's random generator (results are identical run to run).
-BOOTSTRAP_SEED = 20241217
+from .crossed import crossed_interval, difference_matrix, episode_matrix
+
+#: The per-episode columns with training-seed statistics: name -> episode column.
+SEED_COLUMNS = {"tsr": "success", "return": "return_"}
 
 
 def iqm(x: Sequence[float]) -> float:
     """Interquartile mean: the mean of the middle 50% (``scipy.stats.trim_mean(x, 0.25)``)."""
     a = np.asarray(x, dtype=float)
     return float(stats.trim_mean(a, 0.25)) if len(a) else math.nan
-
-
-def stratified_bootstrap_ci(groups: Sequence[np.ndarray], confidence: float = 0.95,
-                            n_boot: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED
-                            ) -> tuple[float, float]:
-    """Percentile interval of the pooled mean of ``groups`` (one array of per-episode values
-    per training seed): each replicate draws the training seeds with replacement, then each
-    drawn seed's values with replacement. With one group it is the plain episode bootstrap."""
-    groups = [np.asarray(g, dtype=float) for g in groups if len(g)]
-    if not groups:
-        return math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    k = len(groups)
-    sizes = np.array([len(g) for g in groups])
-    means = np.empty(n_boot)
-    for b in range(n_boot):
-        picked = rng.integers(k, size=k)
-        total = 0.0
-        count = 0
-        for j in picked:
-            g = groups[j]
-            total += g[rng.integers(sizes[j], size=sizes[j])].sum()
-            count += sizes[j]
-        means[b] = total / count
-    alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
 
 
 def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
@@ -109,47 +80,54 @@ def block_tsr(episodes: pd.DataFrame) -> pd.Series:
 
 def seed_statistics(g: pd.DataFrame) -> dict[str, float]:
     """The training-seed columns of one learned (policy, condition) group of episodes."""
-    success_by_seed = [s.to_numpy(dtype=float) for _, s in
-                       g.groupby("train_seed", sort=True)["success"]]
-    pooled = np.array([s.mean() for s in success_by_seed])
-    lo, hi = stratified_bootstrap_ci(success_by_seed)
-    return {
-        "n_train_seeds": len(success_by_seed),
-        "tsr_train_std": float(pooled.std(ddof=1)) if len(pooled) > 1 else 0.0,
-        "tsr_iqm": iqm(block_tsr(g).to_numpy()),
-        "tsr_ci_low": lo,
-        "tsr_ci_high": hi,
-    }
+    out: dict[str, float] = {"n_train_seeds": int(g["train_seed"].nunique())}
+    for name, col in SEED_COLUMNS.items():
+        pooled = g.groupby("train_seed", sort=True)[col].mean().to_numpy(dtype=float)
+        ci = crossed_interval(episode_matrix(g, col).to_numpy())
+        if name == "tsr":
+            out["tsr_train_std"] = float(pooled.std(ddof=1)) if len(pooled) > 1 else 0.0
+            out["tsr_iqm"] = iqm(block_tsr(g).to_numpy())
+        out.update({f"{name}_ci_low": ci["low"], f"{name}_ci_high": ci["high"],
+                    f"{name}_train_min": float(pooled.min()),
+                    f"{name}_train_max": float(pooled.max()),
+                    f"{name}_train_spread": float(np.ptp(pooled))})
+    return out
 
 
 def improvement_over(learned: pd.DataFrame, baseline: pd.DataFrame) -> dict[str, object]:
     """How a learned policy compares with a baseline on the same episodes.
 
     ``prob_improvement``: the share of paired ``(train_seed, seed)`` blocks where the learned
-    TSR is above the baseline's on the same test seed (ties count half). ``tsr_diff``: the mean
-    over training seeds of each seed's paired TSR difference, ``tsr_diff_train_std`` its spread,
-    ``p_train_seeds`` the one-sample t-test of those differences (training seeds are the units:
-    NaN below two seeds), ``p_mcnemar``: the exact McNemar p-value of each training seed's
-    paired successes (a list, one per seed).
+    TSR is above the baseline's on the same test seed (ties count half). For ``m`` in ``tsr``
+    and ``return``: ``m_diff``, the mean paired difference (over training seeds and shared
+    episodes), ``m_diff_train_std`` the spread over training seeds of each seed's paired
+    difference, ``m_diff_ci_low`` / ``_high`` its crossed 95% interval and ``p_m`` the crossed
+    paired test (``metrics.crossed``: NaN where the difference is the same on every episode).
+    ``p_mcnemar``: the exact McNemar p-value of each training seed's paired successes (a
+    list, one per seed).
     """
+    out: dict[str, object] = {}
+    for name, col in SEED_COLUMNS.items():
+        d = difference_matrix(learned, baseline, col)
+        per_seed = d.mean(axis=1).to_numpy()
+        ci = crossed_interval(d.to_numpy())
+        out.update({f"{name}_diff": ci["mean"],
+                    f"{name}_diff_train_std": (float(per_seed.std(ddof=1))
+                                               if len(per_seed) > 1 else 0.0),
+                    f"{name}_diff_ci_low": ci["low"], f"{name}_diff_ci_high": ci["high"],
+                    f"p_{name}": ci["p"]})
     key = ["seed", "episode", "robot"]
     base = baseline.set_index(key)["success"].astype(bool)
-    base_block = baseline.groupby("seed")["success"].mean()
-    diffs, mcnemar = [], []
+    mcnemar = []
     for _ts, sub in learned.groupby("train_seed", sort=True):
         s = sub.set_index(key)["success"].astype(bool)
         common = s.index.intersection(base.index)
-        diffs.append(float(s.loc[common].mean() - base.loc[common].mean()))
         mcnemar.append(mcnemar_exact(s.loc[common].to_numpy(), base.loc[common].to_numpy()))
     blocks = block_tsr(learned)
     xs = blocks.to_numpy()
-    ys = base_block.reindex(blocks.index.get_level_values("seed")).to_numpy()
-    d = np.array(diffs)
-    return {
-        "prob_improvement": float(np.mean((xs > ys) + 0.5 * (xs == ys))) if len(xs) else math.nan,
-        "tsr_diff": float(d.mean()) if len(d) else math.nan,
-        "tsr_diff_train_std": float(d.std(ddof=1)) if len(d) > 1 else 0.0,
-        "p_train_seeds": (float(stats.ttest_1samp(d, 0.0).pvalue)
-                          if len(d) > 1 and np.ptp(d) > 0 else math.nan),
-        "p_mcnemar": mcnemar,
-    }
+    ys = (baseline.groupby("seed")["success"].mean()
+          .reindex(blocks.index.get_level_values("seed")).to_numpy())
+    out["prob_improvement"] = (float(np.mean((xs > ys) + 0.5 * (xs == ys)))
+                               if len(xs) else math.nan)
+    out["p_mcnemar"] = mcnemar
+    return out

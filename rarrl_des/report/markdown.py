@@ -15,6 +15,7 @@ from .tables import (
     FLEET_COLUMNS,
     MISSING,
     SHOCK_COLUMNS,
+    format_num,
     format_p,
     format_summary,
     significance_mark,
@@ -106,11 +107,42 @@ def _results_section(summary: pd.DataFrame, spread: str) -> list[str]:
         parts += ["### Fleet", ""]
         parts += [to_markdown(format_summary(summary, ["policy", "condition", *fleet],
                                              spread=spread)), ""]
+    parts += _training_seeds_section(summary)
     parts += ["## Tuned parameters", ""]
     parts += _tuned_section(summary)
     parts += ["## Paired tests", ""]
     parts += _paired_section(summary)
     return parts
+
+
+def _training_seeds_section(summary: pd.DataFrame) -> list[str]:
+    """Learned rows: TSR and return with their crossed 95% intervals, and how far the
+    training seeds agree (min - max over training seeds, and the spread max - min)."""
+    if "tsr_ci_low" not in summary.columns:
+        return []
+    rows = summary[summary["n_train_seeds"].notna()]
+    if rows.empty:
+        return []
+
+    def span(r, m: str, scale: float, dec: int) -> str:
+        lo, hi = (format_num(r[f"{m}_train_{k}"], scale=scale, decimals=dec) for k in ("min", "max"))
+        return f"{lo} – {hi} ({format_num(r[f'{m}_train_spread'], scale=scale, decimals=dec)})"
+
+    def ci(r, m: str, scale: float, dec: int) -> str:
+        lo, hi = (format_num(r[f"{m}_ci_{k}"], scale=scale, decimals=dec) for k in ("low", "high"))
+        return f"{format_num(r[m], scale=scale, decimals=dec)} [{lo}, {hi}]"
+
+    lines = ["| Policy | Condition | Training seeds | TSR (%) [95% CI] | TSR over seeds, "
+             "min – max (spread) | Return [95% CI] | Return over seeds, min – max (spread) |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for _, r in rows.iterrows():
+        lines.append(f"| {r['policy']} | {r['condition']} | {int(r['n_train_seeds'])} | "
+                     f"{ci(r, 'tsr', 100.0, 1)} | {span(r, 'tsr', 100.0, 1)} | "
+                     f"{ci(r, 'return', 1.0, 3)} | {span(r, 'return', 1.0, 3)} |")
+    return ["### Training seeds", "", "\n".join(lines), "",
+            "Learned rows pool the episodes of every training seed. The intervals are crossed: "
+            "over training seeds and the test episodes they all play (docs/metrics.md, "
+            "\"Training seeds\"); min – max: each training seed's own TSR and return.", ""]
 
 
 def _counts(summary: pd.DataFrame) -> str:
