@@ -46,7 +46,10 @@ conditions:
   - name: slow_3x
     set:
       llm.latency.inflation: 3.0
+# 1,000 test episodes per condition: a 3-point paired TSR difference near 90% at the paired
+# correlation seen between the baselines here (0.15-0.6) needs 550-1,500 (docs/metrics.md,
+# "How many episodes"; was 5 x 50).
 evaluation:
-  seeds: 5
-  episodes: 50
+  seeds: 10
+  episodes: 100
   reference: always

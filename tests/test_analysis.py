@@ -227,6 +227,10 @@ def test_runtime_table_reference_and_size(tmp_path):
     for s in scns:
         assert s.reference_policy == "constrained_ppo"
         assert (s.evaluation.seeds, s.evaluation.episodes) == (runtime_table.SEEDS, runtime_table.EPISODES)
+        # the power calculation's size (docs/metrics.md), the scenario's own
+        assert s.evaluation.seeds * s.evaluation.episodes >= 1000
+        own = load_scenario(SCENARIOS / f"runtime_{s.task.kind}.yaml").evaluation
+        assert (own.seeds, own.episodes) == (s.evaluation.seeds, s.evaluation.episodes)
 
 
 def test_runtime_figures_group_by_task_and_say_so(tmp_path, monkeypatch):

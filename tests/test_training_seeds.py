@@ -18,7 +18,7 @@ from rarrl_des.metrics import (
     seed_statistics,
     summarize,
 )
-from rarrl_des.metrics.crossed import crossed_interval
+from rarrl_des.metrics.crossed import crossed_interval, difference_matrix
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
@@ -116,6 +116,12 @@ def test_summary_rows_of_learned_policies_carry_the_training_seed_columns():
     assert summary.loc["ppo", "n_train_seeds"] == 2
     assert summary.loc["ppo", "tsr_ci_low"] < summary.loc["ppo", "tsr"] < summary.loc["ppo", "tsr_ci_high"]
     assert summary.loc["ppo", "return_ci_low"] < summary.loc["ppo", "return"] < summary.loc["ppo", "return_ci_high"]
+    # the paired test of a row with several training seeds is the crossed one
+    d = difference_matrix(learned, base, "success").to_numpy()
+    assert summary.loc["ppo", "p_tsr"] == pytest.approx(crossed_interval(d)["p"])
+    assert summary.loc["ppo", "p_tsr"] != pytest.approx(stats.ttest_rel(
+        learned.groupby(["seed", "episode"]).success.mean(),
+        base.set_index(["seed", "episode"]).success.astype(float)).pvalue)
     assert math.isnan(summary.loc["rule", "n_train_seeds"])
     no_learned = summarize(base.assign(**{c: ep[c].iloc[0] for c in ("steps", "time_s", "llm_time_s", "llm_wait_s", "tokens", "ri", "return_", "budget_total", "shock_time_s")}), "rule")
     assert "n_train_seeds" not in no_learned.columns

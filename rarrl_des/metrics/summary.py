@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from .crossed import crossed_interval, difference_matrix
 from .training_seeds import seed_statistics
 
 #: Per-episode columns compared with a paired t-test against the reference policy.
@@ -90,8 +91,9 @@ def summarize_group(g: pd.DataFrame) -> dict:
 
 
 def _per_episode(g: pd.DataFrame, key: list[str]) -> pd.DataFrame:
-    """The paired columns by episode; a learned policy trained with several seeds gives the
-    mean over its training seeds of each episode (episodes stay the units of the t-tests)."""
+    """The paired columns by episode; a policy trained with several seeds gives the mean over
+    its training seeds of each episode (the reference's value of an episode; a learned row
+    with several seeds is tested on its training seed x episode matrix instead)."""
     cols = list(PAIRED.values())
     if "train_seed" in g and g["train_seed"].nunique() > 1:
         return g.groupby(key)[cols].mean().sort_index()
@@ -106,7 +108,8 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
     conds = list(dict.fromkeys(episodes["condition"]))
     for cond in conds:
         ec = episodes[episodes["condition"] == cond]
-        ref = _per_episode(ec[ec["policy"] == reference], key)
+        ref_g = ec[ec["policy"] == reference]
+        ref = _per_episode(ref_g, key)
         for pol in order:
             g = ec[ec["policy"] == pol]
             if g.empty:
@@ -116,9 +119,13 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
             row.update(summarize_group(g))
             gi = _per_episode(g, key)
             common = gi.index.intersection(ref.index)
+            crossed = "train_seed" in g and g["train_seed"].nunique() > 1
             for name, col in PAIRED.items():
                 if pol == reference or len(common) < 2:
                     row[f"p_{name}"] = math.nan
+                elif crossed:  # training seeds x shared episodes (metrics.crossed)
+                    d = difference_matrix(g, ref_g, col).to_numpy()
+                    row[f"p_{name}"] = crossed_interval(d)["p"]
                 else:
                     row[f"p_{name}"] = paired_pvalue(gi.loc[common, col].to_numpy(dtype=float),
                                                      ref.loc[common, col].to_numpy(dtype=float))

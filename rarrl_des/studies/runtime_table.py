@@ -3,7 +3,8 @@
 Navigation, inspection and delivery with the calibrated GPT-4o-mini latency model: Full
 Reasoning, Heuristic, Constrained PPO and RARRL (every other policy of the scenario is run
 too and kept in the CSV); TSR, Time, LLM-Time, Tok as mean ± SE over episodes (the paper: 50
-episodes per task, our default: 1 test seed x 50 episodes), with paired t-tests against
+episodes per task, ours: 10 test seeds x 100 episodes, sized by docs/metrics.md's power
+calculation for 3-point paired differences), with paired t-tests against
 Constrained PPO (``evaluation.reference``), marked * (p<0.05) and ** (p<0.01).
 """
 
@@ -24,8 +25,9 @@ DEFAULTS = [S.SCENARIOS / f"runtime_{t}.yaml" for t in ("navigation", "inspectio
 TASK_NAMES = {"navigation": "Navigation", "inspection": "Inspection", "delivery": "Delivery (Pick-Place)"}
 REFERENCE = "constrained_ppo"
 ROWS = ["always", "heuristic", "constrained_ppo", "constrained_ppo_sampled", "ppo", "ppo_sampled"]  # the paper's rows
-#: Default size: the paper's 50 episodes per task.
-SEEDS, EPISODES = 1, 50
+#: Default size: 1,000 test episodes per condition (the runtime scenarios' own; the paper's 50
+#: per task cannot resolve a 3-point paired difference: docs/metrics.md, "How many episodes").
+SEEDS, EPISODES = 10, 100
 
 #: The paper's Table "ALFRED runtime" (mean ± SE over 50 episodes; marks vs Constrained PPO).
 PAPER = {
@@ -60,7 +62,7 @@ def prepared(opts: S.StudyOpts) -> list[Scenario]:
     for path in S.scenario_paths(opts, DEFAULTS):
         scn = S.with_learned(path, [{"kind": "constrained_ppo"}, {"kind": "ppo"}])
         sized = opts
-        if not opts.quick:  # the paper's protocol unless asked otherwise
+        if not opts.quick:  # the powered size unless asked otherwise
             sized = replace(opts, seeds=SEEDS if opts.seeds is None else opts.seeds,
                             episodes=EPISODES if opts.episodes is None else opts.episodes)
         out.append(S.prepare(scn, sized, evaluation={"reference": REFERENCE}))
