@@ -85,9 +85,11 @@ def test_paired_diff_on_common_episodes():
     assert same["diff"] == 0 and math.isnan(same["p"])
 
 
-def test_paired_diff_of_a_policy_with_several_training_seeds_pairs_their_mean():
-    """Policy b trained with 2 seeds plays every episode twice: each episode's value is the
-    mean over them (the full reproduction's ceiling study crashed on the 2x longer side)."""
+def test_paired_diff_of_a_policy_with_several_training_seeds_is_crossed():
+    """Policy b trained with 2 seeds plays every episode twice (the full reproduction's ceiling
+    study crashed on the 2x longer side): the difference is the mean over both seeds, and its
+    standard error the crossed one of the 2 x 8 matrix (training seeds x shared episodes),
+    wider than the episode means' (issue 26)."""
     ep = _episodes().assign(train_seed=-1)
     b = ep[ep["policy"] == "b"]
     twice = pd.concat([b.assign(train_seed=0),
@@ -98,7 +100,14 @@ def test_paired_diff_of_a_policy_with_several_training_seeds_pairs_their_mean():
     # per episode e of either seed: b = (1 + [e < 2]) / 2, a = [e even]
     expect = [(1 + (e < 2)) / 2 - (e % 2 == 0) for e in range(4)] * 2
     assert d["diff"] == pytest.approx(np.mean(expect))
-    assert d["diff_se"] == pytest.approx(np.std(expect, ddof=1) / math.sqrt(8))
+    a_e = np.array([float(e % 2 == 0) for e in range(4)] * 2)
+    y = np.array([np.ones(8) - a_e, np.array([float(e < 2) for e in range(4)] * 2) - a_e])
+    r, c, m = y.mean(1), y.mean(0), y.mean()
+    ms_a, ms_b = 8 * r.var(ddof=1), 2 * c.var(ddof=1)
+    ms_r = ((y - r[:, None] - c[None, :] + m) ** 2).sum() / 7
+    v = max(ms_a + ms_b - ms_r, ms_a, ms_b) / 16
+    assert d["diff_se"] == pytest.approx(math.sqrt(v))
+    assert d["diff_se"] > np.std(expect, ddof=1) / math.sqrt(8)  # the episode means' SE
 
 
 def test_formatting():

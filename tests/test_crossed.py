@@ -126,3 +126,14 @@ def test_episodes_for_a_three_point_paired_difference():
     # uncorrelated: the unpaired count; rho = 1 and equal p: the variance vanishes
     assert episodes_for_paired_difference(0.03, 0.9, 0.9, 0.0) == math.ceil(z ** 2 * 0.18 / 0.0009)
     assert episodes_for_paired_difference(0.03, 0.9, 0.9, 1.0) == 0
+
+
+def test_two_learned_sides_pair_by_training_seed_and_a_single_seed_side_is_subtracted():
+    full = _frame({0: [1, 1, 0, 1], 1: [0, 1, 1, 1]})
+    variant = _frame({0: [1, 0, 0, 1], 1: [0, 0, 1, 0]})
+    assert difference_matrix(variant, full, "success").to_numpy().tolist() == [
+        [0, -1, 0, 0], [0, -1, 0, -1]]
+    base = _frame({-1: [1, 0, 0, 0]})
+    # the baseline minus the learned rows: the learned side keeps its rows
+    assert difference_matrix(base, full, "success").to_numpy().tolist() == [
+        [0, -1, 0, -1], [1, -1, -1, -1]]

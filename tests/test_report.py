@@ -347,6 +347,27 @@ def test_write_report(summary, tmp_path):
     assert "PPO trained for 200k steps." in text
 
 
+def test_report_shows_the_training_seeds_of_learned_rows(summary, tmp_path):
+    """Learned rows: TSR and return with their crossed intervals and the seeds' agreement."""
+    learned = summary["policy"] == "ppo"
+    s = summary.assign(n_train_seeds=np.where(learned, 5, np.nan), return_=0.0)
+    s["return"] = np.where(learned, -0.25, 0.1)
+    for m, lo, hi, mn, mx in (("tsr", 0.801, 0.9049, 0.79, 0.93), ("return", -0.4, -0.1, -0.5, 0.0)):
+        s[f"{m}_ci_low"], s[f"{m}_ci_high"] = np.where(learned, lo, np.nan), np.where(learned, hi, np.nan)
+        s[f"{m}_train_min"], s[f"{m}_train_max"] = np.where(learned, mn, np.nan), np.where(learned, mx, np.nan)
+        s[f"{m}_train_spread"] = s[f"{m}_train_max"] - s[f"{m}_train_min"]
+    text = write_report(tmp_path, "x", "", s, [], [], "cmd", "").read_text(encoding="utf-8")
+    assert "### Training seeds" in text
+    row = next(line for line in text.splitlines() if line.startswith("| ppo | " + CONDITIONS[0]))
+    tsr = 100 * float(s.loc[learned, "tsr"].iloc[0])
+    assert f"| 5 | {tsr:.1f} [80.1, 90.5] | 79.0 – 93.0 (14.0) | -0.250 [-0.400, -0.100] |" in row
+    assert row.endswith("| -0.500 – 0.000 (0.500) |")
+    assert sum(line.startswith("| ") and " | 5 | " in line for line in text.splitlines()) == 2
+    # no learned rows: no section
+    plain = write_report(tmp_path / "p", "x", "", summary, [], [], "cmd", "")
+    assert "### Training seeds" not in plain.read_text(encoding="utf-8")
+
+
 def test_the_console_trace_names_failed_and_retried_calls_the_shock_and_the_end():
     from rarrl_des.report.episode import trace_lines
     from rarrl_des.sim.records import EpisodeRecord, StepRecord

@@ -42,12 +42,18 @@ def episode_matrix(g: pd.DataFrame, col: str) -> pd.DataFrame:
 
 
 def difference_matrix(learned: pd.DataFrame, baseline: pd.DataFrame, col: str) -> pd.DataFrame:
-    """``learned - baseline`` of ``col`` on the episodes both played: the learned matrix minus
-    the baseline's value of each episode (the same for every training seed)."""
-    y = episode_matrix(learned, col)
-    b = episode_matrix(baseline.assign(train_seed=-1), col).iloc[0]
-    common = y.columns.intersection(b.index)
-    return y[common] - b[common].to_numpy()[None, :]
+    """``learned - baseline`` of ``col`` on the episodes both played. A side with one training
+    seed (a baseline) has one value per episode, subtracted from every row of the other; two
+    sides with the same training seeds (two learned variants) pair row by row; otherwise the
+    side with fewer seeds is averaged over them per episode."""
+    y, b = episode_matrix(learned, col), episode_matrix(baseline, col)
+    common = y.columns.intersection(b.columns)
+    y, b = y[common], b[common]
+    if len(y) > 1 and y.index.equals(b.index):
+        return y - b
+    if len(b) > len(y):
+        return -(b - y.mean(axis=0).to_numpy()[None, :])
+    return y - b.mean(axis=0).to_numpy()[None, :]
 
 
 def crossed_variance(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

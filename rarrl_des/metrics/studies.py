@@ -1,5 +1,6 @@
 """What the studies report besides the summary: spreads over seeds (``per_seed``) and paired
-differences between any two selections of the same episodes (``paired_diff``)."""
+differences between any two selections of the same episodes (``paired_diff``; crossed over
+training seeds where a side has several)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from typing import Union
 import numpy as np
 import pandas as pd
 
+from .crossed import crossed_interval, difference_matrix
 from .summary import episode_re, paired_difference
 
 #: A per-episode quantity: an episode column, or a function of the episodes frame.
@@ -54,17 +56,24 @@ def per_seed(episodes: pd.DataFrame, by: Sequence[str] = ("policy", "condition")
 def paired_diff(episodes: pd.DataFrame, col: str, a: dict[str, str], b: dict[str, str]) -> dict[str, float]:
     """``paired_difference`` of ``col`` between the episodes selected by ``b`` and by ``a``
     (each a mapping column -> value), on the episodes both have (same seed, episode and robot:
-    common random numbers). A learned policy trained with several seeds plays each episode
-    once per training seed: its value of an episode is the mean over them (episodes stay the
-    units, as in the summary's t-tests)."""
+    common random numbers). Where a side has several training seeds (a learned policy plays
+    each episode once per seed), the difference is the crossed one of ``metrics.crossed``
+    over training seeds and the shared episodes: ``diff`` its mean, ``diff_se`` and ``p`` its
+    standard error and paired test, ``n`` the episodes."""
     key = ["seed", "episode", "robot"]
 
-    def pick(sel: dict[str, str]) -> pd.Series:
+    def pick(sel: dict[str, str]) -> pd.DataFrame:
         m = np.ones(len(episodes), dtype=bool)
         for k, v in sel.items():
             m &= (episodes[k] == v).to_numpy()
-        return episodes[m].groupby(key, sort=True)[col].mean().astype(float)
+        return episodes[m]
 
-    xa, xb = pick(a), pick(b)
+    ea, eb = pick(a), pick(b)
+    if "train_seed" in episodes and max(ea["train_seed"].nunique(), eb["train_seed"].nunique()) > 1:
+        d = difference_matrix(eb, ea, col)
+        ci = crossed_interval(d.to_numpy())
+        return {"diff": ci["mean"], "diff_se": ci["se"], "p": ci["p"], "n": d.shape[1]}
+    xa = ea.groupby(key, sort=True)[col].mean().astype(float)
+    xb = eb.groupby(key, sort=True)[col].mean().astype(float)
     common = xa.index.intersection(xb.index)
     return paired_difference(xb.loc[common].to_numpy(), xa.loc[common].to_numpy())
