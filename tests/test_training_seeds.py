@@ -125,3 +125,17 @@ def test_summary_rows_of_learned_policies_carry_the_training_seed_columns():
     assert math.isnan(summary.loc["rule", "n_train_seeds"])
     no_learned = summarize(base.assign(**{c: ep[c].iloc[0] for c in ("steps", "time_s", "llm_time_s", "llm_wait_s", "tokens", "ri", "return_", "budget_total", "shock_time_s")}), "rule")
     assert "n_train_seeds" not in no_learned.columns
+
+
+def test_a_baseline_against_a_learned_reference_is_tested_on_the_reference_s_seeds():
+    learned = _episodes("ppo", [0, 1, 2], {0: 0.9, 1: 0.6, 2: 0.8}, seed=8)
+    base = _episodes("rule", [-1], {-1: 0.7}, seed=9)
+    ep = pd.concat([base, learned], ignore_index=True)
+    for col, v in {"steps": 5, "time_s": 3.0, "llm_time_s": 1.0, "llm_wait_s": 0.0,
+                   "tokens": 100, "ri": 1, "budget_total": 1000.0,
+                   "shock_time_s": math.nan}.items():
+        ep[col] = v
+    summary = summarize(ep, "ppo").set_index("policy")
+    d = difference_matrix(base, learned, "success")
+    assert d.shape == (3, 120)  # the reference keeps its 3 training seeds
+    assert summary.loc["rule", "p_tsr"] == pytest.approx(crossed_interval(d.to_numpy())["p"])

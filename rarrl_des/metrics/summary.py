@@ -92,8 +92,8 @@ def summarize_group(g: pd.DataFrame) -> dict:
 
 def _per_episode(g: pd.DataFrame, key: list[str]) -> pd.DataFrame:
     """The paired columns by episode; a policy trained with several seeds gives the mean over
-    its training seeds of each episode (the reference's value of an episode; a learned row
-    with several seeds is tested on its training seed x episode matrix instead)."""
+    its training seeds of each episode (where the row or the reference has several training
+    seeds, the test runs on the training seed x episode matrix instead)."""
     cols = list(PAIRED.values())
     if "train_seed" in g and g["train_seed"].nunique() > 1:
         return g.groupby(key)[cols].mean().sort_index()
@@ -119,7 +119,8 @@ def summarize(episodes: pd.DataFrame, reference: str, params: dict[tuple[str, st
             row.update(summarize_group(g))
             gi = _per_episode(g, key)
             common = gi.index.intersection(ref.index)
-            crossed = "train_seed" in g and g["train_seed"].nunique() > 1
+            crossed = "train_seed" in g and max(g["train_seed"].nunique(),
+                                                ref_g["train_seed"].nunique()) > 1
             for name, col in PAIRED.items():
                 if pol == reference or len(common) < 2:
                     row[f"p_{name}"] = math.nan
