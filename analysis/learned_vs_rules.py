@@ -4,10 +4,12 @@ the best baseline of its run, over training seeds (``rarrl_des.studies.learned_v
     python analysis/learned_vs_rules.py runs/reproduce-full        # a reproduce folder
     python analysis/learned_vs_rules.py RUN_DIR [RUN_DIR ...] [--csv out.csv] [--greedy]
 
-Prints a Markdown table: TSR with its 95% interval over training seeds and episodes, the
-paired difference from the stage rule and from the best baseline (mean ± std over training
-seeds), the probability of improvement, and t-tests over training seeds, Holm-adjusted over
-the table.
+Prints a Markdown table: TSR and return (the primary endpoint) with their crossed 95%
+intervals over training seeds and the shared test episodes, the paired differences from the
+stage rule and from the best baseline with their intervals, the probability of improvement,
+and the crossed paired tests, Holm-adjusted per family (TSR / return x rule / best baseline,
+pooled rows and best-on-validation rows apart). Each learned row of several training seeds
+also gets the row of its seed best on validation (docs/metrics.md, "Training seeds").
 """
 
 import argparse

@@ -137,3 +137,10 @@ def test_two_learned_sides_pair_by_training_seed_and_a_single_seed_side_is_subtr
     # the baseline minus the learned rows: the learned side keeps its rows
     assert difference_matrix(base, full, "success").to_numpy().tolist() == [
         [0, -1, 0, -1], [1, -1, -1, -1]]
+
+
+def test_a_rate_s_interval_is_clipped_to_its_range():
+    y = np.array([[1.0] * 19 + [0.0], [0.0] * 10 + [1.0] * 10])  # 2 seeds: t(1), very wide
+    free, clipped = crossed_interval(y), crossed_interval(y, bounds=(0.0, 1.0))
+    assert free["high"] > 1.0 and clipped["high"] == 1.0
+    assert clipped["low"] == max(0.0, free["low"]) and clipped["p"] == free["p"]

@@ -67,7 +67,8 @@ def test_seed_statistics_of_a_known_frame():
     # the crossed interval of the 5 x 120 matrix: every episode the same, the seeds apart
     y = np.array([[1.0] * 120, [1.0] * 120, [0.0] * 120, [1.0] * 120, [1.0] * 120])
     half = stats.t.ppf(0.975, 4) * np.std([1, 1, 0, 1, 1], ddof=1) / np.sqrt(5)
-    assert (st["tsr_ci_low"], st["tsr_ci_high"]) == pytest.approx((0.8 - half, 0.8 + half))
+    assert 0.8 + half > 1.0  # clipped to the rate's range
+    assert (st["tsr_ci_low"], st["tsr_ci_high"]) == pytest.approx((0.8 - half, 1.0))
     assert crossed_interval(y)["low"] == pytest.approx(0.8 - half)
     ret = ep.groupby("train_seed")["return_"].mean()
     assert st["return_train_min"] == pytest.approx(ret.min())

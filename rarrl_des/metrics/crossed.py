@@ -79,12 +79,13 @@ def crossed_variance(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.maximum(total, floor) / (s * e), df
 
 
-def crossed_interval(y: np.ndarray, confidence: float = 0.95) -> dict[str, float]:
+def crossed_interval(y: np.ndarray, confidence: float = 0.95,
+                     bounds: tuple[float, float] | None = None) -> dict[str, float]:
     """The mean of a training seed x episode matrix, its standard error ``se``, degrees of
-    freedom ``df``, ``confidence`` interval (``low``, ``high``) and the two-sided p-value of
-    "mean = 0" (``p``). A matrix with no variance (a constant policy, or a difference that is
-    the same on every episode) gives the interval ``[mean, mean]`` and p NaN; one row gives
-    the plain t interval over episodes."""
+    freedom ``df``, ``confidence`` interval (``low``, ``high``; clipped to ``bounds`` where
+    given: a rate's [0, 1]) and the two-sided p-value of "mean = 0" (``p``). A matrix with no
+    variance (a constant policy, or a difference that is the same on every episode) gives the
+    interval ``[mean, mean]`` and p NaN; one row gives the plain t interval over episodes."""
     y = np.asarray(y, dtype=float)
     if y.ndim != 2 or y.shape[1] < 2:
         m = float(y.mean()) if y.size else math.nan
@@ -96,7 +97,10 @@ def crossed_interval(y: np.ndarray, confidence: float = 0.95) -> dict[str, float
         return {"mean": m, "se": 0.0, "df": df, "low": m, "high": m, "p": math.nan}
     se = math.sqrt(v)
     q = float(stats.t.ppf(0.5 + confidence / 2.0, df))
-    return {"mean": m, "se": se, "df": df, "low": m - q * se, "high": m + q * se,
+    lo, hi = m - q * se, m + q * se
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return {"mean": m, "se": se, "df": df, "low": lo, "high": hi,
             "p": float(2.0 * stats.t.sf(abs(m) / se, df))}
 
 

@@ -28,6 +28,9 @@ from .crossed import crossed_interval, difference_matrix, episode_matrix
 
 #: The per-episode columns with training-seed statistics: name -> episode column.
 SEED_COLUMNS = {"tsr": "success", "return": "return_"}
+#: Where a value's interval is clipped: a TSR lies in [0, 1], a TSR difference in [-1, 1].
+BOUNDS = {"tsr": (0.0, 1.0), "return": None}
+DIFF_BOUNDS = {"tsr": (-1.0, 1.0), "return": None}
 
 
 def iqm(x: Sequence[float]) -> float:
@@ -83,7 +86,7 @@ def seed_statistics(g: pd.DataFrame) -> dict[str, float]:
     out: dict[str, float] = {"n_train_seeds": int(g["train_seed"].nunique())}
     for name, col in SEED_COLUMNS.items():
         pooled = g.groupby("train_seed", sort=True)[col].mean().to_numpy(dtype=float)
-        ci = crossed_interval(episode_matrix(g, col).to_numpy())
+        ci = crossed_interval(episode_matrix(g, col).to_numpy(), bounds=BOUNDS[name])
         if name == "tsr":
             out["tsr_train_std"] = float(pooled.std(ddof=1)) if len(pooled) > 1 else 0.0
             out["tsr_iqm"] = iqm(block_tsr(g).to_numpy())
@@ -110,7 +113,7 @@ def improvement_over(learned: pd.DataFrame, baseline: pd.DataFrame) -> dict[str,
     for name, col in SEED_COLUMNS.items():
         d = difference_matrix(learned, baseline, col)
         per_seed = d.mean(axis=1).to_numpy()
-        ci = crossed_interval(d.to_numpy())
+        ci = crossed_interval(d.to_numpy(), bounds=DIFF_BOUNDS[name])
         out.update({f"{name}_diff": ci["mean"],
                     f"{name}_diff_train_std": (float(per_seed.std(ddof=1))
                                                if len(per_seed) > 1 else 0.0),
