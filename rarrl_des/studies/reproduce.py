@@ -18,8 +18,8 @@
 episodes, 2,048 training steps and 2 training seeds per learned entry (smaller grids in the
 ceiling and latency studies): a smoke test whose numbers mean nothing, but whose learned rows
 go through the statistics over training seeds as the full mode's do. The full mode uses each
-scenario's own sizes (5 seeds x 200 episodes for most; 1 x 50 for the runtime table, as the
-paper), 60,000 training steps and 5 training seeds.
+scenario's own sizes (5 seeds x 200 episodes for most; 10 x 100 for the runtime table, from
+docs/metrics.md's power calculation), 60,000 training steps and 5 training seeds.
 
 The studies read the shipped scenarios in the repository's ``scenarios/``: this needs a
 checkout of the repository (an editable install), not only the installed package.
