@@ -421,8 +421,13 @@ def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
     assert "Main results" in readme.read_text()
     # every learned row (2 training seeds in quick mode) against the rule and the best baseline
     # (the transfer study's rows load one checkpoint per training seed)
+    # (the transfer study's rows load one checkpoint per training seed), and beside each the
+    # seed best on validation (its checkpoint's validation return is in the cache)
     vs = pd.read_csv(out / "learned_vs_rules.csv")
-    assert (vs["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    pool, best = vs[vs["selection"] == "pool"], vs[vs["selection"] == "best_validation"]
+    assert (pool["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    assert vs["diff_best_return"].notna().all() and vs["return_ci_low"].notna().all()
+    assert len(best) == len(pool) and (best["n_train_seeds"] == 1).all()
     assert "Learned policies against the stage rule" in readme.read_text()
 
 
