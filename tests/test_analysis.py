@@ -420,7 +420,6 @@ def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
             assert len(pd.read_csv(csv)) > 0, csv
     assert "Main results" in readme.read_text()
     # every learned row (2 training seeds in quick mode) against the rule and the best baseline
-    # (the transfer study's rows load one checkpoint per training seed)
     # (the transfer study's rows load one checkpoint per training seed), and beside each the
     # seed best on validation (its checkpoint's validation return is in the cache)
     vs = pd.read_csv(out / "learned_vs_rules.csv")
