@@ -9,6 +9,7 @@ checks that every table and figure exists and is not empty.
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -84,9 +85,11 @@ def test_paired_diff_on_common_episodes():
     assert same["diff"] == 0 and math.isnan(same["p"])
 
 
-def test_paired_diff_of_a_policy_with_several_training_seeds_pairs_their_mean():
-    """Policy b trained with 2 seeds plays every episode twice: each episode's value is the
-    mean over them (the full reproduction's ceiling study crashed on the 2x longer side)."""
+def test_paired_diff_of_a_policy_with_several_training_seeds_is_crossed():
+    """Policy b trained with 2 seeds plays every episode twice (the full reproduction's ceiling
+    study crashed on the 2x longer side): the difference is the mean over both seeds, and its
+    standard error the crossed one of the 2 x 8 matrix (training seeds x shared episodes),
+    wider than the episode means' (issue 26)."""
     ep = _episodes().assign(train_seed=-1)
     b = ep[ep["policy"] == "b"]
     twice = pd.concat([b.assign(train_seed=0),
@@ -97,7 +100,14 @@ def test_paired_diff_of_a_policy_with_several_training_seeds_pairs_their_mean():
     # per episode e of either seed: b = (1 + [e < 2]) / 2, a = [e even]
     expect = [(1 + (e < 2)) / 2 - (e % 2 == 0) for e in range(4)] * 2
     assert d["diff"] == pytest.approx(np.mean(expect))
-    assert d["diff_se"] == pytest.approx(np.std(expect, ddof=1) / math.sqrt(8))
+    a_e = np.array([float(e % 2 == 0) for e in range(4)] * 2)
+    y = np.array([np.ones(8) - a_e, np.array([float(e < 2) for e in range(4)] * 2) - a_e])
+    r, c, m = y.mean(1), y.mean(0), y.mean()
+    ms_a, ms_b = 8 * r.var(ddof=1), 2 * c.var(ddof=1)
+    ms_r = ((y - r[:, None] - c[None, :] + m) ** 2).sum() / 7
+    v = max(ms_a + ms_b - ms_r, ms_a, ms_b) / 16
+    assert d["diff_se"] == pytest.approx(math.sqrt(v))
+    assert d["diff_se"] > np.std(expect, ddof=1) / math.sqrt(8)  # the episode means' SE
 
 
 def test_formatting():
@@ -226,6 +236,10 @@ def test_runtime_table_reference_and_size(tmp_path):
     for s in scns:
         assert s.reference_policy == "constrained_ppo"
         assert (s.evaluation.seeds, s.evaluation.episodes) == (runtime_table.SEEDS, runtime_table.EPISODES)
+        # the power calculation's size (docs/metrics.md), the scenario's own
+        assert s.evaluation.seeds * s.evaluation.episodes >= 1000
+        own = load_scenario(SCENARIOS / f"runtime_{s.task.kind}.yaml").evaluation
+        assert (own.seeds, own.episodes) == (s.evaluation.seeds, s.evaluation.episodes)
 
 
 def test_runtime_figures_group_by_task_and_say_so(tmp_path, monkeypatch):
@@ -406,9 +420,13 @@ def test_reproduce_quick_writes_every_table_and_figure(tmp_path, monkeypatch):
             assert len(pd.read_csv(csv)) > 0, csv
     assert "Main results" in readme.read_text()
     # every learned row (2 training seeds in quick mode) against the rule and the best baseline
-    # (the transfer study's rows load one checkpoint per training seed)
+    # (the transfer study's rows load one checkpoint per training seed), and beside each the
+    # seed best on validation (its checkpoint's validation return is in the cache)
     vs = pd.read_csv(out / "learned_vs_rules.csv")
-    assert (vs["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    pool, best = vs[vs["selection"] == "pool"], vs[vs["selection"] == "best_validation"]
+    assert (pool["n_train_seeds"] == 2).all() and vs["diff_best"].notna().all()
+    assert vs["diff_best_return"].notna().all() and vs["return_ci_low"].notna().all()
+    assert len(best) == len(pool) and (best["n_train_seeds"] == 1).all()
     assert "Learned policies against the stage rule" in readme.read_text()
 
 
@@ -419,10 +437,11 @@ def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_ba
     for seed in (0, 1):
         for e in range(10):
             base = dict(condition="nominal", seed=seed, episode=e, robot=0, tokens=0.0)
-            rows.append(dict(base, policy="never", train_seed=-1, success=e < 3))
-            rows.append(dict(base, policy="stage_rule", train_seed=-1, success=e < 6))
-            rows.append(dict(base, policy="ppo", train_seed=0, success=e < 8))
-            rows.append(dict(base, policy="ppo", train_seed=1, success=e < 4))
+            rows.append(dict(base, policy="never", train_seed=-1, success=e < 3, return_=-1.0))
+            rows.append(dict(base, policy="stage_rule", train_seed=-1, success=e < 6,
+                             return_=0.1 * e))
+            rows.append(dict(base, policy="ppo", train_seed=0, success=e < 8, return_=0.2 * e))
+            rows.append(dict(base, policy="ppo", train_seed=1, success=e < 4, return_=0.0))
     run = tmp_path / "study" / "runs" / "r"
     run.mkdir(parents=True)
     pd.DataFrame(rows).to_parquet(run / "episodes.parquet")
@@ -434,7 +453,31 @@ def test_learned_vs_rules_pairs_each_training_seed_with_the_rule_and_the_best_ba
     assert r["diff_rule"] == pytest.approx(np.mean([0.8 - 0.6, 0.4 - 0.6]))
     assert r["diff_rule_train_std"] == pytest.approx(np.std([0.2, -0.2], ddof=1))
     assert r["poi_rule"] == pytest.approx(0.5)  # seed 0 above in both test seeds, seed 1 below
-    assert "| study | r | nominal | ppo | 2 | 60.0 [" in markdown(df)
+    assert r["diff_rule_return"] == pytest.approx(np.mean([0.1 * 4.5, -0.1 * 4.5]))
+    assert r["selection"] == "pool" and r["train_seeds"] == "0 1"
+    assert "| study | r | nominal | ppo | pool | 0 1 | 60.0 [" in markdown(df)
+    # the one seed a user would deploy: the best validation return (here seed 1's 0.5, read
+    # from its policy_best.json; seed 0's policy.pt: the last validation of its train_log)
+    ck = []
+    for ts, (name, meta, log) in enumerate((("policy.pt", {}, [0.9, 0.3]),
+                                            ("policy_best.pt", {"selection": {"val_return": 0.5}},
+                                             None))):
+        d = tmp_path / f"ck{ts}"
+        d.mkdir()
+        (d / name).with_suffix(".json").write_text(json.dumps(meta))
+        if log:
+            pd.DataFrame({"val_return": [log[0], float("nan"), log[1]]}).to_csv(
+                d / "train_log.csv", index=False)
+        ck.append({"policy": "ppo", "train_seed": ts, "checkpoint": str(d / name)})
+    (run / "run.json").write_text(json.dumps({"learned": ck}))
+    df = compare([("study", run)])
+    assert list(df["selection"]) == ["pool", "best_validation"]
+    one = df.iloc[1]
+    assert one["train_seeds"] == "1" and one["n_train_seeds"] == 1
+    assert one["tsr"] == pytest.approx(0.4) and one["diff_rule"] == pytest.approx(-0.2)
+    # Holm families per selection: one comparison each, so adjusted = raw
+    assert one["p_rule_holm"] == pytest.approx(one["p_rule"])
+    assert df.iloc[0]["p_rule_holm"] == pytest.approx(df.iloc[0]["p_rule"])
 
 
 def test_a_study_report_names_every_training_seed_and_the_tuned_stage_rule():
