@@ -16,7 +16,7 @@ at every inflation of ``FACTORS`` (``llm.latency.inflation``; conditions ``x1`` 
 - No and Full Reasoning, for scale.
 
 Per condition: mean return and TSR with 95% intervals crossed over training seeds and test
-episodes (``metrics.training_seeds.stratified_bootstrap_ci``), P(think) per stage (exact
+episodes (``metrics.crossed``), P(think) per stage (exact
 replays, ``think_by_stage``), the intervention (``intervention.feed_latency``: the generalists
 playing the lowest inflation fed the highest's latency features, and back) and the
 pre-registered verdict (``adaptation_verdict``).
@@ -34,7 +34,7 @@ import pandas as pd
 
 from ..experiment.plan import make_plan
 from ..experiment.run import tune
-from ..metrics.training_seeds import stratified_bootstrap_ci
+from ..metrics.crossed import crossed_interval, episode_matrix
 from ..rl.cache import learned_policy, train_seeds_of
 from ..rl.spec import cached_checkpoint, spec_for
 from ..scenario import Scenario, load_scenario
@@ -157,9 +157,11 @@ def plan(opts: S.StudyOpts) -> list[Scenario]:
 
 
 def _interval(values: pd.DataFrame, col: str) -> tuple[float, float, float]:
-    groups = [g[col].to_numpy(dtype=float) for _, g in values.groupby("train_seed")]
-    lo, hi = stratified_bootstrap_ci(groups)
-    return float(values[col].mean()), lo, hi
+    """The mean of ``col`` and its crossed 95% interval (training seeds x shared episodes)."""
+    if "train_seed" not in values or values["train_seed"].isna().all():
+        values = values.assign(train_seed=0)
+    ci = crossed_interval(episode_matrix(values, col).to_numpy())
+    return float(values[col].mean()), ci["low"], ci["high"]
 
 
 def performance(episodes: pd.DataFrame) -> pd.DataFrame:

@@ -148,3 +148,21 @@ def test_the_entropy_weight_moves_linearly_over_the_updates(monkeypatch, tmp_pat
     spec = spec_for(scn.policies[1], scn)
     train_policy(scn, spec, tmp_path / "t", num_envs=2, n_steps=64, minibatch_size=64)
     assert seen == pytest.approx([0.3, 0.2, 0.1, 0.0])
+
+
+@pytest.mark.slow
+def test_the_learner_screen_plays_baselines_and_both_weights_on_validation(tmp_path: Path):
+    from rarrl_des.studies.learner_screen import screen
+
+    small = load_scenario(SCENARIOS / "runtime_inspection.yaml",
+                          overrides=["evaluation.validation_episodes=10"])
+    path = tmp_path / "inspection.yaml"
+    path.write_text(small.to_yaml())
+    rows = screen(path, ["{kind: ppo, train_steps: 2048, init: stage_rule}"], [0], 4, tmp_path)
+    assert [r["policy"] for r in rows[:3]] == ["never", "always", "stage_rule"]
+    assert rows[2]["table"] == RULE  # the inspection rule the tuning finds (verify at inspect)
+    learned = rows[3]
+    assert learned["steps"] == 2048 and set(learned) >= {"policy.pt", "policy_best.pt"}
+    # a clone of the rule, one update later, still plays the rule on these 8 episodes
+    assert learned["policy.pt"]["return"] == rows[2]["return"]
+    assert json.loads((tmp_path / "screen.jsonl").read_text().splitlines()[3]) == learned
