@@ -109,19 +109,71 @@ def read_marker(folder: Path) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
-def check_replaceable(out: Path, overwrite: bool, what: str = "folder") -> None:
-    """Refuse an existing ``out`` unless ``overwrite`` and it is a folder that we wrote."""
+#: What each kind of folder is called in a message.
+KIND_NAMES = {"run": "run directory", "report": "report folder", "train": "training folder",
+              "trainings": "folder of trainings", "sweep": "sweep folder",
+              "trace": "trace folder", "calibration": "calibration folder"}
+
+
+def kind_name(kind: str | None) -> str:
+    """``run`` -> "run directory" (an unknown kind as "<kind> folder")."""
+    return KIND_NAMES.get(str(kind), f"{kind} folder")
+
+
+def check_replaceable(out: Path, overwrite: bool, what: str = "folder",
+                      kind: str | None = None) -> None:
+    """Refuse an existing ``out`` unless it is a folder that we wrote, of the same ``kind``
+    (a run is replaced only by a run), and ``overwrite``. ``--overwrite`` is suggested only
+    where it would be honoured. ``kind=None``: any folder of ours (kept for old callers)."""
     out = Path(out)
     if not out.exists() and not out.is_symlink():
         return
-    if not overwrite:
-        raise UserError(f"{out}: {what} already exists (pass --overwrite to replace it)")
     if out.is_symlink() or not out.is_dir():
         raise UserError(f"{out}: exists and is not a folder written by rarrl-des; not replaced "
                         "(choose another --out)")
-    if read_marker(out) is None:
+    marker = read_marker(out)
+    if marker is None:
         raise UserError(f"{out}: exists and was not written by rarrl-des (no {MARKER}); "
                         "--overwrite replaces only folders this tool wrote (choose another --out)")
+    if kind is not None and marker.get("kind") != kind:
+        raise UserError(f"{out}: is a {kind_name(marker.get('kind'))} of rarrl-des, not a "
+                        f"{what}; not replaced, even with --overwrite (choose another --out)")
+    if not overwrite:
+        raise UserError(f"{out}: {what} already exists (pass --overwrite to replace it)")
+
+
+def enclosing_folder(out: Path) -> tuple[Path, dict[str, Any]] | None:
+    """The nearest folder above ``out`` that rarrl-des wrote (with its marker), or None."""
+    for a in Path(out).resolve().parents:
+        marker = read_marker(a)
+        if marker is not None:
+            return a, marker
+    return None
+
+
+def check_not_inside(out: Path, what: str = "folder", allow: tuple[str, ...] = ()) -> None:
+    """Refuse to write ``out`` inside a folder that another command of rarrl-des wrote (a run's
+    files are written by the run alone); ``allow``: kinds of folder it may be written into."""
+    found = enclosing_folder(out)
+    if found is not None and found[1].get("kind") not in allow:
+        raise UserError(f"{out}: is inside {found[0]}, a {kind_name(found[1].get('kind'))} of "
+                        f"rarrl-des; the {what} is not written into it (choose another path)")
+
+
+def check_replaceable_file(path: Path, overwrite: bool, what: str = "file",
+                           ours: Callable[[Path], bool] | None = None) -> None:
+    """A single output file: refuse a folder, an existing file unless ``overwrite`` (and,
+    given ``ours``, only a file it says this tool wrote), and a file inside a folder of ours."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: names a folder; give a file name for the {what}")
+    check_not_inside(path, what, allow=("trace",))
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise UserError(f"{path}: already exists (pass --overwrite to replace the {what})")
+        if path.is_symlink() or not path.is_file() or (ours is not None and not ours(path)):
+            raise UserError(f"{path}: exists and is not a {what} written by rarrl-des; not "
+                            "replaced, even with --overwrite (choose another path)")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -175,10 +227,14 @@ def check_writable(out: Path, what: str = "folder") -> None:
         raise UserError(f"{out}: cannot write the {what} ({out.parent}: {e.strerror or e})") from None
 
 
-def stage_dir(out: Path, overwrite: bool, what: str = "folder") -> Path:
-    """Check that ``out`` may be written (or replaced); returns a fresh temporary sibling."""
+def stage_dir(out: Path, overwrite: bool, what: str = "folder",
+              kind: str | None = None, inside: tuple[str, ...] = ()) -> Path:
+    """Check that ``out`` may be written (or replaced: only a folder of ours of ``kind``),
+    and that it is not inside another folder of ours (but one of the kinds ``inside``);
+    returns a fresh temporary sibling."""
     out = Path(out).resolve()
-    check_replaceable(out, overwrite, what)
+    check_replaceable(out, overwrite, what, kind)
+    check_not_inside(out, what, inside)
     check_writable(out, what)
     try:
         remove_stale_temporaries(out)
@@ -195,9 +251,12 @@ def commit_dir(tmp: Path, out: Path, kind: str, overwrite: bool = False,
     try:
         write_marker(tmp, kind, **marker)
         if out.exists() or out.is_symlink():
-            if not overwrite or out.is_symlink() or read_marker(out) is None:
+            old_marker = None if out.is_symlink() else read_marker(out)
+            if not overwrite or old_marker is None or old_marker.get("kind") != kind:
                 raise UserError(f"{out}: appeared while the {kind} was going on; not replaced"
-                                + ("" if overwrite else " (pass --overwrite to replace it)"))
+                                + ("" if overwrite or old_marker is None
+                                   or old_marker.get("kind") != kind
+                                   else " (pass --overwrite to replace it)"))
             old = out.with_name(f".{out.name}.old-{os.getpid()}")
             os.replace(out, old)
             os.replace(tmp, out)

@@ -606,8 +606,11 @@ def test_existing_run_directory_is_refused_unless_overwrite(tmp_path, monkeypatc
     assert code == 0, err  # a run directory this tool wrote is replaced
     assert not (out / "keep.txt").exists() and (out / "summary.csv").is_file()
     assert not list(tmp_path.glob(".run.*"))
+    # A training never replaces a run (issue 30 item 1), and the refusal does not suggest
+    # --overwrite, which would not be honoured.
     line = one_line(*main_cli(monkeypatch, capsys, "train", p, "--steps", "10", "--out", out)[::2])
-    assert "already exists (pass --overwrite" in line
+    assert f"{out}: is a run directory of rarrl-des, not a training folder; not replaced" in line
+    assert "pass --overwrite" not in line and (out / "summary.csv").is_file()
 
 
 @pytest.mark.parametrize("command", ["run", "train"])

@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .._io import check_replaceable, check_writable
+from .._io import check_replaceable, check_writable, write_marker
 from ..errors import UserError
 from .common import STATE, SetOpt, console, echo, progress_bars
 
@@ -65,6 +65,9 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
     todo = [Training(scn, replace(spec, seed=s),
                      out / f"s{s}" / "policy.pt" if out else cached_checkpoint(scn, replace(spec, seed=s)))
             for s in range(spec.seed, spec.seed + n)]
+    if out is not None:  # marked: a later --overwrite may train into it again, nothing else may
+        out.mkdir(parents=True, exist_ok=True)
+        write_marker(out, "trainings")
     with progress_bars() as bars:
         train_all(todo, bars, workers or cpu_count(), backend, address)
     for t in todo:
@@ -93,7 +96,7 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
         echo(f"{policy} for {scn.name} (seed {spec.seed}, {spec.steps:,} steps) is already trained: {out} "
              "(`rarrl-des run` uses it; --overwrite trains it again)")
         return
-    check_replaceable(out, overwrite, "output folder")  # before training, not after
+    check_replaceable(out, overwrite, "training folder", "train")  # before training, not after
     check_writable(out, "output folder")
     runs = rollout_steps(spec.steps)
     rounding = "" if runs == spec.steps else f" (asked {spec.steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
@@ -162,7 +165,7 @@ def train(
                      early_stop_patience=early_stop_patience)
     if train_seeds > 1:
         if out is not None:
-            check_replaceable(out, overwrite, "output folder")  # before training, not after
+            check_replaceable(out, overwrite, "folder of trainings", "trainings")  # before training
             check_writable(out, "output folder")
         _train_several(scn, spec, out, train_seeds, workers, backend, address)
         return

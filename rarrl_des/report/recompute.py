@@ -107,7 +107,7 @@ def recompute_report(run_dir: Path, out: Path, name: str, description: str, refe
     params = {(p, c): v for (p, c), v in
               episodes.groupby(["policy", "condition"], sort=False)["params"].first().items()}
     summary = summarize(episodes, reference, params)
-    tmp = stage_dir(out, overwrite, "report folder")
+    tmp = stage_dir(out, overwrite, "report folder", "report")
     try:
         write_csv(summary, tmp / "summary.csv")
         figs = summary_figures(summary, episodes_file(run_dir), tmp)

@@ -107,7 +107,7 @@ class RunContents:
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
     """Check that ``out`` may be written (an existing folder only if ours and ``overwrite``);
     returns a fresh temporary folder beside it."""
-    return stage_dir(out, overwrite, "run directory")
+    return stage_dir(out, overwrite, "run directory", "run")
 
 
 def commit_out_dir(tmp: Path, out: Path, overwrite: bool = True) -> Path:
