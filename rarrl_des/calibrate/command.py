@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +12,14 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
-from .._io import atomic_write
+from .._io import (
+    atomic_write,
+    check_not_inside,
+    check_replaceable,
+    check_writable,
+    commit_dir,
+    stage_dir,
+)
 from ..errors import DataFileError, UserError
 from ..scenario.fields import MAX_CV, MAX_SECONDS, MIN_CV
 from ..traces import LlmperfTrace, load_latency_samples, load_llmperf
@@ -39,13 +46,16 @@ def run_calibrate(
     dist: str | None = None,
     console: Console | None = None,
     token_dependent: bool = False,
+    overwrite: bool = False,
 ) -> CalibrationReport:
     """Body of ``rarrl-des calibrate``: load, fit, print the tables and the YAML block(s), and
     write ``calibration_fit.png``, ``latency_block.yaml``, ``calibration.csv`` and
     ``calibration_quantiles.csv`` (and ``faults_block.yaml`` when an llmperf file has
     failures) into ``out_dir`` (default ``<trace stem>_calibration/`` next to the trace).
     ``dist`` picks the block's distribution (default: the recommended fit);
-    ``token_dependent`` writes the TTFT + ITL x tokens block of an llmperf file instead."""
+    ``token_dependent`` writes the TTFT + ITL x tokens block of an llmperf file instead.
+    ``out_dir`` is a new folder, or (``overwrite``) a calibration folder this tool wrote,
+    replaced whole: never a user's folder, and no file of an earlier calibration stays."""
     if dist is not None and dist not in BLOCK_DISTS:
         raise UserError(f"unknown --dist {dist!r}; choose one of {', '.join(BLOCK_DISTS)}")
     con = console if console is not None else Console()
@@ -54,7 +64,7 @@ def run_calibrate(
     if token_dependent and llmperf is None:
         raise UserError(f"{trace}: --token-dependent needs an llmperf JSON file (TTFT and tokens)")
     out = Path(out_dir) if out_dir is not None else trace.parent / f"{trace.stem}_calibration"
-    _check_out(out)
+    _check_out(out, overwrite)
     samples = load_latency_samples(trace, column=column, min_samples=MIN_FIT_SAMPLES)
     _check_range(trace, samples)
     report = fit_latency(samples, source=trace)
@@ -75,7 +85,7 @@ def run_calibrate(
     faults = faults_block(llmperf) if llmperf is not None else None
     con.print("Paste under [bold]llm:[/bold] in a scenario:")
     con.print(block + (faults or ""), markup=False, highlight=False, end="", soft_wrap=True)
-    files = _write(out, report, samples, qt, block, faults)
+    files = _write(out, overwrite, report, samples, qt, block, faults)
     report.outputs.update(files)
     con.print(f"wrote {', '.join(str(p) for p in files.values())}", soft_wrap=True)
     return report
@@ -88,33 +98,40 @@ def _token_block(trace: Path, llmperf: LlmperfTrace) -> str:
     return token_dependent_block(ttft, itl, float(llmperf.output_tokens.mean()))
 
 
-def _write(out: Path, report: CalibrationReport, samples: np.ndarray, qt: pd.DataFrame,
-           block: str, faults: str | None) -> dict[str, Path]:
-    files = {"plot": out / "calibration_fit.png", "block": out / "latency_block.yaml",
-             "fits": out / "calibration.csv", "quantiles": out / "calibration_quantiles.csv"}
-    out.mkdir(parents=True, exist_ok=True)
-    plot_fit(report, samples, files["plot"])
-    atomic_write(files["block"], lambda fh: fh.write(block))
-    atomic_write(files["fits"], lambda fh: report.fit_table().to_csv(fh, index=False))
-    atomic_write(files["quantiles"], lambda fh: qt.to_csv(fh, index=False))
+def _write(out: Path, overwrite: bool, report: CalibrationReport, samples: np.ndarray,
+           qt: pd.DataFrame, block: str, faults: str | None) -> dict[str, Path]:
+    """The files, into a staged folder committed whole (kind ``calibration``)."""
+    names = {"plot": "calibration_fit.png", "block": "latency_block.yaml",
+             "fits": "calibration.csv", "quantiles": "calibration_quantiles.csv"}
     if faults is not None:
-        files["faults"] = out / "faults_block.yaml"
-        atomic_write(files["faults"], lambda fh: fh.write(faults))
-    return files
+        names["faults"] = "faults_block.yaml"
+    tmp = stage_dir(out, overwrite, "calibration folder", "calibration")
+    try:
+        plot_fit(report, samples, tmp / names["plot"])
+        atomic_write(tmp / names["block"], lambda fh: fh.write(block))
+        atomic_write(tmp / names["fits"], lambda fh: report.fit_table().to_csv(fh, index=False))
+        atomic_write(tmp / names["quantiles"], lambda fh: qt.to_csv(fh, index=False))
+        if faults is not None:
+            atomic_write(tmp / names["faults"], lambda fh: fh.write(faults))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    commit_dir(tmp, out, "calibration", overwrite)
+    return {k: out / v for k, v in names.items()}
 
 
-def _check_out(out: Path) -> None:
-    """Fail before fitting if the output folder cannot be written (one line). The folders the
-    probe makes are removed again, so a calibration that fails later leaves nothing behind;
-    ``_write`` makes them when there is something to write."""
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Fail before fitting if the output folder may not or cannot be written (one line): an
+    existing file, a folder that is not a calibration of ours (or one without ``overwrite``),
+    a folder inside another folder of ours. The folders the probe makes are removed again, so
+    a calibration that fails later leaves nothing behind; ``_write`` makes them."""
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: --out is an existing file; give a folder")
-    made = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
+    check_replaceable(out, overwrite, "calibration folder", "calibration")
+    check_not_inside(out, "calibration folder")
+    made = [p for p in Path(out).resolve().parents if not p.exists()]  # deepest first
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        Path(tempfile.mkdtemp(prefix=f".probe-{os.getpid()}-", dir=out)).rmdir()
-    except OSError as e:
-        raise UserError(f"{out}: cannot write the calibration folder ({e.strerror or e})") from None
+        check_writable(out, "calibration folder")
     finally:
         for p in made:
             with contextlib.suppress(OSError):

@@ -80,6 +80,7 @@ def calibrate(
     out: Annotated[Optional[Path], typer.Option(help="Output folder (default: runs/calibrate-<trace>-<time>/).")] = None,
     dist: Annotated[Optional[str], typer.Option(help="Force the block's distribution (lognormal, gamma, weibull, shifted_lognormal, shifted_gamma, shifted_weibull, mixture, empirical).")] = None,
     token_dependent: Annotated[bool, typer.Option("--token-dependent", help="llmperf only: fit latency = TTFT + ITL x completion_tokens (TTFT and ITL each a fitted distribution).")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace a calibration folder that this tool wrote (as a whole).")] = False,
 ) -> None:
     """Fit lognormal, gamma, Weibull (each also shifted) and a two-lognormal mixture to measured
     LLM latencies; pick by BIC, check p50/p90/p95/p99; print a scenario block."""
@@ -91,7 +92,7 @@ def calibrate(
     if out is None:  # under runs/, as every command's output: never into the repository
         out = Path("runs") / f"calibrate-{latencies.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_calibrate(latencies, column=column, out_dir=out, dist=dist, console=out_console,
-                  token_dependent=token_dependent)
+                  token_dependent=token_dependent, overwrite=overwrite)
 
 
 def sweep(

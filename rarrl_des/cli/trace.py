@@ -29,6 +29,7 @@ def trace(
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
     chrome_trace: Annotated[Optional[Path], typer.Option("--chrome-trace", help="Also write the episode as a Chrome / Perfetto trace (JSON): a track per robot and per endpoint slot.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace a trace folder (--out) or a Chrome trace (--chrome-trace) that this tool wrote.")] = False,
 ) -> None:
     """Replay one episode: its event log (every LLM call, failed and retried ones, the budget
     shock, why it ended) and, with --out, trace.csv and a timeline."""
@@ -36,10 +37,12 @@ def trace(
     from ..experiment.replay import replay_episode
     from ..policies.factory import describe_params
     from ..report.chrome_trace import check_trace_path, write_chrome_trace
-    from ..report.episode import trace_lines, write_episode
+    from ..report.episode import trace_lines
 
+    if out is not None:
+        _check_out(out, overwrite)  # before anything runs or is printed
     if chrome_trace is not None:
-        check_trace_path(chrome_trace)  # before anything runs or is printed
+        check_trace_path(chrome_trace, overwrite)
     scn, chosen, overrides, source, learned = _what_to_replay(target, policy, params, set_ or ())
     tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
                               params=chosen, eval_overrides=overrides, train_seed=train_seed,
@@ -49,14 +52,40 @@ def trace(
     for line in trace_lines(tr.steps, tr.records, tr.deadline_s):
         out_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if out is not None:
-        shock = tr.records[0].shock_time_s
-        csv, png = write_episode(out, policy, tr.steps, bool(tr.records[0].success),
-                                 title=f"{policy}, {tr.condition}, seed {seed}, episode {episode}",
-                                 shock_s=None if shock != shock else shock,
-                                 deadline_s=tr.deadline_s)
-        echo(f"wrote {csv} and {png}")
+        _write_out(out, overwrite, policy, tr, f"{policy}, {tr.condition}, seed {seed}, episode {episode}")
     if chrome_trace is not None:
-        echo(f"wrote {write_chrome_trace(chrome_trace, tr.steps, scn.llm.concurrency)}")
+        echo(f"wrote {write_chrome_trace(chrome_trace, tr.steps, scn.llm.concurrency, overwrite)}")
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """``--out``: a new folder, or a trace folder this tool wrote with ``--overwrite``; never a
+    run's folder or a user's (issue 30 item 3)."""
+    # imported when the command runs (see the module docstring)
+    from .._io import check_not_inside, check_replaceable, check_writable
+
+    check_replaceable(out, overwrite, "trace folder", "trace")
+    check_not_inside(out, "trace folder")
+    check_writable(out, "trace folder")
+
+
+def _write_out(out: Path, overwrite: bool, policy: str, tr: Any, title: str) -> None:
+    """``trace.csv`` and ``timeline.png`` into a staged folder, committed whole."""
+    # imported when the command runs (see the module docstring)
+    import shutil
+
+    from .._io import commit_dir, stage_dir
+    from ..report.episode import write_episode
+
+    tmp = stage_dir(out, overwrite, "trace folder", "trace")
+    try:
+        shock = tr.records[0].shock_time_s
+        write_episode(tmp, policy, tr.steps, bool(tr.records[0].success), title=title,
+                      shock_s=None if shock != shock else shock, deadline_s=tr.deadline_s)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    commit_dir(tmp, out, "trace", overwrite)
+    echo(f"wrote {out / 'trace.csv'} and {out / 'timeline.png'}")
 
 
 def _what_to_replay(target: Path, policy: str, params: list[str] | None,

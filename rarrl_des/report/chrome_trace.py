@@ -15,12 +15,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .._io import atomic_write_text
+from .._io import atomic_write_text, check_replaceable_file
 from ..errors import UserError
 
-__all__ = ["check_trace_path", "chrome_trace", "write_chrome_trace"]
+__all__ = ["check_trace_path", "chrome_trace", "is_our_trace", "write_chrome_trace"]
 
 _ROBOTS_PID, _ENDPOINT_PID = 1, 2
+
+#: ``otherData.generator`` of a trace this tool wrote: the only file ``--overwrite`` replaces.
+GENERATOR = "rarrl-des"
 _US = 1e6
 
 
@@ -58,19 +61,33 @@ def chrome_trace(steps: list[Any], concurrency: int) -> dict[str, Any]:
         events.append(_x(f"{role} (robot {robot})", "service", start, end, _ENDPOINT_PID, slot,
                          {"robot": robot, "ok": ok}))
     events += [_meta(_ENDPOINT_PID, i, f"slot {i}") for i in range(len(free_at))]
-    return {"traceEvents": events, "displayTimeUnit": "ms"}
+    return {"traceEvents": events, "displayTimeUnit": "ms", "otherData": {"generator": GENERATOR}}
 
 
-def check_trace_path(path: Path) -> None:
-    """One line (``UserError``) for a trace path that names a folder: before any work."""
+def is_our_trace(path: Path) -> bool:
+    """Whether ``path`` holds a Chrome trace this tool wrote (``otherData.generator``)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    other = doc.get("otherData") if isinstance(doc, dict) else None
+    return isinstance(other, dict) and other.get("generator") == GENERATOR
+
+
+def check_trace_path(path: Path, overwrite: bool = False) -> None:
+    """One line (``UserError``) for a trace path that may not be written, before any work: a
+    folder, a file inside a folder of ours (a run's ``run.json``), an existing file without
+    ``overwrite``, or one with it that is not a trace this tool wrote."""
     if Path(path).is_dir():
         raise UserError(f"{path}: --chrome-trace names a folder; give a file name")
+    check_replaceable_file(path, overwrite, "Chrome trace", ours=is_our_trace)
 
 
-def write_chrome_trace(path: Path, steps: list[Any], concurrency: int) -> Path:
+def write_chrome_trace(path: Path, steps: list[Any], concurrency: int,
+                       overwrite: bool = False) -> Path:
     """Write ``chrome_trace(steps, concurrency)`` as JSON (atomically; one-line errors)."""
     path = Path(path)
-    check_trace_path(path)
+    check_trace_path(path, overwrite)
     try:
         return atomic_write_text(path, json.dumps(chrome_trace(steps, concurrency)))
     except OSError as e:

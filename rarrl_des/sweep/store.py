@@ -19,7 +19,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .._io import atomic_write_path, atomic_write_text
+from .._io import (
+    atomic_write_path,
+    atomic_write_text,
+    check_not_inside,
+    kind_name,
+    read_marker,
+    write_marker,
+)
 from ..errors import SweepError
 from .cells import FORMAT, Cell, Sweep
 
@@ -73,6 +80,7 @@ class SweepStore:
             self.cells_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise SweepError(f"{self.out}: cannot write the sweep folder: {e.strerror or e}") from None
+        write_marker(self.out, "sweep")  # only a folder with it is ever emptied by --overwrite
         for tmp in self.cells_dir.glob(".*.tmp"):  # left by a killed run
             with contextlib.suppress(OSError):
                 tmp.unlink()
@@ -93,11 +101,17 @@ class SweepStore:
         atomic_write_text(self.out / "sweep.json", json.dumps(record, indent=1, default=str) + "\n")
 
     def _claim(self, sweep: Sweep, settings: dict, fp: str, overwrite: bool) -> None:
-        """Refuse a folder that holds something else (unless ``overwrite``: then empty it)."""
+        """Refuse a folder that holds something else: another sweep unless ``overwrite`` (then
+        empty it), anything but a sweep folder of ours always (issue 30 item 2)."""
         out = self.out
         manifest = out / "sweep.json"
         if out.exists() and not out.is_dir():
             raise SweepError(f"{out}: exists and is not a folder")
+        check_not_inside(out, "sweep folder")
+        if out.is_dir() and any(out.iterdir()) and not _is_ours(out):
+            raise SweepError(f"{out}: exists and is not a sweep folder of rarrl-des ("
+                             + _what_it_is(out) + "); --overwrite empties only those, "
+                             "choose another --out")
         if manifest.is_file():
             try:
                 old = json.loads(manifest.read_text())
@@ -110,13 +124,10 @@ class SweepStore:
                 self.wipe()
             elif overwrite:
                 self.wipe()
-        elif out.is_dir() and any(out.iterdir()) and not overwrite:
-            raise SweepError(f"{out}: exists and is not a sweep folder (no sweep.json); "
-                             "choose another --out, or pass --overwrite to write into it")
         elif overwrite:
             self.wipe()
 
-    def wipe(self) -> None:
+    def wipe(self) -> None:  # only ever called on a folder _claim found to be ours
         """Remove what a sweep writes (and nothing else) from the folder."""
         for name in OURS:
             p = self.out / name
@@ -189,3 +200,23 @@ def _mismatch(old: dict, sweep: Sweep, settings: dict) -> str:
         return f"holds another sweep ({old.get('sweep_file')})"
     return ("holds a different definition of this sweep (the sweep file, its base scenario or "
             "a file they name changed since)")
+
+
+def _is_ours(out: Path) -> bool:
+    """A sweep folder rarrl-des wrote: its marker says so, or (a folder of a version before
+    markers) it has no marker and its ``sweep.json`` is a sweep manifest."""
+    marker = read_marker(out)
+    if marker is not None:
+        return marker.get("kind") == "sweep"
+    try:
+        manifest = json.loads((out / "sweep.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and {"format", "fingerprint", "cells"} <= set(manifest)
+
+
+def _what_it_is(out: Path) -> str:
+    marker = read_marker(out)
+    if marker is not None:
+        return f"a {kind_name(marker.get('kind'))}"
+    return "no sweep.json" if not (out / "sweep.json").exists() else "sweep.json is no manifest"
