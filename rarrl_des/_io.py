@@ -112,7 +112,13 @@ def read_marker(folder: Path) -> dict[str, Any] | None:
 #: What each kind of folder is called in a message.
 KIND_NAMES = {"run": "run directory", "report": "report folder", "train": "training folder",
               "trainings": "folder of trainings", "sweep": "sweep folder",
-              "trace": "trace folder", "calibration": "calibration folder"}
+              "trace": "trace folder", "calibration": "calibration folder",
+              "reproduce": "reproduce folder"}
+
+
+#: Kinds of folder that hold the folders of other commands (``reproduce``: its studies' runs and
+#: the training cache; ``trainings``: ``train --train-seeds --out``'s ``s<seed>`` folders).
+CONTAINERS = ("reproduce", "trainings")
 
 
 def kind_name(kind: str | None) -> str:
@@ -153,11 +159,34 @@ def enclosing_folder(out: Path) -> tuple[Path, dict[str, Any]] | None:
 
 def check_not_inside(out: Path, what: str = "folder", allow: tuple[str, ...] = ()) -> None:
     """Refuse to write ``out`` inside a folder that another command of rarrl-des wrote (a run's
-    files are written by the run alone); ``allow``: kinds of folder it may be written into."""
+    files are written by the run alone); ``allow``: kinds of folder it may be written into
+    (besides the ``CONTAINERS``)."""
     found = enclosing_folder(out)
-    if found is not None and found[1].get("kind") not in allow:
+    if found is not None and found[1].get("kind") not in (*CONTAINERS, *allow):
         raise UserError(f"{out}: is inside {found[0]}, a {kind_name(found[1].get('kind'))} of "
                         f"rarrl-des; the {what} is not written into it (choose another path)")
+
+
+def claim_folder(out: Path, kind: str, what: str = "folder") -> Path:
+    """A folder a command writes into over time (``reproduce``): a new or empty one, or one
+    it marked itself before; it is created and marked. Never a user's folder."""
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a folder (choose another --out)")
+    marker = read_marker(out) if out.is_dir() else None
+    if out.is_dir() and any(out.iterdir()) and (marker or {}).get("kind") != kind:
+        found = f"a {kind_name(marker.get('kind'))} of rarrl-des" if marker else \
+            f"not written by rarrl-des (no {MARKER})"
+        raise UserError(f"{out}: exists and is {found}; the {what} is written only into a new "
+                        "folder or one it wrote (choose another --out)")
+    check_not_inside(out, what)
+    check_writable(out, what)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_marker(out, kind)
+    except OSError as e:
+        raise UserError(f"{out}: cannot write the {what} ({e.strerror or e})") from None
+    return out
 
 
 def check_replaceable_file(path: Path, overwrite: bool, what: str = "file",

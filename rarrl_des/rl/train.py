@@ -267,8 +267,7 @@ def _write(out_dir: Path, policy: Any, meta: CheckpointMeta, log: pd.DataFrame,
            spec: dict[str, Any], best: tuple[Any, CheckpointMeta | None] = (None, None)) -> Path:
     """The training folder, written atomically; returns its ``policy.pt``. ``best``: the
     best-validation policy and its sidecar (``policy_best.pt``; none: not written)."""
-    tmp = stage_dir(out_dir, overwrite=True, what="training folder", kind="train",
-                    inside=("trainings",))  # --train-seeds: <out>/s<seed>
+    tmp = stage_dir(out_dir, overwrite=True, what="training folder", kind="train")
     try:
         save_checkpoint(tmp / "policy.pt", policy, meta)
         if best[0] is not None and best[1] is not None:

@@ -37,7 +37,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from .._io import atomic_write_text
+from .._io import atomic_write_text, claim_folder
 from .._pool import check_backend, imap_unordered
 from ..errors import UserError
 from . import (
@@ -166,8 +166,7 @@ def reproduce(
         raise UserError(f"unknown stud{'y' if len(unknown) == 1 else 'ies'} {unknown}; choose from {list(STUDIES)}")
     check_backend(backend)
     check_checkout()
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim_folder(Path(out_dir), "reproduce", "reproduce folder")  # never a user's folder
     t_start = time.perf_counter()
     times: dict[str, Any] = {"quick": quick, "workers": workers, "train_backend": backend,
                              "cpus": os.cpu_count(),

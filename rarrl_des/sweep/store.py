@@ -110,8 +110,8 @@ class SweepStore:
         check_not_inside(out, "sweep folder")
         if out.is_dir() and any(out.iterdir()) and not _is_ours(out):
             raise SweepError(f"{out}: exists and is not a sweep folder of rarrl-des ("
-                             + _what_it_is(out) + "); --overwrite empties only those, "
-                             "choose another --out")
+                             + _what_it_is(out) + "); not replaced, even with --overwrite "
+                             "(choose another --out)")
         if manifest.is_file():
             try:
                 old = json.loads(manifest.read_text())
