@@ -139,7 +139,7 @@ def check_replaceable(out: Path, overwrite: bool, what: str = "folder",
                         "(choose another --out)")
     marker = read_marker(out)
     if marker is None:
-        raise UserError(f"{out}: exists and was not written by rarrl-des (no {MARKER}); "
+        raise UserError(f"{out}: already exists and was not written by rarrl-des (no {MARKER}); "
                         "--overwrite replaces only folders this tool wrote (choose another --out)")
     if kind is not None and marker.get("kind") != kind:
         raise UserError(f"{out}: is a {kind_name(marker.get('kind'))} of rarrl-des, not a "
