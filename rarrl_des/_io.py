@@ -175,9 +175,9 @@ def claim_folder(out: Path, kind: str, what: str = "folder") -> Path:
         raise UserError(f"{out}: exists and is not a folder (choose another --out)")
     marker = read_marker(out) if out.is_dir() else None
     if out.is_dir() and any(out.iterdir()) and (marker or {}).get("kind") != kind:
-        found = f"a {kind_name(marker.get('kind'))} of rarrl-des" if marker else \
-            f"not written by rarrl-des (no {MARKER})"
-        raise UserError(f"{out}: exists and is {found}; the {what} is written only into a new "
+        found = f"is a {kind_name(marker.get('kind'))} of rarrl-des" if marker else \
+            f"was not written by rarrl-des (no {MARKER})"
+        raise UserError(f"{out}: exists and {found}; the {what} is written only into a new "
                         "folder or one it wrote (choose another --out)")
     check_not_inside(out, what)
     check_writable(out, what)
