@@ -318,6 +318,7 @@ def test_run_calibrate_outputs(tmp_path):
         "latency_block.yaml",
         "calibration.csv",
         "calibration_quantiles.csv",
+        ".rarrl-des.json",  # the marker: a calibration folder this tool wrote (issue 30)
     }
     assert {p.name for p in out.iterdir()} == names
     assert set(rep.outputs) == {"plot", "block", "fits", "quantiles"}

@@ -20,6 +20,7 @@ from rich.progress import (
 )
 
 from .._progress import periodic_progress
+from ..errors import UserError
 
 console = Console(stderr=True)
 # Tables are wide: when printing to a file or pipe, do not squeeze them into 80 columns.
@@ -39,6 +40,20 @@ EvalSetOpt = Annotated[Optional[list[str]], typer.Option(
 def command_line() -> str:
     """The command as the user typed it (recorded in ``report.md``)."""
     return "rarrl-des " + " ".join(sys.argv[1:])
+
+
+def check_train_seeds(n: int, steps: int) -> None:
+    """Refuse ``--train-seeds n`` above ``MAX_TRAIN_SEEDS`` at once, with its size (``steps``:
+    the training steps of one seed, every learned policy together), before any planning."""
+    # imported when checked: the scenario package is heavy for ``--help``
+    from ..experiment.preview import format_duration
+    from ..rl.spec import TRAIN_STEPS_PER_CPU_S
+    from ..scenario.fields import MAX_TRAIN_SEEDS
+
+    if n > MAX_TRAIN_SEEDS and steps > 0:  # (no learned policy: nothing is trained)
+        raise UserError(f"--train-seeds {n:,}: {n:,} trainings of {steps:,} steps (~"
+                        f"{format_duration(n * steps / TRAIN_STEPS_PER_CPU_S)} of CPU); at most "
+                        f"{MAX_TRAIN_SEEDS:,} training seeds per learned policy")
 
 
 def say_plan(lines: list[str]) -> None:

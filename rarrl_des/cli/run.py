@@ -17,6 +17,7 @@ from .common import (
     STATE,
     EvalSetOpt,
     SetOpt,
+    check_train_seeds,
     command_line,
     console,
     echo,
@@ -61,6 +62,7 @@ def run(
 
         scn = with_overrides(scn, _checkpoint_overrides(scn, checkpoint), "--checkpoint")
     if train_seeds is not None:
+        check_train_seeds(train_seeds, sum(p.train_steps for p in scn.policies if p.is_learned))
         scn = with_train_seeds(scn, train_seeds)
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"

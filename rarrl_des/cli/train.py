@@ -15,7 +15,7 @@ import typer
 
 from .._io import check_not_inside, check_replaceable, check_writable, write_marker
 from ..errors import UserError
-from .common import STATE, SetOpt, console, echo, progress_bars
+from .common import STATE, SetOpt, check_train_seeds, console, echo, progress_bars
 
 #: ``--policy`` values that train RARRL on an ablated world.
 VARIANTS = ("no_budget", "no_history", "planner_only", "verifier_only", "fixed_level")
@@ -148,7 +148,7 @@ def train(
     Steps are whole rollouts of 2,048: another count is rounded down, and said so.
     --train-seeds N trains seeds --seed .. --seed + N - 1 in parallel."""
     # imported when the command runs (see the module docstring)
-    from ..rl.spec import TrainSpec
+    from ..rl.spec import TrainSpec, rollout_steps
     from ..scenario import LEARNED_KINDS, load_scenario
 
     kind, variant = _kind_and_variant(policy, LEARNED_KINDS)
@@ -164,6 +164,7 @@ def train(
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
                      early_stop_patience=early_stop_patience)
+    check_train_seeds(train_seeds, rollout_steps(spec.steps))
     if train_seeds > 1:
         if out is not None:
             check_replaceable(out, overwrite, "folder of trainings", "trainings")  # before training

@@ -53,12 +53,17 @@ MIN_CV, MAX_CV = 1e-3, 100.0
 #: Seeds fit numpy (non-negative) and int64 (the episode table) with room for the offsets of
 #: every seed and episode (``base_seed + i``).
 MAX_SEED = 2**62
+#: Training seeds of one learned entry: each is a whole training (the paper trains 5), and
+#: every one is planned (its cache key computed) before anything runs: a million took 90 s
+#: and 633 MB of silence before the plan.
+MAX_TRAIN_SEEDS = 1_000
 
 Seconds = Annotated[Float, Field(ge=0.0, le=MAX_SECONDS)]
 PosSeconds = Annotated[Float, Field(gt=0.0, le=MAX_SECONDS)]
 Factor = Annotated[Float, Field(gt=0.0, le=MAX_FACTOR)]
 CV = Annotated[Float, Field(ge=MIN_CV, le=MAX_CV)]
 Seed = Annotated[Int, Field(ge=0, le=MAX_SEED)]
+TrainSeeds = Annotated[Int, Field(ge=1, le=MAX_TRAIN_SEEDS)]
 
 
 #: The longest name that still makes a file name with the suffixes added to it (a run

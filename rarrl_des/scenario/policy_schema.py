@@ -7,7 +7,7 @@ from typing import Annotated, Literal, Union
 from pydantic import Field, field_validator, model_validator
 
 from ..sim.actions import ACTION_NAMES
-from .fields import Int, NonNeg, Pos, PosInt, Seed, Strict
+from .fields import Int, NonNeg, Pos, PosInt, Seed, Strict, TrainSeeds
 
 ThinkAction = Literal[tuple(ACTION_NAMES[1:])]  # type: ignore[valid-type]
 AnyAction = Literal[ACTION_NAMES]  # type: ignore[valid-type]
@@ -101,7 +101,7 @@ class LearnedCfg(_PolicyBase):
     checkpoint: str | list[str] | None = None
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
-    train_seeds: PosInt = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
+    train_seeds: TrainSeeds = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
     # constrained: C_max in kilo-tokens per episode, or relative to Full Reasoning's spend
     cost_limit: NonNeg | RelativeCostLimit | None = None
     history_encoder: Literal["pool", "gru", "flat"] = "pool"
