@@ -30,6 +30,7 @@ from ..rl.spec import (
     spec_for,
 )
 from ..scenario import Scenario, condition_scenarios
+from ..sim.background import MAX_WAITING
 from .plan import RunPlan, count_jobs, search_tables
 
 __all__ = ["EPISODE_CPU_S", "Preview", "Training", "check_fits", "format_bytes",
@@ -163,6 +164,7 @@ class Preview:
     workers_note: str | None = None
     searches: dict[str, int] = field(default_factory=dict)  # stage rule label -> most tables
     validation_episodes: int = 0  # per candidate or table: validation seeds x episodes
+    background_note: str | None = None  # llm.background: what the estimate leaves out
 
     @property
     def search_episodes(self) -> int:
@@ -214,6 +216,8 @@ class Preview:
                    + f", {self.workers} worker{'s' if self.workers != 1 else ''}")
         if self.workers_note:
             out.append(self.workers_note)
+        if self.background_note:
+            out.append(self.background_note)
         total = self.training_s + self.episodes_s
         parts = ([f"training {len(todo)} polic{'y' if len(todo) == 1 else 'ies'} "
                   f"~{format_duration(self.training_s)}"] if todo else [])
@@ -237,7 +241,20 @@ def preview(plan: RunPlan) -> Preview:
         trainings=trainings(plan.scenario, nominal), eval_overrides=plan.eval_overrides,
         workers_note=plan.workers_note, searches=search_tables(plan),
         validation_episodes=plan.scenario.evaluation.validation_seeds
-        * plan.scenario.evaluation.validation_episodes)
+        * plan.scenario.evaluation.validation_episodes,
+        background_note=_background_note(nominal))
+
+
+def _background_note(scn: Scenario) -> str | None:
+    """A plan line for ``llm.background``: its requests are simulated too, and not estimated."""
+    bg = scn.llm.background
+    if bg is None:
+        return None
+    what = (f"{bg.rate_per_s:g} requests/s" if bg.rate_per_s is not None
+            else f"the arrivals of {bg.trace}")
+    return (f"background load: {what} from other tenants are simulated too (at most "
+            f"{MAX_WAITING:,} waiting at a time); the estimate below leaves them out, and a "
+            "busy endpoint makes episodes longer")
 
 
 def retrain_notes(changed: list[Training], unchanged: list[Training],

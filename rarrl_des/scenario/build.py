@@ -52,7 +52,7 @@ def _world_config(scn: Scenario, variant: str, include_latency: bool | None) -> 
     faults = _faults(scn.llm.faults) if scn.llm.faults is not None else None
     concurrency, discipline = scn.llm.concurrency, scn.llm.discipline
 
-    background = _background(scn)
+    background = _background(scn, latency)
 
     def make_endpoint(env, streams):
         ep = LLMEndpoint(env, latency, tokens, streams.llm_latency, streams.llm_tokens,
@@ -129,12 +129,22 @@ def _token_model(scn: Scenario) -> TokenCostModel:
         raise ScenarioError(f"{_where(scn)}: llm.tokens: {_not_computable(e)}") from None
 
 
-def _background(scn: Scenario) -> BackgroundLoad | None:
-    """``llm.background`` as a ``BackgroundLoad`` (the trace read once per world config)."""
+def _background(scn: Scenario, latency: LatencyModel) -> BackgroundLoad | None:
+    """``llm.background`` as a ``BackgroundLoad`` (the trace read once per world config).
+    Gamma arrivals the endpoint cannot serve (offered load >= 1) with no deadline are refused:
+    the queue would grow for as long as the episode, and the episode would practically never
+    end (issue 30 item 5)."""
     bg = scn.llm.background
     if bg is None:
         return None
     if bg.rate_per_s is not None:
+        load = bg.rate_per_s * latency.mean_s / scn.llm.concurrency
+        if load >= 1.0 and scn.task.deadline_s is None:
+            raise ScenarioError(
+                f"{_where(scn)}: llm.background.rate_per_s: {bg.rate_per_s:g} requests/s need "
+                f"{load:.3g}x what the endpoint serves (concurrency {scn.llm.concurrency}, mean "
+                f"latency {latency.mean_s:.3g} s) and task.deadline_s is not set: the queue "
+                "grows without end and no episode finishes; lower the rate or set a deadline")
         return BackgroundLoad(rate_per_s=bg.rate_per_s, cv=bg.cv,
                               mean_completion_tokens=bg.completion_tokens)
     try:

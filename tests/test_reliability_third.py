@@ -1,0 +1,140 @@
+"""Issue 30, the third reliability pass: runaways and silent wrong work in the newer commands
+and keys (the write rule of items 1-4 is ``test_write_rule.py``)."""
+
+from __future__ import annotations
+
+import resource
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import simpy
+import yaml
+from conftest import SCENARIOS
+from test_reliability import BASE, SMALL, main_cli
+
+from rarrl_des.scenario import load_scenario
+from rarrl_des.scenario.build import world_config
+from rarrl_des.sim.background import MAX_WAITING, BackgroundLoad
+from rarrl_des.sim.rng import EpisodeStreams
+
+
+def refused(monkeypatch, capsys, *args) -> str:
+    code, out, err = main_cli(monkeypatch, capsys, *args)
+    assert code == 2, (code, out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def scenario(tmp_path, **sections) -> str:
+    d = {**BASE, "evaluation": SMALL, **sections}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    return str(p)
+
+
+# --- item 5: background load cannot run away ---------------------------------------------
+
+
+class CountingLatency:
+    """The endpoint's latency model, counting the service times drawn (one per request that
+    got its slot)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.n = inner, 0
+        self.mean_s, self.std_s = inner.mean_s, inner.std_s
+
+    def sample(self, stream, completion_tokens: int = 0) -> float:
+        self.n += 1
+        return self.inner.sample(stream, completion_tokens)
+
+
+def endpoint(concurrency: int = 1):
+    scn = load_scenario(SCENARIOS / "fleet_contention.yaml", [f"llm.concurrency={concurrency}"])
+    env = simpy.Environment()
+    ep = world_config(scn).make_endpoint(env, EpisodeStreams.from_seed(0))
+    ep.latency = CountingLatency(ep.latency)
+    return env, ep
+
+
+def test_gamma_arrivals_beyond_the_queue_bound_wait_and_are_not_simulated():
+    """Item 5: every queued arrival was a live process; 10,000/s grew to 3.5 GB."""
+    env, ep = endpoint()
+    load = BackgroundLoad(rate_per_s=1000.0, log=True, max_waiting=50)
+    load.start(env, ep, EpisodeStreams.from_seed(1).background)
+    most = 0
+    for t in range(1, 201):
+        env.run(until=float(t))
+        most = max(most, len(load.arrivals) - ep.latency.n)  # waiting for a slot now
+    assert most == 50 and load.turned_away == 0
+    # unbounded, 200 s at 1,000/s would have been ~200,000 arrivals
+    assert len(load.arrivals) == ep.latency.n + 50 < 1_000
+    assert MAX_WAITING == 10_000
+
+
+def test_replayed_arrivals_beyond_the_queue_bound_are_turned_away():
+    env, ep = endpoint()
+    load = BackgroundLoad([0.0] * 200, [10] * 200, max_waiting=50)
+    load.start(env, ep, EpisodeStreams.from_seed(1).background)
+    env.run(until=1e-9)
+    assert load.turned_away == 150  # all 200 at t = 0: 50 wait, the rest are turned away
+    env.run(until=1e4)
+    assert ep.latency.n == 50
+
+
+def test_an_endpoint_the_background_overloads_without_a_deadline_is_refused(tmp_path,
+                                                                            monkeypatch, capsys):
+    """Item 5: ``rate_per_s: 10`` without a deadline never finished."""
+    p = scenario(tmp_path, llm={"background": {"rate_per_s": 10}})
+    for command in (["validate", p], ["run", p, "--out", tmp_path / "r"]):
+        line = refused(monkeypatch, capsys, *command)
+        assert line == (f"error: {p}: llm.background.rate_per_s: 10 requests/s need 8.2x what "
+                        "the endpoint serves (concurrency 1, mean latency 0.82 s) and "
+                        "task.deadline_s is not set: the queue grows without end and no episode "
+                        "finishes; lower the rate or set a deadline")
+    assert not (tmp_path / "r").exists()
+    # below the endpoint's capacity, or with a deadline, it runs (and the plan says so)
+    p = scenario(tmp_path, llm={"background": {"rate_per_s": 1}})
+    code, _o, err = main_cli(monkeypatch, capsys, "validate", p)
+    assert code == 0, err
+    assert ("plan: background load: 1 requests/s from other tenants are simulated too (at most "
+            "10,000 waiting at a time); the estimate below leaves them out") in err
+
+
+def _limit_memory() -> None:
+    limit = 3 * 1024**3  # the issue's run reached 3.5 GB
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+
+@pytest.mark.slow  # two episodes behind a full queue
+def test_a_heavily_overloaded_endpoint_with_a_deadline_runs_in_bounded_memory(tmp_path):
+    """Item 5: ``rate_per_s: 10000`` with a 12 s deadline ended in MemoryError and hung."""
+    p = scenario(tmp_path, task={"kind": "delivery", "deadline_s": 12},
+                 policies=[{"kind": "always"}], llm={"background": {"rate_per_s": 10000}})
+    r = subprocess.run([sys.executable, "-m", "rarrl_des.cli", "run", p, "--out",
+                        str(tmp_path / "r")], capture_output=True, text=True, timeout=300,
+                       preexec_fn=_limit_memory)
+    assert r.returncode == 0, r.stderr
+    assert "MemoryError" not in r.stderr and (tmp_path / "r" / "summary.csv").is_file()
+
+
+# --- item 7: --train-seeds is sized before it is planned -----------------------------------
+
+
+def test_a_million_training_seeds_are_refused_at_once(tmp_path, monkeypatch, capsys):
+    """Item 7: ``run --train-seeds 1000000``: 90 s and 633 MB of silence, no plan."""
+    p = scenario(tmp_path, policies=[{"kind": "ppo", "train_steps": 2048}])
+    line = refused(monkeypatch, capsys, "run", p, "--train-seeds", "1000000", "--out",
+                   tmp_path / "r")
+    assert line == ("error: --train-seeds 1,000,000: 1,000,000 trainings of 2,048 steps (~17 "
+                    "days of CPU); at most 1,000 training seeds per learned policy")
+    line = refused(monkeypatch, capsys, "train", p, "--train-seeds", "5000", "--steps", "10")
+    assert line.startswith("error: --train-seeds 5,000: 5,000 trainings of 2,048 steps")
+    bad = scenario(tmp_path, policies=[{"kind": "ppo", "train_seeds": 1_000_000}])
+    line = refused(monkeypatch, capsys, "validate", bad)
+    assert line == f"error: {bad}: policies[0].train_seeds: Input should be less than or equal to 1000"
+    assert not (tmp_path / "r").exists()
+    np.testing.assert_equal(load_scenario(scenario(tmp_path, policies=[
+        {"kind": "ppo", "train_seeds": 1000}])).policies[0].train_seeds, 1000)
