@@ -138,3 +138,83 @@ def test_a_million_training_seeds_are_refused_at_once(tmp_path, monkeypatch, cap
     assert not (tmp_path / "r").exists()
     np.testing.assert_equal(load_scenario(scenario(tmp_path, policies=[
         {"kind": "ppo", "train_seeds": 1000}])).policies[0].train_seeds, 1000)
+
+
+# --- item 6: a randomize grid is built when drawn ------------------------------------------
+
+EIGHT = {"llm.latency.inflation": [1.0, 3.0], "llm.latency.cv_scale": [1.0, 3.0],
+         "robot.inflation": [1.0, 2.0], "robot.cv_scale": [1.0, 2.0],
+         "llm.tokens.prompt_tokens.planner": [100, 300],
+         "llm.tokens.prompt_tokens.verifier": [100, 300],
+         "llm.tokens.completion_cv": [0.3, 0.9], "reward.lam": [0.5, 1.5]}
+
+
+def _randomized(randomize):
+    from rarrl_des.scenario import scenario_from_dict
+
+    d = load_scenario(SCENARIOS / "runtime_delivery.yaml").model_dump(mode="json")
+    d["policies"] = [{"kind": "ppo", "train_steps": 2048}]
+    d["evaluation"]["reference"] = None
+    d["conditions"] = []
+    d["training"] = {"randomize": randomize}
+    return scenario_from_dict(d, source=SCENARIOS / "runtime_delivery.yaml")
+
+
+@pytest.mark.slow  # builds a few worlds of the grid
+def test_eight_ranges_are_390625_worlds_none_built_before_it_is_drawn():
+    """Item 6: 5^8 worlds were all built up front until MemoryError at 3.2 GB."""
+    import itertools
+    import tracemalloc
+
+    from rarrl_des.rl.env import make_env
+    from rarrl_des.rl.spec import spec_for
+    from rarrl_des.rl.train import training_worlds
+    from rarrl_des.rl.worlds import WorldGrid
+
+    scn = _randomized(EIGHT)
+    tracemalloc.start()
+    grid = training_worlds(scn, spec_for(scn.policies[0], scn))
+    worlds = WorldGrid(grid)
+    env = make_env(scn, seed=3, worlds=worlds)
+    for _ in range(3):
+        env.reset()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert len(grid) == len(worlds) == 5 ** 8 == 390_625
+    assert peak < 50e6  # a few worlds, not 390,625
+    # item i is the i-th combination in itertools.product order, as the list was
+    axes = [np.linspace(lo, hi, 5) for lo, hi in (EIGHT[k] for k in sorted(EIGHT))]
+    for i in (0, 1, 4, 5, 12_345, 390_624):
+        combo = next(itertools.islice(itertools.product(*axes), i, None))
+        assert grid.values(i) == tuple(float(v) for v in combo)
+    w = grid[12_345]  # the ranges in sorted order: reward.lam is the sixth
+    assert w.reward.lam == grid.values(12_345)[5] == axes[5][(12_345 // 25) % 5]
+    with pytest.raises(IndexError):
+        grid[390_625]
+
+
+@pytest.mark.slow  # 60 episodes
+def test_a_lazy_grid_plays_the_episodes_of_the_grid_built_up_front():
+    from rarrl_des.rl.env import make_env
+    from rarrl_des.rl.spec import spec_for
+    from rarrl_des.rl.train import training_worlds
+    from rarrl_des.rl.worlds import WorldGrid
+
+    scn = _randomized({"llm.latency.inflation": [1.0, 3.0], "llm.latency.cv_scale": [1.0, 3.0]})
+    grid = training_worlds(scn, spec_for(scn.policies[0], scn))
+    eager = [world_config(w) for w in grid]
+
+    def play(env, episodes=30):
+        out = []
+        for _ in range(episodes):
+            env.reset()
+            done, t = False, 0.0
+            while not done:
+                _, r, term, trunc, info = env.step(1)
+                t += info["llm_time_s"] + r
+                done = term or trunc
+            out.append(t)
+        return out
+
+    assert play(make_env(scn, seed=5, worlds=WorldGrid(grid))) == play(
+        make_env(scn, seed=5, worlds=eager))

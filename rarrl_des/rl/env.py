@@ -48,6 +48,7 @@ from ..sim.driver import ExternalDecider, WorldDriver
 from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
 from ..sim.world import World
+from .worlds import WorldGrid
 
 __all__ = ["SPEC_ID", "OrchestrationEnv", "make_env", "episode_stats"]
 
@@ -111,8 +112,11 @@ class OrchestrationEnv(gym.Env):
             raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
         self.cfg = cfg
         #: Worlds to draw each episode's from (``training.randomize``), else ``cfg`` always.
-        self.worlds = tuple(worlds)
-        if any(w.feature_names() != cfg.feature_names() for w in self.worlds):
+        # (a randomize grid is built when drawn: its first world checked now, the rest then)
+        lazy = isinstance(worlds, WorldGrid)
+        self.worlds = worlds if lazy else tuple(worlds)
+        if any(w.feature_names() != cfg.feature_names()
+               for w in (self.worlds[:1] if lazy else self.worlds)):
             raise ValueError("every world of `worlds` must have the observation of `cfg`")
         self.split = split
         self.split_id = SPLITS[split]

@@ -16,8 +16,6 @@ identifies one is ``rl.spec``.
 
 from __future__ import annotations
 
-import copy
-import itertools
 import json
 import math
 import shutil
@@ -31,8 +29,7 @@ import pandas as pd
 from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
 from ..policies.learned import run_batched
-from ..scenario import Scenario, condition_scenarios, scenario_from_dict, set_path, world_config
-from ..scenario.policy_schema import RANDOMIZE_POINTS
+from ..scenario import Scenario, condition_scenarios, world_config
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 from .checkpoint import CheckpointMeta, SelectionMeta, load_checkpoint, save_checkpoint
@@ -52,6 +49,7 @@ from .spec import (
     spec_for,
 )
 from .trainer import PPOTrainer
+from .worlds import ScenarioGrid, WorldGrid
 
 __all__ = ["BestSoFar", "Trained", "TrainSpec", "cached_checkpoint", "load_policy", "ppo_config",
            "spec_for", "train_policy"]
@@ -146,22 +144,13 @@ def validation_return(policy: Any, cfg: Any, base_seed: int,
             float(np.mean([r.tokens for r in recs])))
 
 
-def training_worlds(world: Scenario, spec: TrainSpec) -> list[Scenario]:
-    """The worlds training draws its episodes from: ``world``, or for ``training.randomize``
-    the grid of ``RANDOMIZE_POINTS`` evenly spaced values of each range (all combinations)."""
+def training_worlds(world: Scenario, spec: TrainSpec) -> list[Scenario] | ScenarioGrid:
+    """The worlds training draws its episodes from: ``[world]``, or for ``training.randomize``
+    the grid of ``RANDOMIZE_POINTS`` evenly spaced values of each range (all combinations),
+    each built when it is drawn (``rl.worlds``)."""
     if not spec.randomize:
         return [world]
-    axes = [(path, np.linspace(lo, hi, RANDOMIZE_POINTS) if hi > lo else np.array([lo]))
-            for path, lo, hi in spec.randomize]
-    base = world.model_dump(mode="json")
-    where = f"{world.source or '<scenario>'}: training.randomize"
-    out = []
-    for values in itertools.product(*(a for _, a in axes)):
-        d = copy.deepcopy(base)
-        for (path, _), v in zip(axes, values, strict=True):
-            set_path(d, path, float(v), where=where)
-        out.append(scenario_from_dict(d, source=world.source))
-    return out
+    return ScenarioGrid(world, spec.randomize)
 
 
 def without_token_price(nominal: Scenario) -> Scenario:
@@ -250,11 +239,12 @@ def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
     """The trainer of ``spec`` on ``world`` (its ``training.randomize`` grid, if any);
     ``callback`` after every update, False to stop."""
     worlds = training_worlds(world, spec)
-    cfgs = [world_config(w, variant=spec.variant) for w in worlds] if len(worlds) > 1 else []
+    cfgs = WorldGrid(worlds, spec.variant) if len(worlds) > 1 else []
     if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
-        # (with training.randomize: the grid's worlds, one per fleet world in turn)
-        return FleetPPOTrainer(cfgs or world_config(world, variant=spec.variant), cfg,
-                               callback=callback)
+        # (with training.randomize: the grid's worlds, one per fleet world in turn: the
+        # first num_envs of them)
+        return FleetPPOTrainer(cfgs[:cfg.num_envs] or world_config(world, variant=spec.variant),
+                               cfg, callback=callback)
 
     def make(i: int):
         return make_env(world, variant=spec.variant, split="train", seed=spec.seed * 1000 + i,
