@@ -30,6 +30,7 @@ from .policies.factory import describe_params
 from .report.requests import write_request_summary
 from .report.rundir import RunContents, SeedPlan, prepare_out_dir, write_run_dir
 from .rl.env import make_env
+from .rl.spec import check_randomize
 from .scenario import Scenario, load_scenario
 
 __all__ = ["Results", "Scenario", "load_scenario", "make_env", "run_scenario"]
@@ -90,6 +91,8 @@ def run_scenario(
     "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
     check_backend(train_backend)  # before the plan is said
+    if any(p.is_learned and not p.checkpoint for p in scenario.policies):
+        check_randomize(scenario)  # (and before the plan is built)
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)
     out = None if out_dir is None else Path(out_dir)

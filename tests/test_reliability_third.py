@@ -3,6 +3,7 @@ and keys (the write rule of items 1-4 is ``test_write_rule.py``)."""
 
 from __future__ import annotations
 
+import json
 import resource
 import subprocess
 import sys
@@ -218,3 +219,44 @@ def test_a_lazy_grid_plays_the_episodes_of_the_grid_built_up_front():
 
     assert play(make_env(scn, seed=5, worlds=WorldGrid(grid))) == play(
         make_env(scn, seed=5, worlds=eager))
+
+
+# --- item 8: train and validate read training.randomize as run does ------------------------
+
+
+def test_validate_and_train_refuse_a_randomize_that_run_refuses(tmp_path, monkeypatch, capsys):
+    """Item 8: ``validate`` accepted randomize typos and out-of-range ends; ``train`` trained
+    a nominal policy with no message."""
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    ppo = [{"kind": "ppo", "train_steps": 2048}]
+    typo = scenario(tmp_path, policies=ppo,
+                    training={"randomize": {"llm.latency.inflaton": [1, 3]}})
+    want = (f"error: {typo}: training.randomize: llm.latency.inflaton: no key 'inflaton' at "
+            "llm.latency.inflaton (did you mean 'inflation'?)")
+    for command in (["validate", typo], ["train", typo, "--steps", "2048"],
+                    ["run", typo, "--out", tmp_path / "r"]):
+        assert refused(monkeypatch, capsys, *command) == want
+    ends = scenario(tmp_path, policies=ppo,
+                    training={"randomize": {"llm.latency.inflation": [-1, 3]}})
+    for command in (["validate", ends], ["train", ends, "--steps", "2048"]):
+        assert "training.randomize" in refused(monkeypatch, capsys, *command)
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow  # one training
+def test_train_trains_the_randomized_policy_that_run_uses(tmp_path, monkeypatch, capsys):
+    """Item 8: ``train`` ignored ``training.randomize``, and ``run`` then trained again."""
+    from rarrl_des.rl.spec import cached_checkpoint, spec_for
+
+    monkeypatch.setenv("RARRL_DES_CACHE", str(tmp_path / "cache"))
+    p = scenario(tmp_path, policies=[{"kind": "ppo", "train_steps": 2048}],
+                 training={"randomize": {"llm.latency.inflation": [1, 3]}})
+    code, _o, err = main_cli(monkeypatch, capsys, "train", p, "--steps", "2048")
+    assert code == 0, err
+    scn = load_scenario(p)
+    path = cached_checkpoint(scn, spec_for(scn.policies[0], scn))
+    assert path.is_file() and str(path.parent) in err
+    spec = json.loads((path.parent / "train_spec.json").read_text())
+    assert spec["randomize"] == [["llm.latency.inflation", 1.0, 3.0]]
+    code, _o, err = main_cli(monkeypatch, capsys, "validate", p)
+    assert code == 0 and f"plan: learned policy ppo: cached ({path.parent.name})" in err

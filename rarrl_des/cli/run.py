@@ -169,6 +169,10 @@ def validate(
     if _is_sweep_file(scenario):
         return _validate_sweep(scenario, bool(set_ or eval_set))
     scn = load_scenario(scenario, set_ or ())
+    if any(p.is_learned and not p.checkpoint for p in scn.policies):
+        from ..rl.spec import check_randomize  # (lazy: see the module docstring)
+
+        check_randomize(scn)  # what `run` refuses before training (issue 30 item 8)
     plan = make_plan(scn, eval_overrides=eval_set or ())  # builds every world
     conds = list(plan.conditions)
     out_console.print(f"{scenario}: ok ({scn.task.kind}; policies: "

@@ -148,7 +148,7 @@ def train(
     Steps are whole rollouts of 2,048: another count is rounded down, and said so.
     --train-seeds N trains seeds --seed .. --seed + N - 1 in parallel."""
     # imported when the command runs (see the module docstring)
-    from ..rl.spec import TrainSpec, rollout_steps
+    from ..rl.spec import TrainSpec, check_randomize, rollout_steps
     from ..scenario import LEARNED_KINDS, load_scenario
 
     kind, variant = _kind_and_variant(policy, LEARNED_KINDS)
@@ -163,7 +163,10 @@ def train(
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
-                     early_stop_patience=early_stop_patience)
+                     early_stop_patience=early_stop_patience,
+                     randomize=tuple((k, float(lo), float(hi)) for k, (lo, hi)
+                                     in sorted(scn.training.randomize.items())))
+    check_randomize(scn)  # a misspelt path trained a nominal policy, silently (issue 30 item 8)
     check_train_seeds(train_seeds, rollout_steps(spec.steps))
     if train_seeds > 1:
         if out is not None:

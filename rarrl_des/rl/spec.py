@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from ..errors import ScenarioError
 from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 
@@ -162,4 +163,8 @@ def check_randomize(scn: Scenario) -> None:
                 d = json.loads(json.dumps(base))
                 set_path(d, path, float(v), where=f"{src}: {key}")
                 d["training"] = {}
-                scenario_from_dict(d, source=scn.source)
+                try:
+                    scenario_from_dict(d, source=scn.source)
+                except ScenarioError as e:  # say which range and end, not only the key
+                    msg = str(e).removeprefix(f"{src}: ")
+                    raise ScenarioError(f"{src}: {key}: {path} = {float(v):g}: {msg}") from None
