@@ -15,6 +15,7 @@ to ``progress`` or, as periodic lines, to the same logger.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -56,7 +57,7 @@ def _contents(plan, res: Results, command: str) -> RunContents:
 
 
 def run_scenario(
-    scenario: Scenario,
+    scenario: Scenario | str | Path,
     out_dir: str | Path | None = None,
     *,
     seeds: int | None = None,
@@ -71,7 +72,8 @@ def run_scenario(
     train_backend: str = "process",
     train_address: str | None = None,
 ) -> Results:
-    """Run every policy x condition x seed x episode of ``scenario`` and summarize.
+    """Run every policy x condition x seed x episode of ``scenario`` (a ``Scenario``, or the
+    path of a scenario file) and summarize.
 
     ``seeds``, ``episodes``, ``workers`` default to the scenario's ``evaluation`` block
     (workers at most one per CPU). ``eval_overrides`` (``key=value``, as ``--eval-set``)
@@ -90,6 +92,11 @@ def run_scenario(
     ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
     "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
+    if isinstance(scenario, (str, os.PathLike)):  # a path gave an AttributeError (issue 30)
+        scenario = load_scenario(scenario)
+    elif not isinstance(scenario, Scenario):
+        raise TypeError(f"run_scenario: scenario must be a Scenario or the path of a scenario "
+                        f"file, got {type(scenario).__name__}")
     check_backend(train_backend)  # before the plan is said
     if any(p.is_learned and not p.checkpoint for p in scenario.policies):
         check_randomize(scenario)  # (and before the plan is built)

@@ -260,3 +260,136 @@ def test_train_trains_the_randomized_policy_that_run_uses(tmp_path, monkeypatch,
     assert spec["randomize"] == [["llm.latency.inflation", 1.0, 3.0]]
     code, _o, err = main_cli(monkeypatch, capsys, "validate", p)
     assert code == 0 and f"plan: learned policy ppo: cached ({path.parent.name})" in err
+
+
+# --- item 9: --eval-set changes the worlds, or is refused ----------------------------------
+
+
+@pytest.mark.parametrize("item, top", [("policies[0].k=9", "policies"),
+                                       ("evaluation.seeds=2", "evaluation"),
+                                       ("training.randomize={}", "training")])
+def test_eval_set_of_a_key_outside_the_worlds_is_refused(tmp_path, monkeypatch, capsys, item,
+                                                         top):
+    """Item 9: echoed in the plan and ignored."""
+    p = scenario(tmp_path, policies=[{"kind": "fixed", "k": [3, 5]}])
+    for command in (["validate", p], ["run", p, "--out", tmp_path / "r"]):
+        line = refused(monkeypatch, capsys, *command, "--eval-set", item)
+        assert line == (f"error: {p}: --eval-set {item}: changes only the evaluation worlds "
+                        f"(task, robot, llm, ...); '{top}' is set with --set")
+    assert not (tmp_path / "r").exists()
+    code, _o, err = main_cli(monkeypatch, capsys, "validate", p, "--eval-set",
+                             "llm.latency.inflation=2")
+    assert code == 0 and "plan: evaluated with --eval-set llm.latency.inflation=2" in err
+
+
+# --- item 10, 14: the Python API names what is wrong ---------------------------------------
+
+
+def test_make_env_refuses_what_it_would_have_built_or_truncated_silently():
+    from rarrl_des.api import make_env
+
+    shock = SCENARIOS / "budget_shock.yaml"
+    with pytest.raises(ValueError, match="variant 'no_budjet': expected one of full, no_budget"):
+        make_env(shock, variant="no_budjet")
+    with pytest.raises(TypeError, match="include_latency must be True, False or None, got 'yes'"):
+        make_env(shock, include_latency="yes")
+    with pytest.raises(TypeError, match="scenario must be a Scenario, a WorldConfig or the path"):
+        make_env(None)
+    env = make_env(shock)
+    env.reset()
+    for bad in (1.5, True, "1", [1, 2], np.float64(1.0)):
+        with pytest.raises(ValueError, match=r"action must be an integer in \[0, 7\)"):
+            env.step(bad)
+    for good in (1, np.int64(0), np.array([0]), np.array(1)):  # as gymnasium and SB3 pass them
+        env.step(good)
+
+
+def test_the_api_refuses_arguments_of_the_wrong_type_in_one_message(tmp_path):
+    from rarrl_des.api import load_scenario as api_load
+    from rarrl_des.api import run_scenario
+
+    shock = SCENARIOS / "budget_shock.yaml"
+    with pytest.raises(TypeError, match="path must be the path of a scenario file .*NoneType"):
+        api_load(None)
+    with pytest.raises(TypeError, match=r"got one string 'a=b' \(write \['a=b'\]\)"):
+        api_load(shock, overrides="a=b")
+    with pytest.raises(TypeError, match=r"got 1 \(int\)"):
+        api_load(shock, overrides=[1])
+    with pytest.raises(TypeError, match="run_scenario: scenario must be a Scenario or the path"):
+        run_scenario(3)
+    res = run_scenario(scenario(tmp_path), seeds=1, episodes=1, on_plan=lambda pv: None,
+                       progress=lambda *a: lambda *b: None)  # a path is loaded
+    assert list(res.summary["policy"]) == ["never"]
+
+
+# --- items 11, 12: trace replays only parameters the policy takes --------------------------
+
+
+@pytest.fixture(scope="module")
+def fixed_run(tmp_path_factory):
+    """A run directory with a tuned fixed-k policy."""
+    d = tmp_path_factory.mktemp("fixed")
+    p = d / "s.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "evaluation": SMALL,
+                                 "policies": [{"kind": "fixed", "k": [3, 5]}]}, sort_keys=False))
+    mp = pytest.MonkeyPatch()
+    mp.setattr(sys, "argv", ["rarrl-des", "run", str(p), "--out", str(d / "run")])
+    from rarrl_des import cli
+    try:  # (main_cli needs capsys, which a module-scoped fixture cannot take)
+        cli.main()
+    except SystemExit as e:
+        assert not e.code, e.code
+    finally:
+        mp.undo()
+    return p, d / "run"
+
+
+@pytest.mark.parametrize("k, why", [("0", "Input should be greater than or equal to 1"),
+                                    ("abc", "Input should be a valid integer"),
+                                    ("-3", "Input should be greater than or equal to 1"),
+                                    ("2.5", "Input should be a valid integer, got a number with a "
+                                            "fractional part")])
+def test_trace_params_the_policy_does_not_take_are_refused(fixed_run, monkeypatch, capsys, k,
+                                                           why):
+    """Item 11: ``k=0`` was an internal error (ZeroDivisionError), ``k=-3`` replayed."""
+    p, _run = fixed_run
+    line = refused(monkeypatch, capsys, "trace", p, "--policy", "fixed", "--params", f"k={k}")
+    assert line.startswith(f"error: --params k={k}: fixed: k: {why}")
+
+
+def _damaged(run, tmp_path, **fields):
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    rec = json.loads((copy / "run.json").read_text())
+    rec.update(fields)
+    (copy / "run.json").write_text(json.dumps(rec))
+    return copy
+
+
+@pytest.mark.parametrize("fields, why", [
+    ({"learned": {"a": 1}}, "learned: expected a list of checkpoint records"),
+    ({"eval_overrides": [5]}, "eval_overrides: expected a list of 'key=value' strings"),
+    ({"tuned": ["k"]}, "tuned: expected a mapping of policy -> parameters"),
+    ({"tuned": {"fixed": {"k": -7}}}, "tuned k=-7: fixed: k: Input should be greater than or "
+                                      "equal to 1"),
+])
+def test_trace_of_a_damaged_run_record_is_one_line(fixed_run, tmp_path, monkeypatch, capsys,
+                                                   fields, why):
+    """Item 12: tracebacks (replay.py, overrides.py); a tuned ``k: -7`` was replayed as
+    "tuned in the run"."""
+    copy = _damaged(fixed_run[1], tmp_path, **fields)
+    line = refused(monkeypatch, capsys, "trace", copy, "--policy", "fixed")
+    assert line.startswith(f"error: {copy / 'run.json'}: {why}"), line
+
+
+def test_trace_says_when_an_episode_was_not_played_in_the_run(fixed_run, monkeypatch, capsys):
+    _p, run = fixed_run
+    code, _o, err = main_cli(monkeypatch, capsys, "trace", run, "--policy", "fixed")
+    assert code == 0 and "(tuned in the run)\n" in err
+    code, _o, err = main_cli(monkeypatch, capsys, "trace", run, "--policy", "fixed", "--seed",
+                             "4", "--episode", "9")
+    assert code == 0, err
+    assert ("(tuned in the run); not an episode of the run (it played test seeds 0..0 x 2 "
+            "episodes): replayed as the run would have played it") in err

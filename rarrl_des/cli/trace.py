@@ -44,11 +44,12 @@ def trace(
     if chrome_trace is not None:
         check_trace_path(chrome_trace, overwrite)
     scn, chosen, overrides, source, learned = _what_to_replay(target, policy, params, set_ or ())
+    origin = f"{target / 'run.json'}: tuned" if target.is_dir() else "--params"
     tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
                               params=chosen, eval_overrides=overrides, train_seed=train_seed,
-                              learned=learned)
+                              learned=learned, origin=origin)
     echo(f"{policy}, condition {tr.condition}, seed {seed}, episode {episode}; parameters: "
-         f"{describe_params(used) or 'none'} ({source})")
+         f"{describe_params(used) or 'none'} ({source})" + _outside_note(target, seed, episode))
     for line in trace_lines(tr.steps, tr.records, tr.deadline_s):
         out_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if out is not None:
@@ -112,8 +113,43 @@ def _what_to_replay(target: Path, policy: str, params: list[str] | None,
     if not record:
         raise UserError(f"{target}: no run.json (a run directory of an older version): replay "
                         "its scenario.resolved.yaml with --params instead")
+    _check_record(target / "run.json", record)
     scn = load_scenario(resolved)
     tuned = (record.get("tuned") or {}).get(policy)
     return (scn, tuned, list(record.get("eval_overrides") or []),
             "tuned in the run" if tuned else "the run's only candidate",
             list(record.get("learned") or []))
+
+
+def _check_record(path: Path, record: dict) -> None:
+    """The fields of ``run.json`` that ``trace`` reads, of the types a run writes: a damaged
+    one gave a traceback (issue 30 item 12)."""
+    tuned, learned = record.get("tuned") or {}, record.get("learned") or []
+    overrides = record.get("eval_overrides") or []
+    if not isinstance(tuned, dict) or not all(isinstance(v, dict) for v in tuned.values()):
+        raise UserError(f"{path}: tuned: expected a mapping of policy -> parameters; the run's "
+                        "record is damaged")
+    if not isinstance(learned, list) or not all(isinstance(v, dict) for v in learned):
+        raise UserError(f"{path}: learned: expected a list of checkpoint records; the run's "
+                        "record is damaged")
+    if not isinstance(overrides, list) or not all(isinstance(v, str) for v in overrides):
+        raise UserError(f"{path}: eval_overrides: expected a list of 'key=value' strings; the "
+                        "run's record is damaged")
+
+
+def _outside_note(target: Path, seed: int, episode: int) -> str:
+    """`` (not an episode of the run: ...)`` for a run directory's episode it did not play."""
+    # imported when the command runs (see the module docstring)
+    from ..report.recompute import read_run_record
+
+    if not target.is_dir():
+        return ""
+    seeds = read_run_record(target).get("seeds")
+    try:
+        base, n, per = int(seeds["base_seed"]), int(seeds["seeds"]), int(seeds["episodes"])
+    except (TypeError, KeyError, ValueError):
+        return ""
+    if base <= seed < base + n and episode < per:
+        return ""
+    return (f"; not an episode of the run (it played test seeds {base}..{base + n - 1} x "
+            f"{per} episodes): replayed as the run would have played it")

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from .._pool import cap_workers
+from ..errors import ScenarioError
 from ..policies.factory import tunable_grid
 from ..policies.stage_rule import search_budget
 from ..rl.cache import train_seeds_of, training_jobs
@@ -32,6 +33,7 @@ from ..scenario import (
     PolicyCfg,
     Scenario,
     condition_scenarios,
+    parse_override,
     with_overrides,
     world_config,
 )
@@ -155,6 +157,7 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
     trace, a p95 beyond any lognormal) fails now, not in the middle of the run.
     """
     ev = scn.evaluation
+    _check_eval_overrides(scn, eval_overrides)
     evaluated = with_overrides(scn, eval_overrides, "--eval-set")
     conditions = dict(condition_scenarios(evaluated))
     nominal = condition_scenarios(scn)[0][1] if eval_overrides else next(iter(conditions.values()))
@@ -173,6 +176,23 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
         for v in sorted(variants):
             plan.world(name, v)
     return plan
+
+
+#: Sections ``--eval-set`` cannot change: they are not the evaluation worlds (the policies are
+#: tuned and trained, the run sized and the conditions made from the scenario as it is).
+NOT_WORLD = ("name", "description", "policies", "conditions", "evaluation", "training")
+
+
+def _check_eval_overrides(scn: Scenario, overrides: Sequence[str]) -> None:
+    """Refuse an ``--eval-set`` of a key outside the world: it was echoed in the plan and
+    ignored (issue 30 item 9)."""
+    where = str(scn.source) if scn.source else "<scenario>"
+    for item in overrides:
+        key = parse_override(item)[0] if "=" in str(item) else str(item)
+        top = key.split(".", 1)[0].split("[", 1)[0]
+        if top in NOT_WORLD:
+            raise ScenarioError(f"{where}: --eval-set {item}: changes only the evaluation worlds "
+                                f"(task, robot, llm, ...); '{top}' is set with --set")
 
 
 def split_episodes(n: int, parts: int, max_size: int | None = None) -> list[tuple[int, int]]:

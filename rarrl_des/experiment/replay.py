@@ -20,9 +20,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from ..errors import UserError
 from ..rl.cache import train_seeds_of
 from ..scenario import Scenario
+from ..scenario.messages import validation_message
 from .plan import Job, PolicyPlan, RunPlan, make_plan
 from .run import run_job
 from .trace import EpisodeTrace
@@ -35,13 +38,14 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
                    params: Mapping[str, Any] | None = None,
                    eval_overrides: Sequence[str] = (), train_seed: int | None = None,
                    learned: Sequence[Mapping[str, Any]] | None = None,
-                   ) -> tuple[EpisodeTrace, dict[str, Any]]:
+                   origin: str = "--params") -> tuple[EpisodeTrace, dict[str, Any]]:
     """One episode of ``policy`` with its event log, and the parameters it ran with.
 
     ``params``: the policy's parameters (a run's tuned ones); default its first candidate.
     ``eval_overrides``: the run's ``--eval-set`` (the conditions are its evaluation worlds).
     ``train_seed``: which training seed's checkpoint a learned policy plays (default its
     first). ``learned``: a run's records of its checkpoints (``run.json``), to replay with.
+    ``origin``: where ``params`` come from, for the one line that refuses a bad one.
     """
     if seed < 0 or episode < 0:
         raise UserError(f"--seed {seed} --episode {episode}: seeds and episodes are >= 0")
@@ -59,12 +63,24 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
     if unknown:
         raise UserError(f"--params {', '.join(unknown)}: not a parameter of {policy!r} "
                         f"({sorted(pp.grid[0]) or 'it has none'})")
+    _check_params(pp, chosen, origin)
     ts = learned_train_seed(plan, pp, train_seed, learned)
     job = Job(cond, policy, tuple(chosen.items()), split, seed, 1, episode, record=True,
               train_seed=ts)
     res = run_job(plan, job)
     assert res.trace is not None  # (record=True: the job's one episode is recorded)
     return res.trace, chosen
+
+
+def _check_params(pp: PolicyPlan, chosen: Mapping[str, Any], origin: str) -> None:
+    """The parameters as the policy's schema takes them: ``k=0`` divided by zero, ``k=abc``
+    failed inside, ``k=-3`` and ``k=2.5`` were replayed (issue 30 items 11, 12)."""
+    fields = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in chosen.items()}
+    try:
+        type(pp.cfg).model_validate({**pp.cfg.model_dump(), **fields})
+    except ValidationError as e:
+        given = " ".join(f"{k}={v}" for k, v in chosen.items())
+        raise UserError(f"{origin} {given}: {validation_message(e.errors(), pp.label)}") from None
 
 
 def learned_train_seed(plan: RunPlan, pp: PolicyPlan, train_seed: int | None,

@@ -33,14 +33,16 @@ plays for ``ss`` (common random numbers), e.g. ``rng.episode_seed_sequence("test
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import gymnasium as gym
 import numpy as np
 
-from ..scenario import load_scenario, world_config
+from ..scenario import Scenario, load_scenario, world_config
+from ..scenario.policy_schema import Variant
 from ..sim.actions import N_ACTIONS
 from ..sim.agent import RobotAgent
 from ..sim.config import WorldConfig
@@ -49,6 +51,9 @@ from ..sim.rng import SPLITS
 from ..sim.tokens import COST_UNIT_TOKENS
 from ..sim.world import World
 from .worlds import WorldGrid
+
+#: The ablations ``make_env`` builds (``variant``).
+VARIANTS = get_args(Variant)
 
 __all__ = ["SPEC_ID", "OrchestrationEnv", "make_env", "episode_stats"]
 
@@ -176,9 +181,7 @@ class OrchestrationEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called on a finished episode (or before reset())")
-        a = int(action)
-        if not 0 <= a < N_ACTIONS:
-            raise ValueError(f"action must be in [0, {N_ACTIONS}), got {action!r}")
+        a = _action_index(action)
         drv = self.driver
         agent = self.agent
         drv.answer(self._waiting, a)
@@ -276,6 +279,7 @@ def make_env(
     "verifier_only", "fixed_level"); ``include_latency`` overrides the scenario's
     ``observation.include_latency``; other keywords go to ``OrchestrationEnv``.
     """
+    _check_make_env(scenario, variant, include_latency)
     if isinstance(scenario, WorldConfig):
         if include_latency is not None:
             raise ValueError("include_latency applies to a Scenario, not to a WorldConfig")
@@ -285,3 +289,33 @@ def make_env(
     cfg = world_config(scenario, variant=variant, include_latency=include_latency)
     kw.setdefault("scenario_hash", scenario.world_hash())
     return OrchestrationEnv(cfg, split=split, seed=seed, variant=variant, **kw)
+
+
+def _action_index(action: Any) -> int:
+    """An action as an index: an integer (Python, numpy, a one-element integer array) in
+    ``[0, N_ACTIONS)``; ``1.5`` was truncated to 1 and ``True`` taken as 1 (issue 30 item 10)."""
+    if isinstance(action, (bool, np.bool_)):
+        raise ValueError(f"action must be an integer in [0, {N_ACTIONS}), got {action!r}")
+    try:
+        a = operator.index(action)
+    except TypeError:
+        arr = np.asarray(action)
+        if arr.size != 1 or not np.issubdtype(arr.dtype, np.integer):
+            raise ValueError(f"action must be an integer in [0, {N_ACTIONS}), got {action!r}") from None
+        a = int(arr.reshape(()))
+    if not 0 <= a < N_ACTIONS:
+        raise ValueError(f"action must be in [0, {N_ACTIONS}), got {action!r}")
+    return a
+
+
+def _check_make_env(scenario: Any, variant: Any, include_latency: Any) -> None:
+    """``make_env``'s arguments, each named: ``variant="no_budjet"`` built the full model and
+    ``include_latency="yes"`` was taken as true (issue 30 item 10)."""
+    if not isinstance(scenario, (Scenario, WorldConfig, str, Path)):
+        raise TypeError("make_env: scenario must be a Scenario, a WorldConfig or the path of "
+                        f"a scenario file, got {type(scenario).__name__}")
+    if variant not in VARIANTS:
+        raise ValueError(f"make_env: variant {variant!r}: expected one of {', '.join(VARIANTS)}")
+    if include_latency is not None and not isinstance(include_latency, bool):
+        raise TypeError(f"make_env: include_latency must be True, False or None, got "
+                        f"{include_latency!r}")

@@ -8,6 +8,7 @@ again, so an override can never produce a scenario the schema would refuse.
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,10 @@ def scenario_from_dict(data: dict, source: str | Path | None = None) -> Scenario
 
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read, validate and apply ``--set`` overrides to a scenario file."""
+    if not isinstance(path, (str, os.PathLike)):  # None gave a TypeError from pathlib
+        raise TypeError(f"load_scenario: path must be the path of a scenario file (str or "
+                        f"Path), got {type(path).__name__}")
+    check_overrides(overrides, "overrides")
     p = Path(path)
     if not p.exists():
         raise ScenarioError(f"{p}: no such scenario file")
@@ -74,9 +79,25 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     return with_overrides(validate_scenario(document.data, source, document=document), overrides)
 
 
+def check_overrides(overrides: Any, option: str) -> None:
+    """Overrides are a sequence of ``key=value`` strings: one string was iterated as
+    characters, and ``[1]`` failed inside the parser (issue 30 item 14)."""
+    if isinstance(overrides, (str, bytes)):
+        raise TypeError(f"{option}: a list of 'key=value' strings, got one string "
+                        f"{overrides!r} (write [{overrides!r}])")
+    if not isinstance(overrides, Sequence):
+        raise TypeError(f"{option}: a list of 'key=value' strings, got "
+                        f"{type(overrides).__name__}")
+    bad = [o for o in overrides if not isinstance(o, str)]
+    if bad:
+        raise TypeError(f"{option}: a list of 'key=value' strings, got {bad[0]!r} "
+                        f"({type(bad[0]).__name__})")
+
+
 def with_overrides(scn: Scenario, overrides: Sequence[str], option: str = "--set") -> Scenario:
     """``scn`` with ``key=value`` overrides applied and validated again; an error names the
     scenario file, ``option`` (``--set``, ``--eval-set``) and the key."""
+    check_overrides(overrides, option)
     if not overrides:
         return scn
     source = scn.source
