@@ -116,11 +116,6 @@ KIND_NAMES = {"run": "run directory", "report": "report folder", "train": "train
               "reproduce": "reproduce folder"}
 
 
-#: Kinds of folder that hold the folders of other commands (``reproduce``: its studies' runs and
-#: the training cache; ``trainings``: ``train --train-seeds --out``'s ``s<seed>`` folders).
-CONTAINERS = ("reproduce", "trainings")
-
-
 def kind_name(kind: str | None) -> str:
     """``run`` -> "run directory" (an unknown kind as "<kind> folder")."""
     return KIND_NAMES.get(str(kind), f"{kind} folder")
@@ -148,25 +143,6 @@ def check_replaceable(out: Path, overwrite: bool, what: str = "folder",
         raise UserError(f"{out}: {what} already exists (pass --overwrite to replace it)")
 
 
-def enclosing_folder(out: Path) -> tuple[Path, dict[str, Any]] | None:
-    """The nearest folder above ``out`` that rarrl-des wrote (with its marker), or None."""
-    for a in Path(out).resolve().parents:
-        marker = read_marker(a)
-        if marker is not None:
-            return a, marker
-    return None
-
-
-def check_not_inside(out: Path, what: str = "folder", allow: tuple[str, ...] = ()) -> None:
-    """Refuse to write ``out`` inside a folder that another command of rarrl-des wrote (a run's
-    files are written by the run alone); ``allow``: kinds of folder it may be written into
-    (besides the ``CONTAINERS``)."""
-    found = enclosing_folder(out)
-    if found is not None and found[1].get("kind") not in (*CONTAINERS, *allow):
-        raise UserError(f"{out}: is inside {found[0]}, a {kind_name(found[1].get('kind'))} of "
-                        f"rarrl-des; the {what} is not written into it (choose another path)")
-
-
 def claim_folder(out: Path, kind: str, what: str = "folder") -> Path:
     """A folder a command writes into over time (``reproduce``): a new or empty one, or one
     it marked itself before; it is created and marked. Never a user's folder."""
@@ -179,7 +155,6 @@ def claim_folder(out: Path, kind: str, what: str = "folder") -> Path:
             f"was not written by rarrl-des (no {MARKER})"
         raise UserError(f"{out}: exists and {found}; the {what} is written only into a new "
                         "folder or one it wrote (choose another --out)")
-    check_not_inside(out, what)
     check_writable(out, what)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -191,18 +166,18 @@ def claim_folder(out: Path, kind: str, what: str = "folder") -> Path:
 
 def check_replaceable_file(path: Path, overwrite: bool, what: str = "file",
                            ours: Callable[[Path], bool] | None = None) -> None:
-    """A single output file: refuse a folder, an existing file unless ``overwrite`` (and,
-    given ``ours``, only a file it says this tool wrote), and a file inside a folder of ours."""
+    """A single output file: refuse a folder, an existing file that is not one this tool
+    wrote (``ours`` says; a run's ``run.json`` is not a Chrome trace), and one that is unless
+    ``overwrite`` (then suggested)."""
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{path}: names a folder; give a file name for the {what}")
-    check_not_inside(path, what, allow=("trace",))
     if path.exists() or path.is_symlink():
-        if not overwrite:
-            raise UserError(f"{path}: already exists (pass --overwrite to replace the {what})")
         if path.is_symlink() or not path.is_file() or (ours is not None and not ours(path)):
             raise UserError(f"{path}: exists and is not a {what} written by rarrl-des; not "
                             "replaced, even with --overwrite (choose another path)")
+        if not overwrite:
+            raise UserError(f"{path}: already exists (pass --overwrite to replace the {what})")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -257,13 +232,11 @@ def check_writable(out: Path, what: str = "folder") -> None:
 
 
 def stage_dir(out: Path, overwrite: bool, what: str = "folder",
-              kind: str | None = None, inside: tuple[str, ...] = ()) -> Path:
-    """Check that ``out`` may be written (or replaced: only a folder of ours of ``kind``),
-    and that it is not inside another folder of ours (but one of the kinds ``inside``);
+              kind: str | None = None) -> Path:
+    """Check that ``out`` may be written (or replaced: only a folder of ours of ``kind``);
     returns a fresh temporary sibling."""
     out = Path(out).resolve()
     check_replaceable(out, overwrite, what, kind)
-    check_not_inside(out, what, inside)
     check_writable(out, what)
     try:
         remove_stale_temporaries(out)

@@ -3,8 +3,8 @@
 A command writes only into a new folder, or into a folder it wrote itself *of the same kind*
 (a run, a report, a sweep, a trace, a calibration, a training); ``--overwrite`` never touches
 anything else, and no single file outside such a folder is replaced without ``--overwrite``.
-Every command's output option is walked against a folder and a file the user owns, a folder
-of another kind, and a path inside a run directory.
+Every command's output option is walked against a folder and a file the user owns and a
+folder of another kind.
 """
 
 from __future__ import annotations
@@ -119,13 +119,6 @@ def test_every_output_option_leaves_what_it_did_not_write(world, tmp_path, monke
         assert "not replaced" in line or "written only into" in line, line
         assert "pass --overwrite" not in line, line
         assert (other / "keep.csv").read_text() == "kept"
-    # a new folder inside a run directory: the run's files are the run's alone
-    inside = world["run"] / "sub"
-    run_before = snapshot(world["run"])
-    for extra in flags:
-        line = refused(monkeypatch, capsys, *argv(command, world, inside), *extra)
-        assert f"is inside {world['run']}, a run directory" in line, line
-    assert snapshot(world["run"]) == run_before and not inside.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "other", "thesis.tex"]
 
 
@@ -190,16 +183,16 @@ def test_trace_outputs_are_new_or_their_own(world, tmp_path, monkeypatch, capsys
     trace_run = ["trace", run, "--policy", "never"]
     for extra in ([], ["--overwrite"]):
         line = refused(monkeypatch, capsys, *trace_run, "--chrome-trace", run / "run.json", *extra)
-        assert f"is inside {run}, a run directory of rarrl-des" in line
+        assert line.endswith(f"{run / 'run.json'}: exists and is not a Chrome trace written by "
+                             "rarrl-des; not replaced, even with --overwrite (choose another path)")
         line = refused(monkeypatch, capsys, *trace_run, "--out", run, *extra)
         assert "is a run directory of rarrl-des, not a trace folder" in line
     assert snapshot(run) == before
     mine = tmp_path / "mine.json"
     mine.write_text('{"traceEvents": []}')
-    line = refused(monkeypatch, capsys, *trace_run, "--chrome-trace", mine)
-    assert line.endswith(f"{mine}: already exists (pass --overwrite to replace the Chrome trace)")
-    line = refused(monkeypatch, capsys, *trace_run, "--chrome-trace", mine, "--overwrite")
-    assert "is not a Chrome trace written by rarrl-des" in line
+    for extra in ([], ["--overwrite"]):
+        line = refused(monkeypatch, capsys, *trace_run, "--chrome-trace", mine, *extra)
+        assert "is not a Chrome trace written by rarrl-des" in line
     assert mine.read_text() == '{"traceEvents": []}'
     # our own files: refused without --overwrite, replaced with it
     ours, folder = tmp_path / "ep.json", tmp_path / "tr"
@@ -208,6 +201,8 @@ def test_trace_outputs_are_new_or_their_own(world, tmp_path, monkeypatch, capsys
     assert code == 0, err
     assert json.loads(ours.read_text())["otherData"] == {"generator": "rarrl-des"}
     assert sorted(snapshot(folder)) == [MARKER, "timeline.png", "trace.csv"]
+    line = refused(monkeypatch, capsys, *trace_run, "--chrome-trace", ours)
+    assert line.endswith(f"{ours}: already exists (pass --overwrite to replace the Chrome trace)")
     line = refused(monkeypatch, capsys, *trace_run, "--out", folder)
     assert line.endswith(f"{folder}: trace folder already exists (pass --overwrite to replace it)")
     (folder / "stale.txt").write_text("x")

@@ -14,7 +14,6 @@ from rich.table import Table
 
 from .._io import (
     atomic_write,
-    check_not_inside,
     check_replaceable,
     check_writable,
     commit_dir,
@@ -122,13 +121,12 @@ def _write(out: Path, overwrite: bool, report: CalibrationReport, samples: np.nd
 
 def _check_out(out: Path, overwrite: bool) -> None:
     """Fail before fitting if the output folder may not or cannot be written (one line): an
-    existing file, a folder that is not a calibration of ours (or one without ``overwrite``),
-    a folder inside another folder of ours. The folders the probe makes are removed again, so
-    a calibration that fails later leaves nothing behind; ``_write`` makes them."""
+    existing file, a folder that is not a calibration of ours (or one without ``overwrite``).
+    The folders the probe makes are removed again, so a calibration that fails later leaves
+    nothing behind; ``_write`` makes them."""
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: --out is an existing file; give a folder")
     check_replaceable(out, overwrite, "calibration folder", "calibration")
-    check_not_inside(out, "calibration folder")
     made = [p for p in Path(out).resolve().parents if not p.exists()]  # deepest first
     try:
         check_writable(out, "calibration folder")

@@ -60,12 +60,11 @@ def trace(
 
 def _check_out(out: Path, overwrite: bool) -> None:
     """``--out``: a new folder, or a trace folder this tool wrote with ``--overwrite``; never a
-    run's folder or a user's (issue 30 item 3)."""
+    run directory or a user's folder (issue 30 item 3)."""
     # imported when the command runs (see the module docstring)
-    from .._io import check_not_inside, check_replaceable, check_writable
+    from .._io import check_replaceable, check_writable
 
     check_replaceable(out, overwrite, "trace folder", "trace")
-    check_not_inside(out, "trace folder")
     check_writable(out, "trace folder")
 
 

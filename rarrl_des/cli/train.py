@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .._io import check_not_inside, check_replaceable, check_writable, write_marker
+from .._io import check_replaceable, check_writable, write_marker
 from ..errors import UserError
 from .common import STATE, SetOpt, check_train_seeds, console, echo, progress_bars
 
@@ -97,7 +97,6 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
              "(`rarrl-des run` uses it; --overwrite trains it again)")
         return
     check_replaceable(out, overwrite, "training folder", "train")  # before training, not after
-    check_not_inside(out, "training folder")
     check_writable(out, "output folder")
     runs = rollout_steps(spec.steps)
     rounding = "" if runs == spec.steps else f" (asked {spec.steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
@@ -171,7 +170,6 @@ def train(
     if train_seeds > 1:
         if out is not None:
             check_replaceable(out, overwrite, "folder of trainings", "trainings")  # before training
-            check_not_inside(out, "folder of trainings")
             check_writable(out, "output folder")
         _train_several(scn, spec, out, train_seeds, workers, backend, address)
         return

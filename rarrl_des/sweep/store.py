@@ -22,7 +22,6 @@ import pyarrow.parquet as pq
 from .._io import (
     atomic_write_path,
     atomic_write_text,
-    check_not_inside,
     kind_name,
     read_marker,
     write_marker,
@@ -107,7 +106,6 @@ class SweepStore:
         manifest = out / "sweep.json"
         if out.exists() and not out.is_dir():
             raise SweepError(f"{out}: exists and is not a folder")
-        check_not_inside(out, "sweep folder")
         if out.is_dir() and any(out.iterdir()) and not _is_ours(out):
             raise SweepError(f"{out}: exists and is not a sweep folder of rarrl-des ("
                              + _what_it_is(out) + "); not replaced, even with --overwrite "
