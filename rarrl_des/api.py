@@ -19,6 +19,7 @@ import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from . import envs as _envs  # noqa: F401 - registers the gymnasium ids of the shipped tasks
 from ._pool import check_backend
@@ -56,6 +57,19 @@ def _contents(plan, res: Results, command: str) -> RunContents:
         chosen=res.tuned, learned=learned_records(plan), eval_overrides=plan.eval_overrides)
 
 
+def _checked(scenario: Any) -> Scenario:
+    """``run_scenario``'s scenario: a path is loaded (it gave an AttributeError, issue 30),
+    anything else but a ``Scenario`` refused; its randomize ranges checked before the plan."""
+    if isinstance(scenario, (str, os.PathLike)):
+        scenario = load_scenario(scenario)
+    elif not isinstance(scenario, Scenario):
+        raise TypeError(f"run_scenario: scenario must be a Scenario or the path of a scenario "
+                        f"file, got {type(scenario).__name__}")
+    if any(p.is_learned and not p.checkpoint for p in scenario.policies):
+        check_randomize(scenario)
+    return scenario
+
+
 def run_scenario(
     scenario: Scenario | str | Path,
     out_dir: str | Path | None = None,
@@ -72,8 +86,7 @@ def run_scenario(
     train_backend: str = "process",
     train_address: str | None = None,
 ) -> Results:
-    """Run every policy x condition x seed x episode of ``scenario`` (a ``Scenario``, or the
-    path of a scenario file) and summarize.
+    """Run every policy x condition x seed x episode of ``scenario`` (or its file) and summarize.
 
     ``seeds``, ``episodes``, ``workers`` default to the scenario's ``evaluation`` block
     (workers at most one per CPU). ``eval_overrides`` (``key=value``, as ``--eval-set``)
@@ -92,14 +105,8 @@ def run_scenario(
     ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
     "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
-    if isinstance(scenario, (str, os.PathLike)):  # a path gave an AttributeError (issue 30)
-        scenario = load_scenario(scenario)
-    elif not isinstance(scenario, Scenario):
-        raise TypeError(f"run_scenario: scenario must be a Scenario or the path of a scenario "
-                        f"file, got {type(scenario).__name__}")
+    scenario = _checked(scenario)
     check_backend(train_backend)  # before the plan is said
-    if any(p.is_learned and not p.checkpoint for p in scenario.policies):
-        check_randomize(scenario)  # (and before the plan is built)
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)
     out = None if out_dir is None else Path(out_dir)
