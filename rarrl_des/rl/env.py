@@ -229,6 +229,12 @@ class OrchestrationEnv(gym.Env):
         return self.driver.world if self.driver is not None else None
 
     @property
+    def context(self) -> Any:
+        """The pending decision's ``sim.agent.DecisionContext`` (its stage, its features),
+        None once the episode ended: what a rule playing through the adapter reads."""
+        return self._waiting.ctx if self._waiting is not None else None
+
+    @property
     def feasible(self) -> list[bool]:
         """The pending decision's feasibility as a list of 7 bools."""
         return self._feasible
@@ -276,7 +282,8 @@ def make_env(
     """The adapter for ``scenario`` (a ``Scenario``, a path to a YAML file, or a ``WorldConfig``).
 
     ``variant`` selects an ablation ("full", "no_budget", "no_history", "planner_only",
-    "verifier_only", "fixed_level"); ``include_latency`` overrides the scenario's
+    "verifier_only", "fixed_level") or an observation option ("privileged": the true latency
+    inflation too; "blind": no latency and load features); ``include_latency`` overrides the scenario's
     ``observation.include_latency``; other keywords go to ``OrchestrationEnv``.
     """
     _check_make_env(scenario, variant, include_latency)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, field_validator, model_validator
 
@@ -52,14 +52,18 @@ class HeuristicCfg(_PolicyBase):
     action: ThinkAction = ACTION_NAMES[-1]  # type: ignore[valid-type]
 
 
-class StageRuleCfg(_PolicyBase):
-    """One action per task stage: ``table`` as written, or (no ``table``) tuned on validation
-    seeds by greedy coordinate search over ``actions`` (docs/model.md, "The stage rule")."""
+class _TableRuleBase(_PolicyBase):
+    """What a rule of stage tables is tuned over, and how: ``actions`` per stage, by greedy
+    coordinate ``search`` (at most ``max_sweeps`` sweeps) or ``exhaustive`` (every table),
+    on the validation episodes of ``tune_on`` (docs/model.md, "The stage rule")."""
 
-    kind: Literal["stage_rule"]
+    kind: str  # (each kind's own literal; declared first, so a dump lists it first)
     table: dict[str, AnyAction] | None = None  # type: ignore[valid-type]
     actions: list[AnyAction] = list(ACTION_NAMES)  # type: ignore[valid-type]
     max_sweeps: Annotated[Int, Field(ge=1, le=20)] = 3
+    search: Literal["coordinate", "exhaustive"] = "coordinate"
+    #: the tuning worlds: the nominal world, the ``training.randomize`` grid, or every condition
+    tune_on: Literal["nominal", "mix", "conditions"] = "nominal"
 
     @field_validator("actions")
     @classmethod
@@ -69,7 +73,36 @@ class StageRuleCfg(_PolicyBase):
         return v
 
 
-Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level"]
+class StageRuleCfg(_TableRuleBase):
+    """One action per task stage: ``table`` as written, or (no ``table``) tuned."""
+
+    kind: Literal["stage_rule"]
+
+
+class SwitchedRuleCfg(_TableRuleBase):
+    """Two stage tables switched on the observed latency: ``high`` once the robot's recent
+    mean call latency over ``observation.latency_ref_s`` is at least ``threshold``, else
+    ``table`` (also before the first call). Both tables as written, or neither (tuned with
+    the threshold, a list of candidates; docs/model.md, "The switched rule")."""
+
+    kind: Literal["switched_rule"]
+    high: dict[str, AnyAction] | None = None  # type: ignore[valid-type]
+    threshold: NonNeg | list[NonNeg] = [1.25, 1.5, 2.0, 2.5]
+    tune_on: Literal["nominal", "mix", "conditions"] = "mix"
+
+    @model_validator(mode="after")
+    def _both(self) -> SwitchedRuleCfg:
+        if (self.table is None) != (self.high is None):
+            raise ValueError("table, high: write both tables or neither (tuned)")
+        if isinstance(self.threshold, list) and not self.threshold:
+            raise ValueError("threshold: give at least one candidate")
+        return self
+
+
+#: ``privileged``: the observation also holds the world's true latency inflation
+#: (``latency_inflation``, from step 0); ``blind``: without the latency and load features
+Variant = Literal["full", "no_budget", "no_history", "planner_only", "verifier_only", "fixed_level",
+                  "privileged", "blind"]
 #: The ``kind`` of the learned policies (for code that reads scenario dicts, not models).
 LEARNED_KINDS: tuple[str, ...] = ("ppo", "constrained_ppo")
 
@@ -91,6 +124,15 @@ class RelativeCostLimit(Strict):
     relative_to_full: Pos
 
 
+#: ``train_steps: auto``: train up to this many steps, ending ``AUTO_PATIENCE`` validations
+#: (every 5 updates) after the last validation return that beat the best by ``AUTO_MARGIN``
+#: (an entry's own ``early_stop_patience`` / ``early_stop_margin`` win). Chosen on
+#: validation seeds (docs/results-learning.md, "Early stopping").
+AUTO_MAX_STEPS = 160_000
+AUTO_PATIENCE = 3
+AUTO_MARGIN = 0.005
+
+
 class LearnedCfg(_PolicyBase):
     """A PPO policy (RARRL) or constrained PPO: load ``checkpoint`` or train one (cached)."""
 
@@ -99,6 +141,8 @@ class LearnedCfg(_PolicyBase):
     #: a trained policy to load, or one per training seed (``train_seed``, ``train_seed + 1``,
     #: ...: the entry then has as many training seeds as files, whatever ``train_seeds`` says)
     checkpoint: str | list[str] | None = None
+    #: environment steps of the training, or ``auto`` (early stopping on the validation
+    #: return, at most ``AUTO_MAX_STEPS``: resolved when the file is read)
     train_steps: PosInt = 60_000
     train_seed: Seed = 0
     train_seeds: TrainSeeds = 1  # trained with seeds train_seed .. train_seed + train_seeds - 1
@@ -113,6 +157,18 @@ class LearnedCfg(_PolicyBase):
     #: end training after this many validations in a row without a new best ``val_return``
     #: (None: run every step); part of the training, so of its cache key
     early_stop_patience: PosInt | None = None
+    #: a validation return counts as a new best for ``early_stop_patience`` only if it beats
+    #: the best so far by more than this (0: any improvement); part of the training
+    early_stop_margin: NonNeg = 0.0
+    #: where training starts: a fresh network (``fresh``), or the scenario's stage rule cloned
+    #: into the network (``stage_rule``: the rule tuned on validation seeds as a run tunes
+    #: it, behaviour-cloned with its critic fitted to the rule's returns, then PPO); part of
+    #: the training
+    init: Literal["fresh", "stage_rule"] = "fresh"
+    #: the entropy bonus's weight (None: PPOConfig's 0.01), and where it ends by a linear
+    #: schedule over the training (None: constant); part of the training
+    ent_coef: NonNeg | None = None
+    ent_coef_final: NonNeg | None = None
     #: a fresh policy's P(think): "uniform" 6/7, a joint uniform over the 7 actions as a flat
     #: categorical starts (the default), or "even" 1/2 (the factored head's zero-bias start, the
     #: default before D65); part of the training
@@ -129,6 +185,19 @@ class LearnedCfg(_PolicyBase):
     @classmethod
     def _ranges(cls, v: Ranges | None) -> Ranges | None:
         return None if v is None else check_ranges(v)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _auto_steps(cls, data: Any) -> Any:
+        """``train_steps: auto`` -> ``AUTO_MAX_STEPS`` with early stopping (the entry's own
+        patience and margin, else ``AUTO_PATIENCE`` / ``AUTO_MARGIN``)."""
+        if not isinstance(data, dict) or data.get("train_steps") != "auto":
+            return data
+        out = dict(data, train_steps=AUTO_MAX_STEPS)
+        if out.get("early_stop_patience") is None:
+            out["early_stop_patience"] = AUTO_PATIENCE
+        out.setdefault("early_stop_margin", AUTO_MARGIN)
+        return out
 
     @property
     def is_learned(self) -> bool:
@@ -152,6 +221,9 @@ class LearnedCfg(_PolicyBase):
         if self.lagrange_lr is not None and self.kind != "constrained_ppo":
             raise ValueError("lagrange_lr is the dual step of constrained_ppo; "
                              f"a {self.kind} policy has no Lagrange multiplier")
+        if self.ent_coef_final is not None and self.ent_coef is None:
+            raise ValueError("ent_coef_final ends a schedule that starts at ent_coef: "
+                             "give ent_coef too")
         if self.select == "best_validation" and self.checkpoint:
             raise ValueError("select: best_validation picks among a training's own weights; "
                              "with checkpoint, name the file to play (e.g. its policy_best.pt)")
@@ -182,5 +254,6 @@ class TrainingCfg(Strict):
 RANDOMIZE_POINTS = 5
 
 
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, LearnedCfg)
+POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, SwitchedRuleCfg,
+                 LearnedCfg)
 PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]
