@@ -84,9 +84,13 @@ def replay_episode(scn: Scenario, policy: str, *, seed: int = 0, episode: int = 
 def _check_params(pp: PolicyPlan, chosen: Mapping[str, Any], origin: str) -> None:
     """The parameters as the policy's schema takes them: ``k=0`` divided by zero, ``k=abc``
     failed inside, ``k=-3`` and ``k=2.5`` were replayed (issue 30 items 11, 12)."""
-    fields = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in chosen.items()}
+    model = type(pp.cfg)
+    fields = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in chosen.items()
+              if k in model.model_fields}  # (a stage rule's tables are no fields: not checked)
+    if not fields:
+        return
     try:
-        type(pp.cfg).model_validate({**pp.cfg.model_dump(), **fields})
+        model.model_validate({**pp.cfg.model_dump(), **fields})
     except ValidationError as e:
         given = " ".join(f"{k}={v}" for k, v in chosen.items())
         raise UserError(f"{origin} {given}: {validation_message(e.errors(), pp.label)}") from None
