@@ -15,9 +15,11 @@ to ``progress`` or, as periodic lines, to the same logger.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from . import envs as _envs  # noqa: F401 - registers the gymnasium ids of the shipped tasks
 from ._pool import check_backend
@@ -30,6 +32,7 @@ from .policies.factory import describe_params
 from .report.requests import write_request_summary
 from .report.rundir import RunContents, SeedPlan, prepare_out_dir, write_run_dir
 from .rl.env import make_env
+from .rl.spec import check_randomize
 from .scenario import Scenario, load_scenario
 
 __all__ = ["Results", "Scenario", "load_scenario", "make_env", "run_scenario"]
@@ -54,8 +57,21 @@ def _contents(plan, res: Results, command: str) -> RunContents:
         chosen=res.tuned, learned=learned_records(plan), eval_overrides=plan.eval_overrides)
 
 
+def _checked(scenario: Any) -> Scenario:
+    """``run_scenario``'s scenario: a path is loaded (it gave an AttributeError, issue 30),
+    anything else but a ``Scenario`` refused; its randomize ranges checked before the plan."""
+    if isinstance(scenario, (str, os.PathLike)):
+        scenario = load_scenario(scenario)
+    elif not isinstance(scenario, Scenario):
+        raise TypeError(f"run_scenario: scenario must be a Scenario or the path of a scenario "
+                        f"file, got {type(scenario).__name__}")
+    if any(p.is_learned and not p.checkpoint for p in scenario.policies):
+        check_randomize(scenario)
+    return scenario
+
+
 def run_scenario(
-    scenario: Scenario,
+    scenario: Scenario | str | Path,
     out_dir: str | Path | None = None,
     *,
     seeds: int | None = None,
@@ -70,7 +86,7 @@ def run_scenario(
     train_backend: str = "process",
     train_address: str | None = None,
 ) -> Results:
-    """Run every policy x condition x seed x episode of ``scenario`` and summarize.
+    """Run every policy x condition x seed x episode of ``scenario`` (or its file) and summarize.
 
     ``seeds``, ``episodes``, ``workers`` default to the scenario's ``evaluation`` block
     (workers at most one per CPU). ``eval_overrides`` (``key=value``, as ``--eval-set``)
@@ -89,6 +105,7 @@ def run_scenario(
     ``train_backend`` / ``train_address``: where missing learned policies train (``_pool``:
     "process", "serial", or "ray" at an address), ``workers`` at a time.
     """
+    scenario = _checked(scenario)
     check_backend(train_backend)  # before the plan is said
     plan = make_plan(scenario, seeds, episodes, workers, eval_overrides)
     pv = preview(plan)

@@ -17,6 +17,7 @@ from .common import (
     STATE,
     EvalSetOpt,
     SetOpt,
+    check_train_seeds,
     command_line,
     console,
     echo,
@@ -62,6 +63,7 @@ def run(
 
         scn = with_overrides(scn, _checkpoint_overrides(scn, checkpoint), "--checkpoint")
     if train_seeds is not None:
+        check_train_seeds(train_seeds, sum(p.train_steps for p in scn.policies if p.is_learned))
         scn = with_train_seeds(scn, train_seeds)
     if out is None:
         out = Path("runs") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -170,6 +172,10 @@ def validate(
             return validate_study(scenario, bool(set_ or eval_set))
         return _validate_sweep(scenario, bool(set_ or eval_set))
     scn = load_scenario(scenario, set_ or ())
+    if any(p.is_learned and not p.checkpoint for p in scn.policies):
+        from ..rl.spec import check_randomize  # (lazy: see the module docstring)
+
+        check_randomize(scn)  # what `run` refuses before training (issue 30 item 8)
     plan = make_plan(scn, eval_overrides=eval_set or ())  # builds every world
     conds = list(plan.conditions)
     out_console.print(f"{scenario}: ok ({scn.task.kind}; policies: "

@@ -29,6 +29,7 @@ def trace(
     out: Annotated[Optional[Path], typer.Option(help="Write the event log (CSV) and a timeline PNG here.")] = None,
     set_: SetOpt = None,
     chrome_trace: Annotated[Optional[Path], typer.Option("--chrome-trace", help="Also write the episode as a Chrome / Perfetto trace (JSON): a track per robot and per endpoint slot.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace a trace folder (--out) or a Chrome trace (--chrome-trace) that this tool wrote.")] = False,
 ) -> None:
     """Replay one episode: its event log (every LLM call, failed and retried ones, the budget
     shock, why it ended) and, with --out, trace.csv and a timeline."""
@@ -36,27 +37,55 @@ def trace(
     from ..experiment.replay import replay_episode
     from ..policies.factory import describe_params
     from ..report.chrome_trace import check_trace_path, write_chrome_trace
-    from ..report.episode import trace_lines, write_episode
+    from ..report.episode import trace_lines
 
+    if out is not None:
+        _check_out(out, overwrite)  # before anything runs or is printed
     if chrome_trace is not None:
-        check_trace_path(chrome_trace)  # before anything runs or is printed
+        check_trace_path(chrome_trace, overwrite)
     scn, chosen, overrides, source, learned = _what_to_replay(target, policy, params, set_ or ())
+    origin = f"{target / 'run.json'}: tuned" if target.is_dir() else "--params"
     tr, used = replay_episode(scn, policy, seed=seed, episode=episode, condition=condition,
                               params=chosen, eval_overrides=overrides, train_seed=train_seed,
-                              learned=learned)
+                              learned=learned, origin=origin)
     echo(f"{policy}, condition {tr.condition}, seed {seed}, episode {episode}; parameters: "
-         f"{describe_params(used) or 'none'} ({source})")
+         f"{describe_params(used) or 'none'} ({source})" + _outside_note(target, seed, episode))
     for line in trace_lines(tr.steps, tr.records, tr.deadline_s):
         out_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if out is not None:
-        shock = tr.records[0].shock_time_s
-        csv, png = write_episode(out, policy, tr.steps, bool(tr.records[0].success),
-                                 title=f"{policy}, {tr.condition}, seed {seed}, episode {episode}",
-                                 shock_s=None if shock != shock else shock,
-                                 deadline_s=tr.deadline_s)
-        echo(f"wrote {csv} and {png}")
+        _write_out(out, overwrite, policy, tr, f"{policy}, {tr.condition}, seed {seed}, episode {episode}")
     if chrome_trace is not None:
-        echo(f"wrote {write_chrome_trace(chrome_trace, tr.steps, scn.llm.concurrency)}")
+        echo(f"wrote {write_chrome_trace(chrome_trace, tr.steps, scn.llm.concurrency, overwrite)}")
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """``--out``: a new folder, or a trace folder this tool wrote with ``--overwrite``; never a
+    run directory or a user's folder (issue 30 item 3)."""
+    # imported when the command runs (see the module docstring)
+    from .._io import check_replaceable, check_writable
+
+    check_replaceable(out, overwrite, "trace folder", "trace")
+    check_writable(out, "trace folder")
+
+
+def _write_out(out: Path, overwrite: bool, policy: str, tr: Any, title: str) -> None:
+    """``trace.csv`` and ``timeline.png`` into a staged folder, committed whole."""
+    # imported when the command runs (see the module docstring)
+    import shutil
+
+    from .._io import commit_dir, stage_dir
+    from ..report.episode import write_episode
+
+    tmp = stage_dir(out, overwrite, "trace folder", "trace")
+    try:
+        shock = tr.records[0].shock_time_s
+        write_episode(tmp, policy, tr.steps, bool(tr.records[0].success), title=title,
+                      shock_s=None if shock != shock else shock, deadline_s=tr.deadline_s)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    commit_dir(tmp, out, "trace", overwrite)
+    echo(f"wrote {out / 'trace.csv'} and {out / 'timeline.png'}")
 
 
 def _what_to_replay(target: Path, policy: str, params: list[str] | None,
@@ -83,8 +112,43 @@ def _what_to_replay(target: Path, policy: str, params: list[str] | None,
     if not record:
         raise UserError(f"{target}: no run.json (a run directory of an older version): replay "
                         "its scenario.resolved.yaml with --params instead")
+    _check_record(target / "run.json", record)
     scn = load_scenario(resolved)
     tuned = (record.get("tuned") or {}).get(policy)
     return (scn, tuned, list(record.get("eval_overrides") or []),
             "tuned in the run" if tuned else "the run's only candidate",
             list(record.get("learned") or []))
+
+
+def _check_record(path: Path, record: dict) -> None:
+    """The fields of ``run.json`` that ``trace`` reads, of the types a run writes: a damaged
+    one gave a traceback (issue 30 item 12)."""
+    tuned, learned = record.get("tuned") or {}, record.get("learned") or []
+    overrides = record.get("eval_overrides") or []
+    if not isinstance(tuned, dict) or not all(isinstance(v, dict) for v in tuned.values()):
+        raise UserError(f"{path}: tuned: expected a mapping of policy -> parameters; the run's "
+                        "record is damaged")
+    if not isinstance(learned, list) or not all(isinstance(v, dict) for v in learned):
+        raise UserError(f"{path}: learned: expected a list of checkpoint records; the run's "
+                        "record is damaged")
+    if not isinstance(overrides, list) or not all(isinstance(v, str) for v in overrides):
+        raise UserError(f"{path}: eval_overrides: expected a list of 'key=value' strings; the "
+                        "run's record is damaged")
+
+
+def _outside_note(target: Path, seed: int, episode: int) -> str:
+    """`` (not an episode of the run: ...)`` for a run directory's episode it did not play."""
+    # imported when the command runs (see the module docstring)
+    from ..report.recompute import read_run_record
+
+    if not target.is_dir():
+        return ""
+    seeds = read_run_record(target).get("seeds")
+    try:
+        base, n, per = int(seeds["base_seed"]), int(seeds["seeds"]), int(seeds["episodes"])
+    except (TypeError, KeyError, ValueError):
+        return ""
+    if base <= seed < base + n and episode < per:
+        return ""
+    return (f"; not an episode of the run (it played test seeds {base}..{base + n - 1} x "
+            f"{per} episodes): replayed as the run would have played it")

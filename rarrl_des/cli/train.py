@@ -13,9 +13,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from .._io import check_replaceable, check_writable
+from .._io import check_replaceable, check_writable, write_marker
 from ..errors import UserError
-from .common import STATE, SetOpt, console, echo, progress_bars
+from .common import STATE, SetOpt, check_train_seeds, console, echo, progress_bars
 
 #: ``--policy`` values that train RARRL on an ablated world.
 VARIANTS = ("no_budget", "no_history", "planner_only", "verifier_only", "fixed_level")
@@ -65,6 +65,9 @@ def _train_several(scn, spec, out: Optional[Path], n: int, workers: Optional[int
     todo = [Training(scn, replace(spec, seed=s),
                      out / f"s{s}" / "policy.pt" if out else cached_checkpoint(scn, replace(spec, seed=s)))
             for s in range(spec.seed, spec.seed + n)]
+    if out is not None:  # marked: a later --overwrite may train into it again, nothing else may
+        out.mkdir(parents=True, exist_ok=True)
+        write_marker(out, "trainings")
     with progress_bars() as bars:
         train_all(todo, bars, workers or cpu_count(), backend, address)
     for t in todo:
@@ -93,7 +96,7 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
         echo(f"{policy} for {scn.name} (seed {spec.seed}, {spec.steps:,} steps) is already trained: {out} "
              "(`rarrl-des run` uses it; --overwrite trains it again)")
         return
-    check_replaceable(out, overwrite, "output folder")  # before training, not after
+    check_replaceable(out, overwrite, "training folder", "train")  # before training, not after
     check_writable(out, "output folder")
     runs = rollout_steps(spec.steps)
     rounding = "" if runs == spec.steps else f" (asked {spec.steps:,}: whole rollouts of {rollout_steps(1):,} steps)"
@@ -144,7 +147,7 @@ def train(
     Steps are whole rollouts of 2,048: another count is rounded down, and said so.
     --train-seeds N trains seeds --seed .. --seed + N - 1 in parallel."""
     # imported when the command runs (see the module docstring)
-    from ..rl.spec import TrainSpec
+    from ..rl.spec import TrainSpec, check_randomize, rollout_steps
     from ..scenario import LEARNED_KINDS, load_scenario
 
     kind, variant = _kind_and_variant(policy, LEARNED_KINDS)
@@ -159,10 +162,14 @@ def train(
     spec = TrainSpec(kind=kind, variant=variant, steps=steps, seed=seed,
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
-                     early_stop_patience=early_stop_patience)
+                     early_stop_patience=early_stop_patience,
+                     randomize=tuple((k, float(lo), float(hi)) for k, (lo, hi)
+                                     in sorted(scn.training.randomize.items())))
+    check_randomize(scn)  # a misspelt path trained a nominal policy, silently (issue 30 item 8)
+    check_train_seeds(train_seeds, rollout_steps(spec.steps))
     if train_seeds > 1:
         if out is not None:
-            check_replaceable(out, overwrite, "output folder")  # before training, not after
+            check_replaceable(out, overwrite, "folder of trainings", "trainings")  # before training
             check_writable(out, "output folder")
         _train_several(scn, spec, out, train_seeds, workers, backend, address)
         return
