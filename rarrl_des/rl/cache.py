@@ -321,7 +321,8 @@ def learned_policy(pcfg: Any, scn: Scenario, *, path: Path | None = None,
 
     ``path`` (``checkpoint_for``) and ``feature_names`` (the nominal world's observation of
     the entry's variant), when the caller has them already. A checkpoint that does not fit the
-    observation is a ``CheckpointError``.
+    observation is a ``CheckpointError``. A ``kind: sb3`` entry's file is a saved SB3 model
+    (``rl.sb3_policy.load_sb3``).
     """
     if path is None:
         path = checkpoint_for(pcfg, scn)
@@ -337,6 +338,12 @@ def learned_policy(pcfg: Any, scn: Scenario, *, path: Path | None = None,
             nominal = condition_scenarios(scn)[0][1]
             feature_names = world_config(nominal, variant=pcfg.variant).feature_names()
         names = list(feature_names)
+        if pcfg.kind == "sb3":  # a saved Stable-Baselines3 model (the sb3 extra)
+            # sb3: imported only when such a model is loaded (the optional extra)
+            from .sb3_policy import load_sb3
+
+            _LOADED[key] = load_sb3(path, names)
+            return _LOADED[key]
         _LOADED[key] = load_checkpoint(path, expected_obs_dim=len(names),
                                        expected_obs_features=names)[0]
     return _LOADED[key]

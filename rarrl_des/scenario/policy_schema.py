@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, ClassVar, Literal, Union
 
 from pydantic import Field, field_validator, model_validator
 
@@ -164,6 +164,43 @@ class LearnedCfg(_PolicyBase):
         return self
 
 
+class Sb3Cfg(_PolicyBase):
+    """A saved Stable-Baselines3 model (sb3-contrib ``MaskablePPO`` or SB3 ``PPO``), played on
+    the observation of the Gymnasium adapter with the action mask applied; loaded, never
+    trained here (``rl.sb3_policy``; the ``sb3`` extra). A list: one model per training seed."""
+
+    kind: Literal["sb3"]
+    checkpoint: str | list[str]
+    variant: Variant = "full"
+    deterministic: bool = True
+    train_seed: Seed = 0  # the label of the first file's training seed
+
+    @property
+    def is_learned(self) -> bool:
+        return True
+
+    @property
+    def checkpoint_files(self) -> list[str]:
+        c = self.checkpoint
+        return [c] if isinstance(c, str) else list(c)
+
+    @property
+    def train_seeds(self) -> int:
+        return len(self.checkpoint_files)
+
+    # what code reading any learned entry asks of one: loaded, never trained here
+    train_steps: ClassVar[None] = None
+    randomize: ClassVar[None] = None
+    select: ClassVar[str] = "last"
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _files(cls, v: str | list[str]) -> str | list[str]:
+        if isinstance(v, list) and not v:
+            raise ValueError("checkpoint: name at least one model file")
+        return v
+
+
 class TrainingCfg(Strict):
     """How learned policies train, beyond their own entries: domain randomisation."""
 
@@ -182,5 +219,5 @@ class TrainingCfg(Strict):
 RANDOMIZE_POINTS = 5
 
 
-POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, LearnedCfg)
+POLICY_MODELS = (NeverCfg, AlwaysCfg, FixedCfg, HeuristicCfg, StageRuleCfg, LearnedCfg, Sb3Cfg)
 PolicyCfg = Annotated[Union[POLICY_MODELS], Field(discriminator="kind")]  # type: ignore[valid-type]
