@@ -14,7 +14,7 @@ numbers with every policy. A plain ``PPO`` model knows no mask: its probabilitie
 infeasible actions are set to 0 (and the rest renormalised) before either choice.
 
 stable-baselines3 and sb3-contrib are the ``sb3`` extra (``pip install 'rarrl-des[sb3]'``):
-imported only here, when such a model is loaded; without them, a one-line ``UserError``.
+imported only here, when such a model is loaded; without them, a one-line error (exit 2).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import CheckpointError, UserError
+from ..errors import CheckpointError
 from ..sim.actions import N_ACTIONS
 
 __all__ = ["EXTRA_HINT", "Sb3Policy", "load_sb3", "sb3_algorithm"]
@@ -38,8 +38,8 @@ EXTRA_HINT = "pip install 'rarrl-des[sb3]'"
 
 def sb3_algorithm(path: Path) -> Any:
     """The algorithm class that loads ``path``: ``MaskablePPO`` for a maskable policy, else
-    SB3's ``PPO``. A missing extra is a one-line ``UserError``; a file that is not a saved SB3
-    model a ``CheckpointError``."""
+    SB3's ``PPO``. A missing extra, or a file that is not a saved SB3 model, is a one-line
+    ``CheckpointError`` (which a run prefixes with the scenario file and the entry)."""
     try:
         with zipfile.ZipFile(path) as z:
             data = json.loads(z.read("data"))
@@ -53,7 +53,7 @@ def sb3_algorithm(path: Path) -> Any:
         else:
             from stable_baselines3 import PPO as algo  # (the optional sb3 extra)
     except ImportError as e:
-        raise UserError(f"checkpoint {path}: playing a Stable-Baselines3 model (kind: sb3) needs "
+        raise CheckpointError(f"checkpoint {path}: playing a Stable-Baselines3 model (kind: sb3) needs "
                         f"the sb3 extra ({e.name or 'stable_baselines3'} is not installed): "
                         f"{EXTRA_HINT}") from None
     return algo
