@@ -13,7 +13,8 @@ masking infeasible actions through ``action_masks()``. ``settings``:
   ``lr_floor`` x lr, gamma, GAE lambda, clip 0.2 and the value clip, grad-norm 0.5, Adam eps,
   3 x 256 ReLU actor and critic). What still differs: SB3's flat 7-way categorical against our
   factored head (both start uniform over the 7 actions, ``think_prior: uniform``), and SB3's
-  value clip (the clipped prediction's loss) against ours (the larger of both losses).
+  value loss (the clipped prediction's squared error, no 0.5: twice our weight at the same
+  ``vf_coef``) against ours (0.5 x the larger of the clipped and unclipped squared errors).
 
 Steps are rounded down to whole rollouts (``n_envs x n_steps``), as ours are. The learning
 curve: at the first rollout after every ``eval_every`` steps and after the last update, the

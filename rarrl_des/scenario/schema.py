@@ -57,6 +57,7 @@ from .policy_schema import (
     NeverCfg,
     PolicyCfg,
     RelativeCostLimit,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
+    Sb3Cfg,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
     StageRuleCfg,
     TrainingCfg,
     _PolicyBase,  # noqa: F401 (its keys have a table of their own in docs/scenarios.md)
