@@ -2,7 +2,7 @@
 
     python benchmarks/reference_sb3.py SCENARIO [SCENARIO ...] [--settings sb3_defaults ours]
         [--steps 60000] [--seeds 0 1] [--eval-every STEPS] [--episodes 32] [--keep never ...]
-        [--ours LABEL=train_log.csv ...] [--no-run] [--out runs/reference_sb3]
+        [--ours LABEL=train_log.csv ...] [--with-ours] [--no-run] [--out runs/reference_sb3]
 
 SCENARIO is a scenario file or a Gymnasium id (``rarrl-des/Inspection-v0``; ``rarrl_des.envs``).
 For each scenario, settings (``rl.sb3_reference``: ``sb3_defaults``, SB3's own, or ``ours``,
@@ -14,13 +14,15 @@ seed whose ``model.zip`` and ``curve.csv`` are there is not trained again). Then
 sb3`` entry per settings, its training seeds a checkpoint list) and evaluates it with
 ``rarrl-des run`` on the scenario's test episodes (``OUT/<scenario>/run``). Writes
 ``curves.csv`` (every seed's curve) and ``curves.png`` (validation return against environment
-steps, each seed thin, the mean thick; beside it ours, from each ``--ours`` train_log.csv), and
-prints each entry's TSR, mean return and THINKs per episode per condition.
+steps, each seed thin, the mean thick; beside it ours, from each ``--ours`` train_log.csv and,
+with ``--with-ours``, from our PPO entry the run adds at the same steps and training seeds),
+and prints each entry's TSR, mean return and THINKs per episode per condition.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +32,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 #: How each settings is named in the run's tables and the figure.
 NAMES = {"sb3_defaults": "MaskablePPO, SB3 defaults", "ours": "MaskablePPO, our settings"}
+#: The name of our PPO's entry (``--with-ours``).
+OURS = "RARRL (our PPO)"
 
 
 def _need_extra() -> None:
@@ -87,6 +91,9 @@ def reference_scenario(scn, out: Path, args) -> Path:
     entries = [{"kind": "sb3", "name": NAMES[s], "train_seed": min(args.seeds),
                 "checkpoint": [str((out / s / f"seed{k}" / "model.zip").resolve())
                                for k in sorted(args.seeds)]} for s in args.settings]
+    if args.with_ours:  # our PPO at the same steps and training seeds, trained (cached) by the run
+        entries.append({"kind": "ppo", "name": OURS, "train_steps": args.steps,
+                        "train_seed": min(args.seeds), "train_seeds": len(args.seeds)})
     d["policies"] = kept + entries
     d["evaluation"]["reference"] = (kept[0].get("name") or kept[0]["kind"]) if kept else entries[0]["name"]
     if sorted(args.seeds) != list(range(min(args.seeds), max(args.seeds) + 1)):
@@ -105,25 +112,41 @@ def evaluate(path: Path, out: Path) -> pd.DataFrame:
     return pd.read_csv(out / "run" / "summary.csv")
 
 
-def figure(curves: pd.DataFrame, ours: list[str], out: Path, title: str) -> None:
+def our_logs(args, run: Path | None) -> list[tuple[str, Path]]:
+    """``(label, train_log.csv)`` of our learner: each ``--ours`` file, and with ``--with-ours``
+    each training seed of the run's RARRL entry (its checkpoint's folder, from run.json)."""
+    out = []
+    for item in args.ours:
+        label, _, file = item.rpartition("=")
+        out.append((label or f"our PPO ({Path(file).parent.name})", Path(file).expanduser()))
+    if run is not None and (run / "run.json").is_file():
+        for rec in json.loads((run / "run.json").read_text()).get("learned", []):
+            if rec.get("policy") == OURS:
+                out.append((OURS, Path(rec["checkpoint"]).parent / "train_log.csv"))
+    return out
+
+
+def figure(curves: pd.DataFrame, ours: list[tuple[str, Path]], out: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for i, (settings, g) in enumerate(curves.groupby("settings", sort=False)):
-        color = f"C{i}"
-        for _, s in g.groupby("seed"):
-            ax.plot(s["global_step"], s["val_return"], color=color, lw=0.7, alpha=0.5)
-        mean = g.groupby("global_step")["val_return"].mean()
-        ax.plot(mean.index, mean.values, color=color, lw=2, label=NAMES[settings])
-    for j, item in enumerate(ours):
-        label, _, file = item.rpartition("=")
+    groups = [(NAMES[k], "-", g[["seed", "global_step", "val_return"]])
+              for k, g in curves.groupby("settings", sort=False)]
+    logs: dict[str, list[pd.DataFrame]] = {}
+    for i, (label, file) in enumerate(ours):
         log = pd.read_csv(file).dropna(subset=["val_return"])
-        ax.plot(log["global_step"], log["val_return"], color=f"C{len(curves['settings'].unique()) + j}",
-                lw=2, ls="--", label=label or f"our PPO ({Path(file).parent.name})")
-    ax.set(xlabel="environment steps", ylabel="validation return (greedy)", title=title)
+        logs.setdefault(label, []).append(log.assign(seed=i)[["seed", "global_step", "val_return"]])
+    groups += [(label, "--", pd.concat(dfs)) for label, dfs in logs.items()]
+    for i, (label, ls, g) in enumerate(groups):
+        for _, one in g.groupby("seed"):
+            ax.plot(one["global_step"], one["val_return"], color=f"C{i}", ls=ls, lw=0.7, alpha=0.5)
+        mean = g.groupby("global_step")["val_return"].mean()
+        ax.plot(mean.index, mean.values, color=f"C{i}", ls=ls, lw=2, label=label)
+    ax.set(xlabel="environment steps", ylabel="validation return (greedy, 32 episodes)",
+           title=title)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=120)
@@ -144,6 +167,9 @@ def main() -> None:
                     help="kinds of the scenario's own policies to evaluate beside (default never)")
     ap.add_argument("--ours", nargs="*", default=[],
                     help="[LABEL=]train_log.csv of our learner, drawn beside (one scenario)")
+    ap.add_argument("--with-ours", action="store_true",
+                    help="add our PPO (kind: ppo) at the same steps and seeds to the run, "
+                         "and its train_log.csv curves to the figure")
     ap.add_argument("--no-run", action="store_true", help="train only, no rarrl-des run")
     ap.add_argument("--out", type=Path, default=Path("runs/reference_sb3"))
     args = ap.parse_args()
@@ -155,11 +181,14 @@ def main() -> None:
         out = args.out / Path(scn.source or scn.name).stem
         out.mkdir(parents=True, exist_ok=True)
         curves = train_all(scn, out, args)
-        figure(curves, args.ours, out, f"{scn.name}: {args.steps:,} steps")
+        title = f"{scn.name}: {args.steps:,} steps"
         if args.no_run:
+            figure(curves, our_logs(args, None), out, title)
             continue
         summary = evaluate(reference_scenario(scn, out, args), out)
-        cols = ["policy", "condition", "n_episodes", "n_train_seeds", "tsr", "return", "ri"]
+        figure(curves, our_logs(args, out / "run"), out, title)
+        cols = ["policy", "condition", "n_episodes", "n_train_seeds", "tsr", "tsr_train_std",
+                "return", "ri"]
         print(summary[[c for c in cols if c in summary]].to_string(index=False))
 
 
