@@ -144,7 +144,8 @@ def figure(curves: pd.DataFrame, ours: list[tuple[str, Path]], out: Path, title:
         for _, one in g.groupby("seed"):
             ax.plot(one["global_step"], one["val_return"], color=f"C{i}", ls=ls, lw=0.7, alpha=0.5)
         mean = g.groupby("global_step")["val_return"].mean()
-        ax.plot(mean.index, mean.values, color=f"C{i}", ls=ls, lw=2, label=label)
+        ax.plot(mean.index, mean.values, color=f"C{i}", ls=ls, lw=2, marker="o", ms=3,
+                label=label)
     ax.set(xlabel="environment steps", ylabel="validation return (greedy, 32 episodes)",
            title=title)
     ax.legend(fontsize=8)
