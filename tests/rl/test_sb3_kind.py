@@ -252,3 +252,23 @@ def test_the_reference_learner_trains_logs_its_curve_and_saves_a_playable_model(
     again = validation_play(model, world_config(scn), scn.evaluation.base_seed, 4)
     assert again["val_return"] == pytest.approx(curve["val_return"].iloc[-1])
     assert load_sb3(tmp_path / "model.zip", _names()).maskable
+
+
+def test_the_reference_scripts_scenario_pools_each_settings_seeds_beside_our_ppo(tmp_path):
+    import argparse
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("reference_sb3", ROOT / "benchmarks" / "reference_sb3.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    args = argparse.Namespace(keep=["never", "stage_rule"], settings=["sb3_defaults", "ours"],
+                              seeds=[3, 4], steps=12_288, with_ours=True)
+    scn = load_scenario(script.scenario_path("rarrl-des/Inspection-v0"))
+    got = load_scenario(script.reference_scenario(scn, tmp_path, args))
+    assert [p.kind for p in got.policies] == ["never", "stage_rule", "sb3", "sb3", "ppo"]
+    for p, settings in zip(got.policies[2:4], args.settings, strict=True):
+        assert p.train_seed == 3 and p.checkpoint_files == [
+            str((tmp_path / settings / f"seed{k}" / "model.zip").resolve()) for k in (3, 4)]
+    ours = got.policies[4]
+    assert (ours.train_steps, ours.train_seed, ours.train_seeds) == (12_288, 3, 2)
+    assert got.evaluation.reference == "never" and got.world_hash() == scn.world_hash()
