@@ -12,6 +12,7 @@ records cannot fit in memory or on disk, with one line that says how big it woul
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -260,6 +261,14 @@ def retrain_notes(changed: list[Training], unchanged: list[Training],
     return out
 
 
+def file_digest(path: Path) -> str | None:
+    """The first 16 hex digits of a file's SHA-256 (None: unreadable)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return None
+
+
 def learned_records(plan: RunPlan) -> list[dict]:
     """How each learned policy of a run was trained, from its checkpoint's ``policy.json``
     (read as JSON: no torch): label, checkpoint path and id, steps, seed, when."""
@@ -276,6 +285,8 @@ def learned_records(plan: RunPlan) -> list[dict]:
         rec.update(steps=meta.get("training_steps"), seed=meta.get("seed"),
                    sha256=(meta.get("weights_sha256") or "")[:16] or None,
                    created=meta.get("created_at"))
+        if pp.cfg.kind == "sb3":  # a saved SB3 model (model.zip): the file's own digest
+            rec["sha256"] = file_digest(path)
         if meta.get("selection"):  # policy_best.json: the step of the best validation return
             rec["selected_step"] = meta["selection"].get("global_step")
         out.append(rec)

@@ -24,6 +24,7 @@ from ..errors import UserError
 from ..rl.cache import train_seeds_of
 from ..scenario import Scenario
 from .plan import Job, PolicyPlan, RunPlan, make_plan
+from .preview import file_digest
 from .run import run_job
 from .trace import EpisodeTrace
 
@@ -97,11 +98,16 @@ def _run_checkpoint(label: str, rec: Mapping[str, Any]) -> Path:
     """The checkpoint a run used, if it is still there with the same weights."""
     path = Path(rec["checkpoint"])
     try:
-        meta = json.loads(path.with_suffix(".json").read_text())  # policy[_best].json
+        if rec.get("kind") == "sb3":  # a saved SB3 model: the digest of the file itself
+            now = file_digest(path) or ""
+            if not now:
+                raise OSError(path)
+        else:
+            meta = json.loads(path.with_suffix(".json").read_text())  # policy[_best].json
+            now = (meta.get("weights_sha256") or "")[:16]
     except (OSError, ValueError):
         raise UserError(f"{label}: the run's checkpoint {path} is gone, so its episodes cannot "
                         "be replayed exactly") from None
-    now = (meta.get("weights_sha256") or "")[:16]
     if rec.get("sha256") and now != rec["sha256"]:
         raise UserError(f"{label}: the checkpoint at {path} has other weights than the run used "
                         f"({now or 'unknown'}, not {rec['sha256']}: trained again since?), so "

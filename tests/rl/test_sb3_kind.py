@@ -156,6 +156,18 @@ def test_a_run_plays_sb3_models_reproducibly_greedy_and_sampled(models, tmp_path
             obs, _, term, trunc, info = env.step(a_)
             done = term or trunc
         assert g0.loc[e, "return_"] == pytest.approx(info["episode"]["return"])
+    # a run's sampled sb3 episode replays exactly (rarrl-des trace), checked by the file's digest
+    import json
+
+    from rarrl_des.experiment.replay import replay_episode
+
+    learned = json.loads((tmp_path / "run1" / "run.json").read_text())["learned"]
+    assert all(r["sha256"] for r in learned)
+    trace, _ = replay_episode(scn, "sampled", episode=3, learned=learned)
+    assert trace.records[0].return_ == pytest.approx(s0.loc[3, "return_"])
+    with pytest.raises(Exception, match="is gone"):
+        replay_episode(scn, "sampled", learned=[dict(r, checkpoint=str(tmp_path / "no.zip"))
+                                                for r in learned])
 
 
 def test_a_model_of_another_observation_is_refused_naming_the_space(models):
