@@ -47,6 +47,9 @@ def sb3_algorithm(path: Path) -> Any:
     except (OSError, KeyError, ValueError, AttributeError, zipfile.BadZipFile) as e:
         raise CheckpointError(f"checkpoint {path}: not a saved Stable-Baselines3 model "
                               f"({type(e).__name__})") from None
+    if not module.startswith(("sb3_contrib.common.maskable", "stable_baselines3.common.policies")):
+        raise CheckpointError(f"checkpoint {path}: kind sb3 plays MaskablePPO and PPO models; "
+                              f"this one's policy comes from {module or 'an unknown module'}")
     try:
         if module.startswith("sb3_contrib"):
             from sb3_contrib import MaskablePPO as algo  # (the optional sb3 extra)

@@ -177,6 +177,13 @@ def test_a_model_of_another_observation_is_refused_naming_the_space(models):
     junk.write_text("not a zip")
     with pytest.raises(CheckpointError, match="not a saved Stable-Baselines3 model"):
         load_sb3(junk, _names())
+    from stable_baselines3 import DQN
+
+    dqn = junk.with_name("dqn.zip")
+    DQN("MlpPolicy", make_env(INSPECTION), buffer_size=100, device="cpu").save(dqn)
+    with pytest.raises(CheckpointError, match="plays MaskablePPO and PPO models; this one's "
+                                              "policy comes from stable_baselines3.dqn"):
+        load_sb3(dqn, _names())
 
 
 def _cli(*args: str, block: bool = False) -> subprocess.CompletedProcess:
