@@ -8,7 +8,6 @@ fixed rule's tuned k), the method and its sample size. Unknown keys are refused.
 
 from __future__ import annotations
 
-import difflib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -18,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from ..errors import ScenarioError, SweepError
 from ..scenario import FileName, split_path
 from ..scenario.strict_yaml import load_yaml
+from ..sweep.spec import format_spec_error
 
 __all__ = ["METHODS", "METRICS", "DecisionSpec", "MorrisSpec", "OutputSpec", "ParameterSpec",
            "SobolSpec", "StudySpec", "read_study"]
@@ -184,18 +184,6 @@ def read_study(path: str | Path) -> tuple[Path, str, StudySpec]:
 
 def _format_error(err: dict) -> str:
     """A pydantic error as ``field: message`` (unknown keys: did you mean)."""
-    loc = [x for x in err.get("loc", ()) if x not in ("function-after",)]
-    field_ = ""
-    for x in loc:
-        field_ += f"[{x}]" if isinstance(x, int) else (f".{x}" if field_ else str(x))
-    msg = str(err.get("msg", "invalid"))
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    if err.get("type") == "extra_forbidden" and loc:
-        models = {"parameters": ParameterSpec, "outputs": OutputSpec, "decisions": DecisionSpec,
-                  "morris": MorrisSpec, "sobol": SobolSpec}
-        model = models.get(str(loc[0]), StudySpec) if len(loc) > 1 else StudySpec
-        valid = [f.alias or n for n, f in model.model_fields.items()]
-        hint = difflib.get_close_matches(str(loc[-1]), valid, n=1)
-        msg = "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else "")
-    return f"{field_}: {msg}" if field_ else msg
+    return format_spec_error(err, StudySpec, {
+        "parameters": ParameterSpec, "outputs": OutputSpec, "decisions": DecisionSpec,
+        "morris": MorrisSpec, "sobol": SobolSpec})

@@ -19,13 +19,13 @@ from ..scenario import (
     Scenario,
     condition_scenarios,
     get_path,
-    load_scenario,
     set_path,
     validate_scenario,
 )
 from ..sim.actions import ACT, ACTION_NAMES
 from ..sim.tasks import TASKS
 from ..sweep import Cell, Sweep, SweepSpec
+from ..sweep.cells import load_base
 from .design import cell_count, sample
 from .spec import DecisionSpec, OutputSpec, StudySpec, read_study
 
@@ -102,13 +102,7 @@ def load_study(path: str | Path, method: str | None = None, quick: bool = False)
 
 def _base(p: Path, spec: StudySpec, quick: bool) -> Scenario:
     """The base scenario with the study's ``set`` (and ``--quick``'s sizes) applied."""
-    base_path = Path(spec.base).expanduser()
-    if not base_path.is_absolute():
-        base_path = p.parent / base_path
-    try:
-        base = load_scenario(base_path)
-    except ScenarioError as e:
-        raise SweepError(f"{p}: base: {e}") from None
+    base = load_base(p, spec.base)
     d = base.model_dump(mode="json")
     try:
         for k, v in spec.set_.items():

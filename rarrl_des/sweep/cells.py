@@ -177,16 +177,22 @@ def _check_world(scn: Scenario) -> None:
             world_config(cs, variant=v)
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read and validate a sweep file and every one of its cells."""
-    p, text, spec = read_spec(path)
-    base_path = Path(spec.base).expanduser()
+def load_base(p: Path, base: str) -> Scenario:
+    """The base scenario a study file ``p`` names (relative to its folder); a bad one is a
+    ``SweepError`` naming ``p`` and its ``base``."""
+    base_path = Path(base).expanduser()
     if not base_path.is_absolute():
         base_path = p.parent / base_path
     try:
-        base = load_scenario(base_path)
+        return load_scenario(base_path)
     except ScenarioError as e:
         raise SweepError(f"{p}: base: {e}") from None
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and validate a sweep file and every one of its cells."""
+    p, text, spec = read_spec(path)
+    base = load_base(p, spec.base)
     if spec.set_:
         d = base.model_dump(mode="json")
         try:

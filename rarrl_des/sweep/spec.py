@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import difflib
 import itertools
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -93,7 +94,7 @@ def read_spec(path: str | Path) -> tuple[Path, str, SweepSpec]:
     except ValidationError as e:
         errs = e.errors()
         more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
-        raise SweepError(f"{p}: {_format_spec_error(errs[0])}{more}") from None
+        raise SweepError(f"{p}: {format_spec_error(errs[0])}{more}") from None
     for k in spec.keys():
         try:
             split_path(k)
@@ -115,8 +116,11 @@ def _read_yaml(p: Path) -> tuple[str, Any]:
         raise SweepError(f"{p}: not valid YAML{line}: {getattr(e, 'problem', None) or 'invalid'}") from None
 
 
-def _format_spec_error(err: dict) -> str:
-    """A pydantic error of the sweep file as ``field: message`` (unknown keys: did you mean)."""
+def format_spec_error(err: dict, root: type[BaseModel] | None = None,
+                      sections: Mapping[str, type[BaseModel]] | None = None) -> str:
+    """A pydantic error of a study file as ``field: message``; an unknown key names the
+    closest valid one of its model (``sections[first key]`` below the top level, else
+    ``root``; the sweep file's ``SweepSpec`` by default)."""
     loc = [p for p in err.get("loc", ()) if p not in ("function-after",)]
     field_ = ""
     for p in loc:
@@ -125,7 +129,9 @@ def _format_spec_error(err: dict) -> str:
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
     if err.get("type") == "extra_forbidden" and loc:
-        valid = [f.alias or n for n, f in SweepSpec.model_fields.items()]
+        root = root or SweepSpec
+        model = (sections or {}).get(str(loc[0]), root) if len(loc) > 1 else root
+        valid = [f.alias or n for n, f in model.model_fields.items()]
         hint = difflib.get_close_matches(str(loc[-1]), valid, n=1)
         msg = "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else "")
     return f"{field_}: {msg}" if field_ else msg
