@@ -275,3 +275,14 @@ def test_prompt_tokens_keep_the_default_of_a_role_left_out_and_refuse_unknown_ro
     assert s.llm.tokens.prompt_tokens == {**TokenModel().prompt_tokens, "verifier": 7}
     with pytest.raises(ScenarioError, match=r"llm.tokens.prompt_tokens: unknown role\(s\) \['critic'\]"):
         load_scenario(SCENARIOS / "latency_inflation.yaml", ["llm.tokens.prompt_tokens={critic: 7}"])
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_the_nominal_scenario_is_the_first_condition_built_alone(path):
+    from rarrl_des.scenario import nominal_scenario
+
+    scn = load_scenario(path)
+    first = condition_scenarios(scn)[0][1]
+    nominal = nominal_scenario(scn)
+    assert nominal.model_dump(mode="json") == first.model_dump(mode="json")
+    assert nominal.world_hash() == first.world_hash() and nominal.source == scn.source

@@ -33,6 +33,7 @@ from ..scenario import (
     PolicyCfg,
     Scenario,
     condition_scenarios,
+    nominal_scenario,
     parse_override,
     randomize_grid,
     with_overrides,
@@ -178,7 +179,7 @@ def make_plan(scn: Scenario, seeds: int | None = None, episodes: int | None = No
     _check_eval_overrides(scn, eval_overrides)
     evaluated = with_overrides(scn, eval_overrides, "--eval-set")
     conditions = dict(condition_scenarios(evaluated))
-    nominal = condition_scenarios(scn)[0][1] if eval_overrides else next(iter(conditions.values()))
+    nominal = nominal_scenario(scn) if eval_overrides else next(iter(conditions.values()))
     n_workers, note = cap_workers(workers or ev.workers)
     plan = RunPlan(
         scenario=scn, conditions=conditions,

@@ -30,7 +30,7 @@ from ..rl.spec import (
     selected_weights,
     spec_for,
 )
-from ..scenario import Scenario, condition_scenarios
+from ..scenario import Scenario, nominal_scenario
 from ..scenario.policy_schema import LearnedCfg
 from ..sim.background import MAX_WAITING
 from .plan import RunPlan, count_jobs, search_tables
@@ -93,7 +93,7 @@ def trainings(scn: Scenario, nominal: Scenario | None = None) -> list[Training]:
     """The learned policies of ``scn`` and what ``rl.cache.ensure_trained`` will do for each:
     a constrained PPO without a ``cost_limit`` needs the RARRL policy of its variant trained
     first (listed before it when the scenario has no such entry)."""
-    nominal = nominal if nominal is not None else condition_scenarios(scn)[0][1]
+    nominal = nominal if nominal is not None else nominal_scenario(scn)
     robots = nominal.fleet.robots
     out: list[Training] = []
     seen: dict[Path, int] = {}  # training folder -> its index in out (entries that differ

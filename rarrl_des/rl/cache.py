@@ -38,7 +38,7 @@ from .._pool import check_backend, imap_unordered
 from ..errors import CheckpointError, UserError
 from ..policies.factory import make_decider
 from ..policies.learned import LearnedDecider
-from ..scenario import Scenario, condition_scenarios, world_config
+from ..scenario import Scenario, nominal_scenario, world_config
 from .spec import (
     BEST_WEIGHTS_NAME,
     TrainSpec,
@@ -102,7 +102,7 @@ def training_jobs(scn: Scenario, *, nominal: Scenario | None = None) -> list[Tra
 
 
 def _nominal(scn: Scenario, nominal: Scenario | None) -> Scenario:
-    return nominal if nominal is not None else condition_scenarios(scn)[0][1]
+    return nominal if nominal is not None else nominal_scenario(scn)
 
 
 def checkpoint_for(pcfg: Any, scn: Scenario, *, nominal: Scenario | None = None,
@@ -335,7 +335,7 @@ def learned_policy(pcfg: Any, scn: Scenario, *, path: Path | None = None,
 
         torch.set_num_threads(1)
         if feature_names is None:  # (any fleet size: the features are per robot)
-            nominal = condition_scenarios(scn)[0][1]
+            nominal = nominal_scenario(scn)
             feature_names = world_config(nominal, variant=pcfg.variant).feature_names()
         names = list(feature_names)
         if pcfg.kind == "sb3":  # a saved Stable-Baselines3 model (the sb3 extra)

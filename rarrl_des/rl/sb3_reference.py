@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from .._io import atomic_write_text
 from ..policies.learned import LearnedDecider
-from ..scenario import Scenario, condition_scenarios, world_config
+from ..scenario import Scenario, nominal_scenario, world_config
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 from .env import make_env
@@ -152,7 +152,7 @@ def train_reference(scn: Scenario, settings: str, steps: int, seed: int, out_dir
     called with each row of the curve as it is played.
     """
     torch.set_num_threads(1)
-    nominal = condition_scenarios(scn)[0][1]
+    nominal = nominal_scenario(scn)
     n_envs, kw = algo_settings(settings, steps)
     venv = _envs(nominal, seed, n_envs)
     model = MaskablePPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kw)

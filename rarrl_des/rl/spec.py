@@ -15,7 +15,13 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
-from ..scenario import LEARNED_KINDS, Scenario, condition_scenarios, scenario_from_dict, set_path
+from ..scenario import (
+    LEARNED_KINDS,
+    Scenario,
+    nominal_scenario,
+    scenario_from_dict,
+    set_path,
+)
 from ..sim.actions import ACTION_NAMES
 from ..sim.tokens import COST_UNIT_TOKENS  # per-episode reasoning cost unit: kilo-tokens
 from .cache_dir import cache_root
@@ -158,7 +164,7 @@ def cached_checkpoint(scn: Scenario, spec: TrainSpec, *, nominal: Scenario | Non
     ``nominal``: ``scn``'s first condition, when the caller has resolved it already.
     """
     if nominal is None:
-        nominal = condition_scenarios(scn)[0][1]
+        nominal = nominal_scenario(scn)
     name = f"{scn.task.kind}-{spec.kind}-{spec.variant}-{spec.key(nominal.world_hash())}"
     return cache_root() / "checkpoints" / name / "policy.pt"
 

@@ -30,7 +30,7 @@ import torch
 from .._io import commit_dir, remove_stale_temporaries, stage_dir
 from ..policies.baselines import AlwaysDecider
 from ..policies.learned import run_batched
-from ..scenario import Scenario, condition_scenarios, world_config
+from ..scenario import Scenario, nominal_scenario, world_config
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 from .checkpoint import CheckpointMeta, SelectionMeta, load_checkpoint, save_checkpoint
@@ -183,7 +183,7 @@ def train_policy(
     checkpoint path and the log (one row per update: the diagnostics ``progress`` sees).
     """
     remove_stale_temporaries(Path(out_dir))  # left by a training killed outright (kill -9)
-    nominal = condition_scenarios(scn)[0][1]
+    nominal = nominal_scenario(scn)
     limit = cost_limit if cost_limit is not None else spec.cost_limit
     if limit is None and spec.cost_limit_relative is not None:
         limit = spec.cost_limit_relative * full_reasoning_cost(nominal)
@@ -312,6 +312,6 @@ def load_policy(path: Path, scn: Scenario, variant: str = "full",
                 include_latency: bool | None = None):
     """Load a checkpoint and check that it fits the scenario's observation and actions."""
     # (any fleet size: the features are per robot)
-    names = world_config(condition_scenarios(scn)[0][1], variant=variant,
+    names = world_config(nominal_scenario(scn), variant=variant,
                          include_latency=include_latency).feature_names()
     return load_checkpoint(path, expected_obs_dim=len(names), expected_obs_features=names)

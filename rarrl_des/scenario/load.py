@@ -123,13 +123,26 @@ def condition_scenarios(scn: Scenario) -> list[tuple[str, Scenario]]:
         return [("default", scn)]
     base = scn.model_dump(mode="json")
     base["conditions"] = []
-    out = []
-    for c in scn.conditions:
-        d = copy.deepcopy(base)
-        for key, value in c.set.items():
-            set_path(d, key, value, where=f"{scn.source or '<scenario>'}: conditions[{c.name}].set")
-        out.append((c.name, validate_scenario(d, scn.source, context=f"condition {c.name!r}")))
-    return out
+    return [(c.name, _condition(scn, base, c)) for c in scn.conditions]
+
+
+def nominal_scenario(scn: Scenario) -> Scenario:
+    """The first condition of ``scn`` (``scn`` itself without conditions): the world its
+    learned policies train on and its baselines are tuned in. Builds that condition alone,
+    not every one as ``condition_scenarios`` does."""
+    if not scn.conditions:
+        return scn
+    base = scn.model_dump(mode="json")
+    base["conditions"] = []
+    return _condition(scn, base, scn.conditions[0])
+
+
+def _condition(scn: Scenario, base: dict[str, Any], c: Any) -> Scenario:
+    """``base`` (``scn`` dumped, without conditions) with condition ``c``'s ``set``, validated."""
+    d = copy.deepcopy(base)
+    for key, value in c.set.items():
+        set_path(d, key, value, where=f"{scn.source or '<scenario>'}: conditions[{c.name}].set")
+    return validate_scenario(d, scn.source, context=f"condition {c.name!r}")
 
 
 def _check_size(data: Any, p: Path) -> None:

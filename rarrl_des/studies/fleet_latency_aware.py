@@ -56,7 +56,7 @@ from ..rl.checkpoint import CheckpointMeta, save_checkpoint
 from ..rl.fleet import FleetPPOTrainer
 from ..rl.spec import cache_root, spec_for
 from ..rl.train import load_policy, ppo_config
-from ..scenario import Scenario, condition_scenarios, load_scenario, world_config
+from ..scenario import Scenario, load_scenario, nominal_scenario, world_config
 from ..sim.config import WorldConfig
 from ..sim.rng import episode_seed_sequence
 from ..sim.world import World
@@ -155,7 +155,7 @@ def train_mixture(scn: Scenario, levels: list[float], log: Callable[[str], None]
     the trainer at ``levels[i % len(levels)]``), the latency features referenced to the
     nominal world's mean (so that the inflation is visible). Cached like ``train_policy``'s
     checkpoints; returns the checkpoint path."""
-    nominal = condition_scenarios(scn)[0][1]
+    nominal = nominal_scenario(scn)
     spec = spec_for(scn.policies[0], scn)
     base = world_config(nominal)
     ref = base.observation.latency_ref_s

@@ -29,7 +29,7 @@ from ..policies.stage_rule import StageRuleDecider
 from ..rl.spec import rule_source, spec_for
 from ..rl.train import load_policy, train_policy
 from ..rl.warm_start import rule_table
-from ..scenario import condition_scenarios, world_config
+from ..scenario import nominal_scenario, world_config
 from ..sim.rng import episode_seed_key
 from ..sim.world import World
 
@@ -45,7 +45,7 @@ def _stats(recs: list[Any]) -> dict[str, float]:
 def baselines(scenario: Path, episodes: int) -> Iterator[dict[str, Any]]:
     """No Reasoning, Full Reasoning and the tuned stage rule on the validation episodes."""
     scn = load_scenario(scenario)
-    nominal = condition_scenarios(scn)[0][1]
+    nominal = nominal_scenario(scn)
     cfg, seeds = world_config(nominal), validation_seeds(scn, episodes)
     table = rule_table(nominal, rule_source(scn))
     for name, make in (("never", NeverDecider), ("always", AlwaysDecider),
@@ -65,7 +65,7 @@ def learned(scenario: Path, entry: str, seed: int, episodes: int, out: Path) -> 
     weights on the validation episodes, its steps and CPU seconds."""
     s = load_scenario(scenario, overrides=[f"policies=[{{kind: stage_rule}}, {entry}]",
                                            "evaluation.reference=stage_rule"])
-    nominal = condition_scenarios(s)[0][1]
+    nominal = nominal_scenario(s)
     spec = spec_for(s.policies[1].model_copy(update={"train_seed": seed}), s)
     folder = out / f"{spec.key(nominal.world_hash())}-s{seed}"
     t0 = time.process_time()
