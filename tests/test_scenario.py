@@ -9,7 +9,7 @@ import yaml
 from conftest import SCENARIOS
 
 from rarrl_des.errors import ScenarioError
-from rarrl_des.scenario import condition_scenarios, load_scenario, world_config
+from rarrl_des.scenario import condition_scenarios, load_scenario, nominal_scenario, world_config
 
 SHIPPED = sorted(SCENARIOS.glob("*.yaml"))
 BASE = {"task": {"kind": "delivery"}, "policies": [{"kind": "never"}]}
@@ -279,8 +279,6 @@ def test_prompt_tokens_keep_the_default_of_a_role_left_out_and_refuse_unknown_ro
 
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem)
 def test_the_nominal_scenario_is_the_first_condition_built_alone(path):
-    from rarrl_des.scenario import nominal_scenario
-
     scn = load_scenario(path)
     first = condition_scenarios(scn)[0][1]
     nominal = nominal_scenario(scn)
