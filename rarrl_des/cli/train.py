@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -125,6 +125,18 @@ def _train_one(scn, spec, policy: str, out: Optional[Path], overwrite: bool,
     echo(best_line(log) + stop_line(path))
 
 
+def _check_learner_options(scn: Any, init: str, ent_coef: float | None,
+                           ent_coef_final: float | None) -> None:
+    """The learner options a scenario entry would refuse, refused the same way."""
+    if init not in ("fresh", "stage_rule"):
+        raise UserError(f"--init {init!r}: expected fresh or stage_rule")
+    if init == "stage_rule" and scn.fleet.robots > 1:
+        raise UserError(f"--init stage_rule clones one robot's rule; {scn.source}: a fleet of "
+                        f"{scn.fleet.robots} robots trains from a fresh network")
+    if ent_coef_final is not None and ent_coef is None:
+        raise UserError("--ent-coef-final ends a schedule that starts at --ent-coef: give both")
+
+
 def train(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file (trains on its nominal condition).")],
     policy: Annotated[str, typer.Option(help="ppo, constrained_ppo, or an ablation: no_budget, no_history, planner_only, verifier_only, fixed_level.")] = "ppo",
@@ -139,6 +151,10 @@ def train(
     history_encoder: Annotated[str, typer.Option(help="pool, gru or flat.")] = "pool",
     update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
     early_stop_patience: Annotated[Optional[int], typer.Option(min=1, help="End training after this many validations (every 5 updates) without a new best validation return (default: run every step). Part of the training: another cache entry.")] = None,
+    early_stop_margin: Annotated[float, typer.Option(min=0.0, help="With --early-stop-patience: a validation return counts as a new best only if it beats the best by more than this.")] = 0.0,
+    init: Annotated[str, typer.Option(help="fresh, or stage_rule: start the network as the scenario's tuned stage rule (behaviour cloning, then PPO; one robot). Part of the training.")] = "fresh",
+    ent_coef: Annotated[Optional[float], typer.Option(min=0.0, help="Weight of the entropy bonus (default 0.01).")] = None,
+    ent_coef_final: Annotated[Optional[float], typer.Option(min=0.0, help="With --ent-coef: the weight moves linearly to this by the last update.")] = None,
     set_: SetOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
 ) -> None:
@@ -147,7 +163,7 @@ def train(
     Steps are whole rollouts of 2,048: another count is rounded down, and said so.
     --train-seeds N trains seeds --seed .. --seed + N - 1 in parallel."""
     # imported when the command runs (see the module docstring)
-    from ..rl.spec import TrainSpec, check_randomize, rollout_steps
+    from ..rl.spec import TrainSpec, check_randomize, rollout_steps, rule_source
     from ..scenario import LEARNED_KINDS, load_scenario
 
     kind, variant = _kind_and_variant(policy, LEARNED_KINDS)
@@ -156,6 +172,7 @@ def train(
     if update_dtype not in ("float32", "bfloat16"):
         raise UserError(f"--update-dtype {update_dtype!r}: expected float32 or bfloat16")
     scn = load_scenario(scenario, set_ or ())
+    _check_learner_options(scn, init, ent_coef, ent_coef_final)
     if kind == "constrained_ppo" and cost_limit is None:
         raise UserError("--cost-limit is required for constrained_ppo (kilo-tokens per episode; "
                         "in `rarrl-des run` it defaults to RARRL's own cost)")
@@ -163,6 +180,9 @@ def train(
                      history_encoder=history_encoder, cost_limit=cost_limit,
                      per_second_discount=scn.reward.per_second_discount, update_dtype=update_dtype,
                      early_stop_patience=early_stop_patience,
+                     early_stop_margin=early_stop_margin, init=init,
+                     init_rule=rule_source(scn) if init == "stage_rule" else "",
+                     ent_coef=ent_coef, ent_coef_final=ent_coef_final,
                      randomize=tuple((k, float(lo), float(hi)) for k, (lo, hi)
                                      in sorted(scn.training.randomize.items())))
     check_randomize(scn)  # a misspelt path trained a nominal policy, silently (issue 30 item 8)

@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import SCENARIOS
 
-from rarrl_des.errors import ScenarioError
+from rarrl_des.errors import ScenarioError, UserError
 from rarrl_des.policies.learned import run_batched
 from rarrl_des.policies.stage_rule import StageRuleDecider
 from rarrl_des.rl import trainer as trainer_mod
@@ -166,3 +166,33 @@ def test_the_learner_screen_plays_baselines_and_both_weights_on_validation(tmp_p
     # a clone of the rule, one update later, still plays the rule on these 8 episodes
     assert learned["policy.pt"]["return"] == rows[2]["return"]
     assert json.loads((tmp_path / "screen.jsonl").read_text().splitlines()[3]) == learned
+
+
+def test_train_command_builds_the_spec_of_the_matching_scenario_entry(monkeypatch):
+    """`rarrl-des train --init stage_rule --ent-coef ...` keys the training as `run` keys the
+    entry with the same keys, so `run` reuses it; bad options are user errors (one line,
+    exit 2 through the command's entry point)."""
+    import importlib
+
+    from typer.testing import CliRunner
+
+    from rarrl_des.cli import app
+
+    train_cmd = importlib.import_module("rarrl_des.cli.train")
+
+    seen = []
+    monkeypatch.setattr(train_cmd, "_train_one", lambda scn, spec, *a, **k: seen.append(spec))
+    path = SCENARIOS / "runtime_inspection.yaml"
+    r = CliRunner().invoke(app, ["train", str(path), "--steps", "8192", "--init", "stage_rule",
+                                 "--ent-coef", "0.05", "--ent-coef-final", "0",
+                                 "--early-stop-patience", "3", "--early-stop-margin", "0.01"])
+    assert r.exit_code == 0, r.output
+    scn = load_scenario(path, overrides=[
+        "policies=[{kind: stage_rule}, {kind: ppo, train_steps: 8192, init: stage_rule, "
+        "ent_coef: 0.05, ent_coef_final: 0, early_stop_patience: 3, early_stop_margin: 0.01}]",
+        "evaluation.reference=stage_rule"])
+    nominal = condition_scenarios(scn)[0][1]
+    assert seen[0].key(nominal.world_hash()) == spec_for(scn.policies[1], scn).key(
+        nominal.world_hash())
+    bad = CliRunner().invoke(app, ["train", str(path), "--ent-coef-final", "0"])
+    assert isinstance(bad.exception, UserError) and "--ent-coef-final" in str(bad.exception)
