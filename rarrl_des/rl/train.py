@@ -248,6 +248,7 @@ def _trainer(world: Scenario, spec: TrainSpec, cfg: PPOConfig,
     ``callback`` after every update, False to stop. With ``init: stage_rule`` its network
     starts as ``nominal``'s stage rule (one robot)."""
     worlds = training_worlds(world, spec)
+    world = worlds[0] if len(worlds) == 1 else world  # ranges of one value each: that world
     cfgs = WorldGrid(worlds, spec.variant) if len(worlds) > 1 else []
     if world.fleet.robots > 1:  # robots decide at their own instants: the fleet trainer
         # (with training.randomize: the grid's worlds, one per fleet world in turn: the

@@ -196,3 +196,22 @@ def test_train_command_builds_the_spec_of_the_matching_scenario_entry(monkeypatc
         nominal.world_hash())
     bad = CliRunner().invoke(app, ["train", str(path), "--ent-coef-final", "0"])
     assert isinstance(bad.exception, UserError) and "--ent-coef-final" in str(bad.exception)
+
+
+def test_randomize_ranges_of_one_value_train_in_that_world_not_the_nominal_one(monkeypatch):
+    from dataclasses import replace
+
+    from rarrl_des.rl import train as train_mod
+    from rarrl_des.rl.train import ppo_config
+
+    seen = []
+    real = train_mod.make_env
+    monkeypatch.setattr(train_mod, "make_env", lambda w, **k: seen.append(w) or real(w, **k))
+    scn = _inspection([{"kind": "ppo"}])
+    nominal = condition_scenarios(scn)[0][1]
+    spec = replace(spec_for(scn.policies[1], scn),
+                   randomize=(("llm.latency.inflation", 2.0, 2.0),))
+    cfg = ppo_config(spec, num_envs=1, n_steps=8, minibatch_size=8)
+    train_mod._trainer(nominal, spec, cfg, lambda d: True, nominal).close()
+    assert seen and all(w.llm.latency.inflation == 2.0 for w in seen)
+    assert nominal.llm.latency.inflation == 1.0
