@@ -64,7 +64,8 @@ def test_report_writes_a_new_report_beside_the_run(small_run, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("damage", ["infinite", "truncated", "no column"])
+@pytest.mark.parametrize("damage", ["infinite", "truncated", "no column", "text success",
+                                    "negative tokens", "duplicated rows", "unknown policy"])
 def test_report_on_damaged_episodes_is_one_line_and_writes_nothing(small_run, tmp_path, damage):
     run = tmp_path / "run"
     shutil.copytree(small_run, run)
@@ -75,16 +76,29 @@ def test_report_on_damaged_episodes_is_one_line_and_writes_nothing(small_run, tm
         df.to_parquet(episodes, index=False)
     elif damage == "truncated":
         episodes.write_bytes(episodes.read_bytes()[:500])
-    else:
+    elif damage == "no column":
         pd.read_parquet(episodes).drop(columns=["tokens"]).to_parquet(episodes, index=False)
+    else:  # issue 30 item 13: values a run cannot have written
+        df = pd.read_parquet(episodes)
+        if damage == "text success":
+            df["success"] = df["success"].map({True: "yes", False: "no"})
+        elif damage == "negative tokens":
+            df.loc[5, "tokens"] = -40
+        elif damage == "duplicated rows":
+            df = pd.concat([df, df.iloc[[2]]], ignore_index=True)
+        else:
+            df.loc[df["policy"] == "never", "policy"] = "oracle"
+        df.to_parquet(episodes, index=False)
     before = _files(run)
     out = tmp_path / "rep"
     r = cli("report", str(run), "--out", str(out))
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and "episodes.parquet" in lines[0]
-    assert {"infinite": "time_s", "truncated": "cannot read", "no column": "tokens"}[damage] \
-        in lines[0]
+    assert {"infinite": "time_s", "truncated": "cannot read", "no column": "tokens",
+            "text success": "column success: holds", "negative tokens": "column tokens: 1 "
+            "negative", "duplicated rows": "1 episodes appear twice",
+            "unknown policy": "['oracle'] are not the run's"}[damage] in lines[0]
     assert not out.exists() and _files(run) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary folder left
 

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+import yaml
 
 from .._io import commit_dir, stage_dir
 from ..errors import UserError
@@ -58,6 +59,7 @@ def read_episodes(run_dir: Path) -> pd.DataFrame:
     if missing:
         raise UserError(f"{path}: no column {', '.join(missing)}: not the episodes of a "
                         "rarrl-des run")
+    _check_kinds(frame, path)
     for col in frame.columns:
         if col in _MAY_BE_NAN or not pd.api.types.is_numeric_dtype(frame[col]):
             continue
@@ -68,7 +70,63 @@ def read_episodes(run_dir: Path) -> pd.DataFrame:
                             f"numbers (first in row {row}: {frame[col].iloc[row]}); not summarized")
     if frame.empty:
         raise UserError(f"{path}: no episodes")
+    _check_values(frame, path)
     return frame
+
+
+#: Columns that hold numbers (``success``: true/false or 0/1), and those that cannot be negative.
+_NUMERIC = ("seed", "episode", "robot", "success", "steps", "time_s", "llm_time_s", "llm_wait_s",
+            "tokens", "ri", "return_", "budget_total")
+_NON_NEGATIVE = ("steps", "time_s", "llm_time_s", "llm_wait_s", "tokens", "ri", "budget_total")
+#: What identifies one episode row (a learned policy's rows also by training seed).
+_ROW_KEY = ("policy", "condition", "split", "seed", "episode", "robot", "train_seed")
+
+
+def _check_policies(run_dir: Path, labels: list[str]) -> None:
+    """Every policy of the episodes is one the run's ``scenario.resolved.yaml`` names (a run
+    written before that file: not checked)."""
+    resolved = Path(run_dir) / "scenario.resolved.yaml"
+    try:
+        policies = yaml.safe_load(resolved.read_text())["policies"]
+        known = {p.get("name") or p["kind"] for p in policies}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return
+    unknown = sorted(set(labels) - known)
+    if unknown:
+        raise UserError(f"{episodes_file(run_dir)}: policies {unknown} are not the run's "
+                        f"({resolved.name} names {sorted(known)}); not summarized")
+
+
+def _check_kinds(frame: pd.DataFrame, path: Path) -> None:
+    """Every number column holds numbers (a damaged or hand-edited file: text, say)."""
+    for col in _NUMERIC:
+        if not (pd.api.types.is_numeric_dtype(frame[col]) or pd.api.types.is_bool_dtype(frame[col])):
+            first = frame[col].iloc[0] if len(frame) else None
+            raise UserError(f"{path}: column {col}: holds {frame[col].dtype} values (first: "
+                            f"{first!r}), not numbers; not summarized")
+
+
+def _check_values(frame: pd.DataFrame, path: Path) -> None:
+    """Values a run cannot have written: negative counts and times, a success other than 0/1,
+    the same episode twice."""
+    for col in _NON_NEGATIVE:
+        bad = frame[col].to_numpy(dtype=float) < 0
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise UserError(f"{path}: column {col}: {int(bad.sum()):,} negative values (first in "
+                            f"row {row}: {frame[col].iloc[row]}); not the records of a run")
+    ok = frame["success"].isin([0, 1])
+    if not ok.all():
+        row = int(np.argmax(~ok.to_numpy()))
+        raise UserError(f"{path}: column success: {int((~ok).sum()):,} values other than true "
+                        f"and false (first in row {row}: {frame['success'].iloc[row]})")
+    key = [c for c in _ROW_KEY if c in frame.columns]
+    dup = frame.duplicated(key)
+    if dup.any():
+        row = int(np.argmax(dup.to_numpy()))
+        what = ", ".join(f"{c} {frame[c].iloc[row]}" for c in key)
+        raise UserError(f"{path}: {int(dup.sum()):,} episodes appear twice (first: {what}); "
+                        "not the records of one run")
 
 
 def read_run_record(run_dir: Path) -> dict[str, Any]:
@@ -104,6 +162,7 @@ def recompute_report(run_dir: Path, out: Path, name: str, description: str, refe
     if reference not in labels:
         raise UserError(f"--reference {reference!r}: not a policy of this run ({labels})")
     record = read_run_record(run_dir)
+    _check_policies(run_dir, labels)
     params = {(p, c): v for (p, c), v in
               episodes.groupby(["policy", "condition"], sort=False)["params"].first().items()}
     summary = summarize(episodes, reference, params)
