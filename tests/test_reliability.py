@@ -1026,3 +1026,23 @@ def test_the_resolved_scenario_of_a_run_works_from_any_folder(tmp_path, monkeypa
     code, _o, err = main_cli(monkeypatch, capsys, "run", "scenario.resolved.yaml", "--out", "again")
     assert code == 0, err
     assert (out / "again" / "summary.csv").read_text() == (out / "summary.csv").read_text()
+
+
+def test_a_fifo_as_the_scenario_file_is_refused_at_once(tmp_path, monkeypatch, capsys):
+    """Issue 30: reading a FIFO blocked until something wrote to it."""
+    fifo = tmp_path / "scenario.yaml"
+    os.mkfifo(fifo)
+    line = one_line(*main_cli(monkeypatch, capsys, "validate", fifo)[::2])
+    assert line == f"error: {fifo}: not a regular file, not a scenario file"
+
+
+def test_two_checkpoints_for_one_label_are_refused(tmp_path, monkeypatch, capsys):
+    """Issue 30: `--checkpoint ppo=A --checkpoint ppo=B` played B, silently."""
+    p = ppo_scenario(tmp_path / "study")
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    a.write_bytes(b"x")
+    b.write_bytes(b"y")
+    line = one_line(*main_cli(monkeypatch, capsys, "run", p, "--checkpoint", f"ppo={a}",
+                              "--checkpoint", f"ppo={b}", "--out", tmp_path / "run")[::2])
+    assert line.startswith(f"error: --checkpoint ppo={b}: 'ppo' was given {a.resolve()} already")
+    nothing_written(tmp_path / "run")

@@ -56,6 +56,21 @@ def check_train_seeds(n: int, steps: int) -> None:
                         f"{MAX_TRAIN_SEEDS:,} training seeds per learned policy")
 
 
+def yaml_mapping(path: Any) -> dict | None:
+    """The top-level mapping of a YAML file, to tell a scenario from a sweep or study file;
+    None when it is not a regular file (a FIFO would block), unreadable or not a mapping: the
+    loader that runs then says why."""
+    from ..scenario.strict_yaml import load_yaml  # (only where a file is sniffed)
+
+    try:
+        if not path.is_file():
+            return None
+        data = load_yaml(path.read_text()).data
+    except Exception:  # noqa: BLE001 - not readable here: the loader that runs says why
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def say_plan(lines: list[str]) -> None:
     """The plan of a run, before it starts: one plain line each, on stderr."""
     for line in lines:

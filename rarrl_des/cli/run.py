@@ -24,6 +24,7 @@ from .common import (
     out_console,
     progress_bars,
     say_plan,
+    yaml_mapping,
 )
 from .sensitivity import is_study_file, validate_study
 
@@ -94,7 +95,7 @@ def _checkpoint_overrides(scn, given: list[str]) -> list[str]:
     from ..errors import UserError  # (lazy: see the module docstring)
 
     learned = {p.label: i for i, p in enumerate(scn.policies) if p.is_learned}
-    out = []
+    out, named = [], {}
     for item in given:
         label, sep, path = item.partition("=")
         if not sep:
@@ -111,6 +112,10 @@ def _checkpoint_overrides(scn, given: list[str]) -> list[str]:
         file = file / "policy.pt" if file.is_dir() else file
         if not file.is_file():
             raise UserError(f"--checkpoint {item}: {file} not found")
+        if label in named and named[label] != file:  # the last won, silently
+            raise UserError(f"--checkpoint {item}: {label!r} was given {named[label]} already; "
+                            "name one checkpoint per learned policy")
+        named[label] = file
         out.append(f"policies[{learned[label]}].checkpoint={file}")
     return out
 
@@ -128,14 +133,8 @@ def _retrain_notes(path: Path, scn, set_: list[str]) -> list[str]:
 
 def _is_sweep_file(path: Path) -> bool:
     """A YAML mapping with ``base`` and no ``task``: a sweep file (``rarrl-des sweep``)."""
-    # imported when the command runs (see the module docstring)
-    from ..scenario.strict_yaml import load_yaml
-
-    try:
-        data = load_yaml(path.read_text()).data
-    except Exception:  # noqa: BLE001 - not readable here: the scenario loader says why
-        return False
-    return isinstance(data, dict) and "base" in data and "task" not in data
+    data = yaml_mapping(path)
+    return data is not None and "base" in data and "task" not in data
 
 
 def _validate_sweep(path: Path, overrides: bool) -> None:

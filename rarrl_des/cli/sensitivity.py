@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import echo, progress_bars, say_plan
+from .common import echo, progress_bars, say_plan, yaml_mapping
 
 
 def sensitivity(
@@ -37,14 +37,8 @@ def sensitivity(
 
 def is_study_file(path: Path) -> bool:
     """A YAML mapping with ``base`` and ``parameters``: a study file (not a sweep file)."""
-    # imported when the command runs (see the module docstring)
-    from ..scenario.strict_yaml import load_yaml
-
-    try:
-        data = load_yaml(path.read_text()).data
-    except Exception:  # noqa: BLE001 - not readable here: the loader that runs says why
-        return False
-    return isinstance(data, dict) and "base" in data and "parameters" in data
+    data = yaml_mapping(path)
+    return data is not None and "base" in data and "parameters" in data
 
 
 def validate_study(path: Path, overrides: bool) -> None:

@@ -65,6 +65,8 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(f"{p}: no such scenario file")
     if p.is_dir():
         raise ScenarioError(f"{p}: is a directory, not a scenario file")
+    if not p.is_file():  # a FIFO or a device: reading it would block or never end
+        raise ScenarioError(f"{p}: not a regular file, not a scenario file")
     try:
         text = p.read_text()
     except (OSError, UnicodeDecodeError) as e:
