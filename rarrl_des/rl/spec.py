@@ -93,11 +93,13 @@ class TrainSpec:
     init_rule: str = ""
     ent_coef: float | None = None  # None: PPOConfig's
     ent_coef_final: float | None = None  # None: constant
+    validation_episodes: int = 32  # the greedy validation every 5 updates (train.VALIDATION_*)
 
     #: Fields left out of the key at these values: the keys of trainings made before them.
     _KEY_DEFAULTS = (("early_stop_patience", None), ("think_prior", "even"),
                      ("lagrange_lr", None), ("early_stop_margin", 0.0), ("init", "fresh"),
-                     ("init_rule", ""), ("ent_coef", None), ("ent_coef_final", None))
+                     ("init_rule", ""), ("ent_coef", None), ("ent_coef_final", None),
+                     ("validation_episodes", 32))
 
     def key(self, world_hash: str) -> str:
         d = dict(self.__dict__, world=world_hash, ppo=DEFAULT_PPO, format=TRAINER_VERSION)
@@ -133,6 +135,7 @@ def spec_for(pcfg: Any, scn: Scenario) -> TrainSpec:
                      init=pcfg.init,
                      init_rule=rule_source(scn) if pcfg.init == "stage_rule" else "",
                      ent_coef=pcfg.ent_coef, ent_coef_final=pcfg.ent_coef_final,
+                     validation_episodes=pcfg.validation_episodes,
                      randomize=tuple((k, float(lo), float(hi))
                                      for k, (lo, hi) in sorted(randomize.items())))
 

@@ -201,7 +201,7 @@ def train_policy(
         diag["val_return"] = diag["val_tsr"] = diag["val_tokens"] = math.nan
         if diag["update"] % VALIDATION_EVERY == 0 or last:
             diag["val_return"], diag["val_tsr"], diag["val_tokens"] = validation_return(
-                trainer.policy, val_cfg, nominal.evaluation.base_seed)
+                trainer.policy, val_cfg, nominal.evaluation.base_seed, spec.validation_episodes)
             stale[0] = 0 if best.offer(trainer.policy, diag, spec.early_stop_margin) \
                 else stale[0] + 1
         rows.append(diag)

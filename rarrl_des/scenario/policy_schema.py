@@ -160,6 +160,9 @@ class LearnedCfg(_PolicyBase):
     #: a validation return counts as a new best for ``early_stop_patience`` only if it beats
     #: the best so far by more than this (0: any improvement); part of the training
     early_stop_margin: NonNeg = 0.0
+    #: validation-seed episodes the training plays (greedy) every 5 updates: what
+    #: ``early_stop_patience`` and ``select: best_validation`` act on; part of the training
+    validation_episodes: Annotated[Int, Field(ge=1, le=10_000)] = 32
     #: where training starts: a fresh network (``fresh``), or the scenario's stage rule cloned
     #: into the network (``stage_rule``: the rule tuned on validation seeds as a run tunes
     #: it, behaviour-cloned with its critic fitted to the rule's returns, then PPO); part of

@@ -54,10 +54,13 @@ def test_new_keys_leave_the_default_cache_key_alone_and_enter_it_when_set():
     h = "w"
     keys = {base.key(h)}
     for extra in ({"init": "stage_rule"}, {"ent_coef": 0.05}, {"ent_coef": 0.05,
-                  "ent_coef_final": 0.0}, {"early_stop_margin": 0.01}):
+                  "ent_coef_final": 0.0}, {"early_stop_margin": 0.01},
+                  {"validation_episodes": 200}):
         s = _inspection([{"kind": "ppo", **extra}])
         keys.add(spec_for(s.policies[1], s).key(h))
-    assert len(keys) == 5
+    assert len(keys) == 6
+    s = _inspection([{"kind": "ppo", "validation_episodes": 32}])
+    assert spec_for(s.policies[1], s).key(h) == base.key(h)  # the default: the old key
 
 
 def test_the_rule_source_names_the_written_table_and_the_validation_episodes():
@@ -148,6 +151,23 @@ def test_the_entropy_weight_moves_linearly_over_the_updates(monkeypatch, tmp_pat
     spec = spec_for(scn.policies[1], scn)
     train_policy(scn, spec, tmp_path / "t", num_envs=2, n_steps=64, minibatch_size=64)
     assert seen == pytest.approx([0.3, 0.2, 0.1, 0.0])
+
+
+def test_the_training_validates_on_the_entry_s_validation_episodes(monkeypatch, tmp_path: Path):
+    from rarrl_des.rl import train as train_mod
+
+    asked = []
+    real = train_mod.validation_return
+
+    def spy(policy, cfg, base_seed, episodes=32):
+        asked.append(episodes)
+        return real(policy, cfg, base_seed, episodes)
+
+    monkeypatch.setattr(train_mod, "validation_return", spy)
+    scn = _inspection([{"kind": "ppo", "train_steps": 2 * 128, "validation_episodes": 3}])
+    log = train_policy(scn, spec_for(scn.policies[1], scn), tmp_path / "t", num_envs=2,
+                       n_steps=64, minibatch_size=64).log
+    assert asked == [3] and log["val_return"].notna().sum() == 1
 
 
 @pytest.mark.slow
