@@ -152,6 +152,7 @@ def train(
     update_dtype: Annotated[str, typer.Option(help="float32, or bfloat16: the PPO update's matrix products in bfloat16 (1.1-1.4x faster training on CPUs with native bfloat16, much slower without; results differ).")] = "float32",
     early_stop_patience: Annotated[Optional[int], typer.Option(min=1, help="End training after this many validations (every 5 updates) without a new best validation return (default: run every step). Part of the training: another cache entry.")] = None,
     early_stop_margin: Annotated[float, typer.Option(min=0.0, help="With --early-stop-patience: a validation return counts as a new best only if it beats the best by more than this.")] = 0.0,
+    validation_episodes: Annotated[int, typer.Option(min=1, max=10_000, help="Validation episodes played every 5 updates (what --early-stop-patience and policy_best.pt act on). Part of the training.")] = 32,
     init: Annotated[str, typer.Option(help="fresh, or stage_rule: start the network as the scenario's tuned stage rule (behaviour cloning, then PPO; one robot). Part of the training.")] = "fresh",
     ent_coef: Annotated[Optional[float], typer.Option(min=0.0, help="Weight of the entropy bonus (default 0.01).")] = None,
     ent_coef_final: Annotated[Optional[float], typer.Option(min=0.0, help="With --ent-coef: the weight moves linearly to this by the last update.")] = None,
@@ -183,6 +184,7 @@ def train(
                      early_stop_margin=early_stop_margin, init=init,
                      init_rule=rule_source(scn) if init == "stage_rule" else "",
                      ent_coef=ent_coef, ent_coef_final=ent_coef_final,
+                     validation_episodes=validation_episodes,
                      randomize=tuple((k, float(lo), float(hi)) for k, (lo, hi)
                                      in sorted(scn.training.randomize.items())))
     check_randomize(scn)  # a misspelt path trained a nominal policy, silently (issue 30 item 8)

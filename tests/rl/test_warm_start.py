@@ -205,11 +205,13 @@ def test_train_command_builds_the_spec_of_the_matching_scenario_entry(monkeypatc
     path = SCENARIOS / "runtime_inspection.yaml"
     r = CliRunner().invoke(app, ["train", str(path), "--steps", "8192", "--init", "stage_rule",
                                  "--ent-coef", "0.05", "--ent-coef-final", "0",
-                                 "--early-stop-patience", "3", "--early-stop-margin", "0.01"])
+                                 "--early-stop-patience", "3", "--early-stop-margin", "0.01",
+                                 "--validation-episodes", "64"])
     assert r.exit_code == 0, r.output
     scn = load_scenario(path, overrides=[
         "policies=[{kind: stage_rule}, {kind: ppo, train_steps: 8192, init: stage_rule, "
-        "ent_coef: 0.05, ent_coef_final: 0, early_stop_patience: 3, early_stop_margin: 0.01}]",
+        "ent_coef: 0.05, ent_coef_final: 0, early_stop_patience: 3, early_stop_margin: 0.01, "
+        "validation_episodes: 64}]",
         "evaluation.reference=stage_rule"])
     nominal = condition_scenarios(scn)[0][1]
     assert seen[0].key(nominal.world_hash()) == spec_for(scn.policies[1], scn).key(
