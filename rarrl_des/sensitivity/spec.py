@@ -11,13 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import ScenarioError, SweepError
 from ..scenario import FileName, split_path
-from ..scenario.strict_yaml import load_yaml
-from ..sweep.spec import format_spec_error
+from ..sweep.spec import format_spec_error, read_yaml_file
 
 __all__ = ["METHODS", "METRICS", "DecisionSpec", "MorrisSpec", "OutputSpec", "ParameterSpec",
            "SobolSpec", "StudySpec", "read_study"]
@@ -156,15 +154,7 @@ def read_study(path: str | Path) -> tuple[Path, str, StudySpec]:
         raise SweepError(f"{p}: no such study file" if not p.exists()
                          else f"{p}: is not a study file")
     p = p.resolve()
-    try:
-        text = p.read_text()
-        data = load_yaml(text).data
-    except (OSError, UnicodeDecodeError) as e:
-        raise SweepError(f"{p}: cannot read: {e}") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f" at line {mark.line + 1}" if mark is not None else ""
-        raise SweepError(f"{p}: not valid YAML{line}: {getattr(e, 'problem', None) or 'invalid'}") from None
+    text, data = read_yaml_file(p)
     if not isinstance(data, dict):
         raise SweepError(f"{p}: a study file must be a YAML mapping, got {type(data).__name__}")
     try:

@@ -86,7 +86,7 @@ def read_spec(path: str | Path) -> tuple[Path, str, SweepSpec]:
     if p.is_dir():
         raise SweepError(f"{p}: is a directory, not a sweep file")
     p = p.resolve()
-    text, data = _read_yaml(p)
+    text, data = read_yaml_file(p)
     if not isinstance(data, dict):
         raise SweepError(f"{p}: a sweep file must be a YAML mapping, got {type(data).__name__}")
     try:
@@ -104,7 +104,9 @@ def read_spec(path: str | Path) -> tuple[Path, str, SweepSpec]:
     return p, text, spec
 
 
-def _read_yaml(p: Path) -> tuple[str, Any]:
+def read_yaml_file(p: Path) -> tuple[str, Any]:
+    """A study file's text and data (safe YAML); an unreadable file or bad YAML is a one-line
+    ``SweepError`` naming it."""
     try:
         text = p.read_text()
         return text, load_yaml(text).data  # safe YAML: no duplicate keys, no deep nesting
